@@ -1,0 +1,123 @@
+"""`ldd-data`: ingest, inspect, validate and export datasets. Thin: parse, call, print."""
+from __future__ import annotations
+
+import json
+import sys
+
+import click
+
+from . import __version__
+
+
+def _open(path):
+    from . import open as open_dataset
+    from .format.files import DatasetError
+    try:
+        return open_dataset(path)
+    except DatasetError as e:
+        raise click.ClickException(str(e)) from None
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="ldd-data")
+def main():
+    """Demonstrations from their native formats into one action-free trajectory format."""
+
+
+@main.command()
+@click.argument("dataset")
+def info(dataset):
+    """Name, format, fields, splits and counts of DATASET."""
+    ds = _open(dataset)
+    m = ds.manifest
+    click.echo(f"{m['name']}  format {m['format_version']}  made by ldd {m['created_by']['version']}  "
+               f"commit {m.get('commit', '-')}  updated {m.get('updated_at', '-')}")
+    click.echo(f"{ds.num_episodes} episodes, {ds.num_steps} steps, {len(m['sources'])} source files")
+    for s, c in m["counts"]["splits"].items():
+        click.echo(f"  split {s:<12} {c['episodes']:>8} episodes {c['steps']:>12} steps")
+    click.echo("fields:")
+    for f in ds.fields:
+        click.echo(f"  {f.name:<16} {f.kind:<7} {f.dtype:<8} {str(list(f.shape)):<10} {f.description}")
+
+
+@main.command()
+@click.argument("dataset")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def stats(dataset, as_json):
+    """Counts, episode lengths, per-field statistics and bytes on disk."""
+    from .stats import dataset_stats, format_stats
+    s = dataset_stats(_open(dataset))
+    click.echo(json.dumps(s, ensure_ascii=False) if as_json else format_stats(s))
+
+
+@main.command()
+@click.argument("dataset")
+@click.option("--no-checksums", is_flag=True, help="Skip hashing the data files (sizes are still checked).")
+def validate(dataset, no_checksums):
+    """Check schema, offsets, lengths and checksums; exit 1 listing every problem."""
+    from .validate import validate as run
+    rep = run(dataset, checksums=not no_checksums, progress=sys.stderr.isatty())
+    for w in rep.warnings:
+        click.echo(f"warning: {w}", err=True)
+    for p in rep.problems:
+        click.echo(f"problem: {p}", err=True)
+    if rep.problems:
+        click.echo(f"{dataset}: {len(rep.problems)} problems", err=True)
+        sys.exit(1)
+    click.echo(f"{dataset}: ok ({rep.checked_files} files{'' if no_checksums else ' checksummed'})")
+
+
+@main.command()
+@click.argument("dataset")
+@click.option("--episode", "episode_id", type=int, required=True, help="Episode id.")
+@click.option("--step", type=int, default=0, show_default=True, help="Step within the episode.")
+def show(dataset, episode_id, step):
+    """Print one step: screens and grids as text, then its language fields."""
+    from .show import render_step
+    ds = _open(dataset)
+    try:
+        click.echo(render_step(ds, episode_id, step))
+    except (KeyError, IndexError) as e:
+        raise click.ClickException(str(e.args[0] if e.args else e)) from None
+
+
+@main.command("export-hf")
+@click.argument("dataset")
+@click.argument("out")
+def export_hf(dataset, out):
+    """Write DATASET as a Hub-ready folder OUT (Parquet + dataset card)."""
+    from .hub import export_hf as run
+    ds = _open(dataset)
+    rows = run(ds, out, progress=True)
+    click.echo(f"exported {sum(rows.values())} steps ({', '.join(f'{k} {v}' for k, v in rows.items())}) to {out}; "
+               f"load with datasets.load_dataset({out!r}) or upload with huggingface_hub.upload_large_folder")
+
+
+@main.group()
+def ingest():
+    """Convert native sources into a dataset."""
+
+
+@ingest.command("rollouts")
+@click.option("--env", "env", type=click.Choice(["nethack"]), required=True)
+@click.option("--policy", default="random", show_default=True)
+@click.option("--episodes", type=int, required=True)
+@click.option("--split", default="train", show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--max-steps", type=int, default=200, show_default=True, help="Steps per episode at most.")
+@click.option("--action-free/--with-actions", default=False, show_default=True,
+              help="Leave the policy's actions out (action_source=none).")
+@click.option("--out", required=True, help="Dataset directory (created, or resumed).")
+def ingest_rollouts(env, policy, episodes, split, seed, max_steps, action_free, out):
+    """Play a policy and write its episodes (resumable: written slots are skipped)."""
+    from .format.files import DatasetError
+    from .sources.rollouts import ingest_rollouts as run
+    try:
+        r = run(env, out, episodes, policy, split, seed, max_steps, action_free, progress=True)
+    except (DatasetError, ValueError) as e:
+        raise click.ClickException(str(e)) from None
+    click.echo(f"{out}: {r['written']} episodes written ({r['steps']} steps), {r['skipped']} already there")
+
+
+if __name__ == "__main__":
+    main()

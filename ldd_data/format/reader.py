@@ -1,0 +1,248 @@
+"""The reader: the only code that reads a native dataset directory.
+
+Step values come back as numpy arrays (dense fields ``[n, *shape]``, numeric columns ``[n]``) and
+lists of ``str | None`` (text). Null numeric values read as -1 (integers) or NaN (floats);
+``action_source`` says which actions are real.
+"""
+from __future__ import annotations
+
+import bisect
+import json
+from collections import OrderedDict
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .files import DatasetError, read_json
+from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
+from .schema import STEP_RESERVED, FieldSpec, episode_schema, step_schema
+
+
+def column_to_numpy(col: pa.Array | pa.ChunkedArray, typ: pa.DataType):
+    """Step-table column -> numpy (numeric, nulls filled) or list (strings)."""
+    if pa.types.is_string(typ) or pa.types.is_large_string(typ):
+        return col.to_pylist()
+    if col.null_count:
+        fill = np.nan if pa.types.is_floating(typ) else (False if pa.types.is_boolean(typ) else -1)
+        col = col.fill_null(pa.scalar(fill, typ) if not isinstance(fill, float) else fill)
+    return np.asarray(col.to_numpy(zero_copy_only=False)).astype(typ.to_pandas_dtype(), copy=False)
+
+
+class Dataset:
+    """What every dataset offers, wherever it is stored (native directory, exported folder, Hub)."""
+
+    manifest: dict[str, Any]
+    fields: list[FieldSpec]
+
+    # -- to provide
+    @property
+    def episodes(self) -> pa.Table:  # sorted by offset
+        raise NotImplementedError
+
+    def read(self, start: int, stop: int, fields: Iterable[str] | None = None
+             ) -> tuple[pa.Table, dict[str, np.ndarray]]:
+        """Steps ``[start, stop)`` as stored: the step-table columns (Arrow, nulls kept) and the
+        dense fields (numpy), in global order (episodes back to back, as the offsets say)."""
+        raise NotImplementedError
+
+    # -- shared
+    def steps(self, start: int, stop: int, fields: Iterable[str] | None = None) -> dict[str, Any]:
+        """Steps ``[start, stop)`` as numpy arrays and string lists (see the module docstring)."""
+        table, dense = self.read(start, stop, fields)
+        out: dict[str, Any] = {n: column_to_numpy(table[n], table.schema.field(n).type) for n in table.column_names}
+        out.update(dense)
+        return out
+
+    def _check_range(self, start: int, stop: int) -> None:
+        if not 0 <= start <= stop <= self.num_steps:
+            raise IndexError(f"{self.name}: steps [{start}, {stop}) outside [0, {self.num_steps})")
+
+    def _column_names(self, cols: list[FieldSpec]) -> list[str]:
+        return ["episode_id", "t"] + [f.name for f in cols] + ["action_source", "reward", "done", "timestamp"]
+
+    @property
+    def name(self) -> str:
+        return self.manifest["name"]
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.manifest["counts"]["steps"])
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.manifest["counts"]["episodes"])
+
+    @property
+    def field_names(self) -> list[str]:
+        return [f.name for f in self.fields]
+
+    @cached_property
+    def _index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[int, int]]:
+        ep = self.episodes
+        ids = ep["episode_id"].to_numpy()
+        offs = ep["offset"].to_numpy()
+        lens = ep["length"].to_numpy()
+        return ids, offs, lens, {int(e): i for i, e in enumerate(ids)}
+
+    def episode_ids(self, split: str | None = None) -> list[int]:
+        ep = self.episodes
+        if split is not None:
+            ep = ep.filter(pa.compute.equal(ep["split"], split))
+        return ep["episode_id"].to_pylist()
+
+    def episode_info(self, episode_id: int) -> dict[str, Any]:
+        """The episode's row: language, outcome, provenance, metadata (parsed)."""
+        i = self._row(episode_id)
+        row = self.episodes.slice(i, 1).to_pylist()[0]
+        row["metadata"] = json.loads(row["metadata"]) if row.get("metadata") else {}
+        return row
+
+    def _row(self, episode_id: int) -> int:
+        try:
+            return self._index[3][int(episode_id)]
+        except KeyError:
+            raise KeyError(f"{self.name}: no episode {episode_id}") from None
+
+    def episode(self, episode_id: int, fields: Iterable[str] | None = None) -> dict[str, Any]:
+        """All steps of one episode (a dict of arrays and string lists)."""
+        i = self._row(episode_id)
+        _, offs, lens, _ = self._index
+        return self.steps(int(offs[i]), int(offs[i] + lens[i]), fields)
+
+    def window(self, episode_id: int, t: int, length: int, fields: Iterable[str] | None = None) -> dict[str, Any]:
+        """Steps ``t .. t+length-1`` of one episode (clipped to its end)."""
+        i = self._row(episode_id)
+        _, offs, lens, _ = self._index
+        if not 0 <= t < lens[i]:
+            raise IndexError(f"episode {episode_id} has {lens[i]} steps; no step {t}")
+        return self.steps(int(offs[i] + t), int(offs[i] + min(lens[i], t + length)), fields)
+
+    def _select(self, fields: Iterable[str] | None) -> tuple[list[FieldSpec], list[FieldSpec]]:
+        spec = {f.name: f for f in self.fields}
+        names = list(spec) if fields is None else list(fields)
+        unknown = [n for n in names if n not in spec and n not in STEP_RESERVED]
+        if unknown:
+            raise KeyError(f"{self.name}: no fields {unknown}; it has {list(spec)}")
+        chosen = [spec[n] for n in names if n in spec]
+        return [f for f in chosen if f.dense], [f for f in chosen if not f.dense]
+
+
+class LocalDataset(Dataset):
+    """A native dataset directory (manifest.json + shards/)."""
+
+    def __init__(self, path: str | Path, cache_shards: int = 4):
+        self.root = Path(path)
+        mpath = self.root / MANIFEST
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: no such dataset directory")
+        self.manifest = read_json(mpath)
+        problems = check_manifest(self.manifest)
+        if problems:
+            raise DatasetError(f"{mpath}: " + "; ".join(problems))
+        self.fields = [FieldSpec.from_json(f) for f in self.manifest["fields"]]
+        self.shards = self.manifest["shards"]
+        self._starts = [s["start"] for s in self.shards]
+        self._tables: OrderedDict[int, pa.Table] = OrderedDict()
+        self._arrays: dict[tuple[int, str], Any] = {}
+        self._cache_shards = cache_shards
+
+    def __repr__(self) -> str:
+        return f"LocalDataset({str(self.root)!r}, episodes={self.num_episodes}, steps={self.num_steps})"
+
+    def shard_path(self, shard: dict[str, Any]) -> Path:
+        return self.root / SHARDS / shard_dir_name(shard["id"])
+
+    def _read_parquet(self, path: Path) -> pa.Table:
+        try:
+            return pq.read_table(path, page_checksum_verification=True)
+        except FileNotFoundError:
+            raise DatasetError(f"{path}: missing") from None
+        except (OSError, pa.ArrowException) as e:
+            raise DatasetError(f"{path}: unreadable Parquet ({e})") from None
+
+    @cached_property
+    def episodes(self) -> pa.Table:
+        parts = [self._read_parquet(self.shard_path(s) / "episodes.parquet") for s in self.shards]
+        table = pa.concat_tables(parts) if parts else episode_schema().empty_table()
+        if table.num_rows:
+            table = table.sort_by("offset")
+        return table
+
+    def _step_table(self, k: int) -> pa.Table:
+        t = self._tables.get(k)
+        if t is None:
+            t = self._read_parquet(self.shard_path(self.shards[k]) / "steps.parquet")
+            if t.num_rows != self.shards[k]["steps"]:
+                raise DatasetError(f"{self.shard_path(self.shards[k]) / 'steps.parquet'}: "
+                                   f"{t.num_rows} rows, manifest says {self.shards[k]['steps']}")
+            self._tables[k] = t
+            if len(self._tables) > self._cache_shards:
+                self._tables.popitem(last=False)
+        else:
+            self._tables.move_to_end(k)
+        return t
+
+    def array(self, k: int, name: str):
+        """The Zarr array of field ``name`` in shard number ``k`` (opened once)."""
+        a = self._arrays.get((k, name))
+        if a is None:
+            import zarr
+            path = self.shard_path(self.shards[k]) / "arrays.zarr"
+            try:
+                a = zarr.open_array(store=zarr.storage.LocalStore(path, read_only=True), path=name,
+                                    zarr_format=3, mode="r")
+            except Exception as e:  # zarr raises several types for a missing or broken array
+                raise DatasetError(f"{path / name}: cannot open Zarr array ({type(e).__name__}: {e})") from None
+            self._arrays[(k, name)] = a
+        return a
+
+    def _read_dense(self, k: int, f: FieldSpec, lo: int, hi: int) -> np.ndarray:
+        try:
+            return self.array(k, f.name)[lo:hi]
+        except DatasetError:
+            raise
+        except Exception as e:  # checksum, decompression or missing-chunk errors
+            path = self.shard_path(self.shards[k]) / "arrays.zarr" / f.name
+            raise DatasetError(f"{path}: corrupt or missing data ({type(e).__name__}: {e})") from None
+
+    def read(self, start: int, stop: int, fields: Iterable[str] | None = None):
+        self._check_range(start, stop)
+        dense, cols = self._select(fields)
+        names = self._column_names(cols)
+        tables: list[pa.Table] = []
+        dpieces: dict[str, list] = {f.name: [] for f in dense}
+        k = max(0, bisect.bisect_right(self._starts, start) - 1)
+        pos = start
+        while pos < stop:
+            sh = self.shards[k]
+            lo, hi = pos - sh["start"], min(stop, sh["start"] + sh["steps"]) - sh["start"]
+            tables.append(self._step_table(k).slice(lo, hi - lo).select(names))
+            for f in dense:
+                dpieces[f.name].append(self._read_dense(k, f, lo, hi))
+            pos = sh["start"] + hi
+            k += 1
+        table = (pa.concat_tables(tables) if tables
+                 else step_schema(self.fields).empty_table().select(names))
+        out = {}
+        for f in dense:
+            parts = dpieces[f.name]
+            out[f.name] = (parts[0] if len(parts) == 1 else
+                           np.concatenate(parts) if parts else np.zeros((0, *f.shape), f.np_dtype))
+        return table, out
+
+
+def open_dataset(path_or_repo_id: str | Path, revision: str | None = None) -> Dataset:
+    """Open a native dataset directory, an exported Hub folder, or a Hub repo id."""
+    p = Path(path_or_repo_id)
+    if (p / MANIFEST).exists():
+        return LocalDataset(p)
+    from ..hub import EXPORT_MANIFEST, HubDataset, resolve_repo
+    if (p / EXPORT_MANIFEST).exists():
+        return HubDataset(p)
+    if p.exists():
+        raise DatasetError(f"{p}: neither a dataset ({MANIFEST}) nor an exported folder ({EXPORT_MANIFEST})")
+    return HubDataset(resolve_repo(str(path_or_repo_id), revision))

@@ -1,0 +1,144 @@
+"""Summary statistics computed while writing, so `stats` never rescans a dataset.
+
+Each shard stores the full statistics of its own steps (``shards/<id>/stats.json``); the manifest
+holds their sum, summarised. Statistics are plain JSON-able dicts so they merge by addition.
+"""
+from __future__ import annotations
+
+import math
+import re
+from collections import Counter
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from .schema import FieldSpec
+
+# Tokens for statistics (not the training tokenizer): lower-cased runs of word characters.
+TOKEN_RE = re.compile(r"\w+")
+TOP_TOKENS = 20
+
+
+def tokenize(text: str) -> list[str]:
+    return TOKEN_RE.findall(text.lower())
+
+
+def _new_numeric() -> dict[str, Any]:
+    return {"count": 0, "nulls": 0, "min": None, "max": None, "sum": 0.0, "sumsq": 0.0}
+
+
+def _new_text() -> dict[str, Any]:
+    return {"count": 0, "nulls": 0, "nonempty": 0, "tokens": 0, "token_counts": {}}
+
+
+def new_field_stats(spec: FieldSpec) -> dict[str, Any]:
+    if spec.dtype == "string":
+        return {"type": "text", **_new_text()}
+    d = {"type": "numeric", **_new_numeric()}
+    if spec.kind in ("grid", "action") and spec.dtype not in ("float16", "float32", "float64"):
+        d["histogram"] = {}
+    return d
+
+
+def _update_numeric(d: dict, values: np.ndarray, nulls: int = 0) -> None:
+    d["nulls"] += int(nulls)
+    if values.size == 0:
+        return
+    v = values.astype(np.float64, copy=False) if values.dtype != np.float64 else values
+    lo, hi = float(v.min()), float(v.max())
+    d["count"] += int(values.size)
+    d["min"] = lo if d["min"] is None else min(d["min"], lo)
+    d["max"] = hi if d["max"] is None else max(d["max"], hi)
+    d["sum"] += float(v.sum())
+    d["sumsq"] += float(np.square(v).sum())
+
+
+def _histogram(values: np.ndarray) -> dict[int, int]:
+    flat = values.ravel()
+    if flat.size == 0:
+        return {}
+    if flat.dtype == np.bool_:
+        flat = flat.view(np.uint8)
+    if flat.dtype == np.uint8:
+        counts = np.bincount(flat, minlength=256)
+        return {i: int(c) for i, c in enumerate(counts) if c}
+    lo, hi = int(flat.min()), int(flat.max())
+    if hi - lo < (1 << 20):
+        counts = np.bincount((flat.astype(np.int64) - lo))
+        nz = np.nonzero(counts)[0]
+        return {int(i + lo): int(counts[i]) for i in nz}
+    vals, counts = np.unique(flat, return_counts=True)
+    return {int(v): int(c) for v, c in zip(vals, counts)}
+
+
+def _update_text(d: dict, arr: pa.Array) -> None:
+    d["count"] += len(arr)
+    d["nulls"] += arr.null_count
+    # Tokenise each distinct string once: screens repeat the same message for many frames.
+    vc = pc.value_counts(arr.drop_null())
+    counts: dict = d["token_counts"]
+    for item in vc:
+        s, n = item["values"].as_py(), item["counts"].as_py()
+        if s:
+            d["nonempty"] += n
+            for tok, k in Counter(tokenize(s)).items():
+                counts[tok] = counts.get(tok, 0) + k * n
+                d["tokens"] += k * n
+
+
+def update_field_stats(d: dict, spec: FieldSpec, values) -> None:
+    """Add a batch of per-step values (numpy for dense fields, pyarrow array for columns)."""
+    if d["type"] == "text":
+        _update_text(d, values if isinstance(values, pa.Array) else pa.array(values, pa.string()))
+        return
+    if isinstance(values, (pa.Array, pa.ChunkedArray)):
+        nulls = values.null_count
+        arr = values.drop_null().to_numpy(zero_copy_only=False)
+    else:
+        nulls, arr = 0, np.asarray(values)
+    _update_numeric(d, arr, nulls)
+    if "histogram" in d:
+        h = d["histogram"]
+        for k, c in _histogram(arr).items():
+            key = str(k)
+            h[key] = h.get(key, 0) + c
+
+
+def merge_field_stats(a: dict, b: dict) -> dict:
+    """a + b, as a new dict."""
+    out = {"type": a["type"]}
+    for k in ("count", "nulls", "nonempty", "tokens", "sum", "sumsq"):
+        if k in a:
+            out[k] = a[k] + b[k]
+    if "min" in a:
+        mins = [x for x in (a["min"], b["min"]) if x is not None]
+        maxs = [x for x in (a["max"], b["max"]) if x is not None]
+        out["min"] = min(mins) if mins else None
+        out["max"] = max(maxs) if maxs else None
+    for key in ("histogram", "token_counts"):
+        if key in a:
+            m = dict(a[key])
+            for k, c in b[key].items():
+                m[k] = m.get(k, 0) + c
+            out[key] = m
+    return out
+
+
+def summarise(d: dict, top: int = TOP_TOKENS) -> dict[str, Any]:
+    """The manifest's view of full statistics: derived moments, vocabulary size, top tokens."""
+    if d["type"] == "text":
+        tc = d["token_counts"]
+        top_tokens = sorted(tc.items(), key=lambda kv: (-kv[1], kv[0]))[:top]
+        return {"type": "text", "count": d["count"], "nulls": d["nulls"], "nonempty": d["nonempty"],
+                "nonempty_fraction": d["nonempty"] / d["count"] if d["count"] else 0.0,
+                "tokens": d["tokens"], "vocab_size": len(tc), "top_tokens": top_tokens}
+    n = d["count"]
+    mean = d["sum"] / n if n else None
+    std = math.sqrt(max(d["sumsq"] / n - mean * mean, 0.0)) if n else None
+    out = {"type": "numeric", "count": n, "nulls": d["nulls"], "min": d["min"], "max": d["max"],
+           "mean": mean, "std": std}
+    if "histogram" in d:
+        out["histogram"] = dict(sorted(d["histogram"].items(), key=lambda kv: int(kv[0])))
+    return out

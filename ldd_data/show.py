@@ -1,0 +1,50 @@
+"""Render one step of a dataset as text for humans (`ldd-data show`)."""
+from __future__ import annotations
+
+import numpy as np
+
+from .format.reader import Dataset
+
+
+def render_grid(a: np.ndarray, as_text: bool) -> list[str]:
+    if a.ndim == 2 and as_text:
+        return ["".join(chr(c) if 32 <= c < 127 else " " if c in (0, 32) else "?" for c in row) for row in a]
+    if a.ndim == 2 and a.size and a.min() >= 0 and a.max() < 36:  # one character per cell
+        digits = "0123456789abcdefghijklmnopqrstuvwxyz"
+        return ["".join(digits[int(v)] for v in row) for row in a]
+    if a.ndim == 2:
+        w = max(len(str(int(a.max()))), len(str(int(a.min())))) if a.size else 1
+        return [" ".join(f"{int(v):>{w}}" for v in row) for row in a]
+    if a.ndim == 3:  # [H, W, C]: one block per channel
+        out = []
+        for c in range(a.shape[-1]):
+            out.append(f"[channel {c}]")
+            out += render_grid(a[..., c], False)
+        return out
+    return [np.array2string(a, threshold=200)]
+
+
+def render_step(ds: Dataset, episode_id: int, t: int) -> str:
+    info = ds.episode_info(episode_id)
+    step = ds.window(episode_id, t, 1)
+    L = [f"episode {episode_id} ({info['split']}, {info['source']}) step {t} of {info['length']}"]
+    for k in ("task", "instruction", "goal", "manual"):
+        if info.get(k):
+            L.append(f"{k}: {info[k]}")
+    for f in ds.fields:
+        v = step[f.name]
+        if f.dense:
+            a = v[0]
+            if a.ndim >= 2:
+                L.append(f"{f.name} {list(a.shape)} {f.dtype}:")
+                as_text = f.dtype == "uint8" and "char" in f.name
+                L += [("|" + line + "|") if as_text else line for line in render_grid(a, as_text)]
+            else:
+                L.append(f"{f.name}: {a.tolist()}")
+        elif f.kind == "action":
+            L.append(f"action: {v[0] if step['action_source'][0] != 'none' else None} "
+                     f"(source: {step['action_source'][0]})")
+        else:
+            L.append(f"{f.name}: {v[0]!r}" if f.dtype == "string" else f"{f.name}: {v[0]}")
+    L.append(f"done: {bool(step['done'][0])}  reward: {step['reward'][0]}  timestamp: {step['timestamp'][0]}")
+    return "\n".join(L)

@@ -1,0 +1,191 @@
+"""Integrity checks of a native dataset: schema, offsets, lengths, checksums."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .format.files import DatasetError, read_json, sha256_file
+from .format.manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
+from .format.schema import ACTION_SOURCE_RE, FieldSpec, episode_schema, normalise_fields, step_schema
+
+
+@dataclass
+class Report:
+    problems: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    checked_files: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def validate(path: str | Path, checksums: bool = True, progress: bool = False) -> Report:
+    """Every problem found, not just the first. ``checksums=False`` skips hashing the data files."""
+    from tqdm import tqdm
+
+    root = Path(path)
+    rep = Report()
+    P = rep.problems.append
+    try:
+        m = read_json(root / MANIFEST)
+    except DatasetError as e:
+        P(str(e))
+        return rep
+    structural = check_manifest(m)
+    if structural:
+        rep.problems += [f"{root / MANIFEST}: {p}" for p in structural]
+        return rep
+    fields = normalise_fields(FieldSpec.from_json(f) for f in m["fields"])
+    if [f.to_json() for f in fields] != m["fields"]:
+        P(f"{root / MANIFEST}: field list lacks the action field or is not normalised")
+
+    # 1. files: present, right size, right hash; nothing unlisted inside shards.
+    files = m["files"]
+    for rel, info in tqdm(sorted(files.items()), desc="checksums", unit="file", disable=not progress):
+        p = root / rel
+        if not p.is_file():
+            P(f"{p}: missing (listed in the manifest)")
+            continue
+        size = p.stat().st_size
+        if size != info["bytes"]:
+            P(f"{p}: {size} bytes, manifest says {info['bytes']} (truncated or rewritten)")
+        elif checksums and sha256_file(p) != info["sha256"]:
+            P(f"{p}: sha256 mismatch (file changed since it was written)")
+        rep.checked_files += 1
+    listed_dirs = {f"{SHARDS}/{shard_dir_name(s['id'])}" for s in m["shards"]}
+    if (root / SHARDS).is_dir():
+        for p in sorted((root / SHARDS).rglob("*")):
+            rel = p.relative_to(root).as_posix()
+            if p.is_file() and rel not in files:
+                top = "/".join(rel.split("/")[:2])
+                (rep.warnings if top not in listed_dirs else rep.problems).append(
+                    f"{p}: not in the manifest" + (" (left by an interrupted writer; the next writer removes it)"
+                                                   if top not in listed_dirs else ""))
+
+    # 2. shards tile the step range.
+    pos = 0
+    for s in m["shards"]:
+        if s["start"] != pos:
+            P(f"{root / MANIFEST}: shard {s['id']} starts at step {s['start']}, expected {pos}")
+        pos = s["start"] + s["steps"]
+    if pos != m["counts"]["steps"]:
+        P(f"{root / MANIFEST}: shards hold {pos} steps, counts say {m['counts']['steps']}")
+
+    # 3. per shard: table schemas, row counts, arrays.
+    sschema, eschema = step_schema(fields), episode_schema()
+    episode_tables, step_cols = [], []
+    dense = [f for f in fields if f.dense]
+    for s in m["shards"]:
+        d = root / SHARDS / shard_dir_name(s["id"])
+        st = _read(d / "steps.parquet", P)
+        et = _read(d / "episodes.parquet", P)
+        if st is not None:
+            if not st.schema.equals(sschema, check_metadata=False):
+                P(f"{d / 'steps.parquet'}: schema differs from the declared fields")
+            elif st.num_rows != s["steps"]:
+                P(f"{d / 'steps.parquet'}: {st.num_rows} rows, manifest says {s['steps']}")
+            else:
+                step_cols.append(st.select(["episode_id", "t", "done", "action", "action_source"]))
+        if et is not None:
+            if not et.schema.equals(eschema, check_metadata=False):
+                P(f"{d / 'episodes.parquet'}: schema differs from the episode table's")
+            else:
+                if et.num_rows != s["episodes"]:
+                    P(f"{d / 'episodes.parquet'}: {et.num_rows} rows, manifest says {s['episodes']}")
+                episode_tables.append(et)
+        if dense:
+            _check_arrays(d / "arrays.zarr", dense, s["steps"], P)
+
+    # 4. episodes: unique ids, contiguous offsets, counts per split and source.
+    if not episode_tables:
+        if m["counts"]["episodes"]:
+            P(f"{root / MANIFEST}: counts say {m['counts']['episodes']} episodes, none readable")
+        return rep
+    ep = pa.concat_tables(episode_tables).sort_by("offset")
+    ids, offs, lens = (ep[c].to_numpy() for c in ("episode_id", "offset", "length"))
+    if len(np.unique(ids)) != len(ids):
+        P(f"{root}: duplicate episode ids")
+    if np.any(lens < 1):
+        P(f"{root}: episodes {ids[lens < 1].tolist()[:10]} have length < 1")
+    expect = np.concatenate([[0], np.cumsum(lens)[:-1]])
+    bad = np.nonzero(offs != expect)[0]
+    for i in bad[:20]:
+        P(f"{root}: episode {ids[i]} has offset {offs[i]}, expected {expect[i]} (offsets must tile the steps)")
+    if lens.sum() != m["counts"]["steps"]:
+        P(f"{root}: episode lengths sum to {lens.sum()}, counts say {m['counts']['steps']} steps")
+    if len(ids) != m["counts"]["episodes"]:
+        P(f"{root}: {len(ids)} episodes, counts say {m['counts']['episodes']}")
+    for key in ("split", "source"):
+        got: dict[str, list[int]] = {}
+        for v, n in zip(ep[key].to_pylist(), lens.tolist()):
+            c = got.setdefault(v, [0, 0])
+            c[0] += 1
+            c[1] += n
+        want = {k: [v["episodes"], v["steps"]] for k, v in m["counts"][key + "s"].items()}
+        if got != want:
+            P(f"{root / MANIFEST}: counts per {key} {want} do not match the episodes table {got}")
+    for split in set(ep["split"].to_pylist()) - set(m["splits"]):
+        P(f"{root / MANIFEST}: split {split!r} is used by episodes but not listed")
+
+    # 5. steps agree with episodes: ids, t = 0..length-1, done at the last step, action provenance.
+    if step_cols and not bad.size and sum(t.num_rows for t in step_cols) == lens.sum():
+        steps = pa.concat_tables(step_cols)
+        want_id = np.repeat(ids, lens)
+        want_t = np.arange(lens.sum()) - np.repeat(offs, lens)
+        got_id, got_t = steps["episode_id"].to_numpy(), steps["t"].to_numpy()
+        for name, got, want in (("episode_id", got_id, want_id), ("t", got_t, want_t)):
+            wrong = np.nonzero(got != want)[0]
+            if wrong.size:
+                i = wrong[0]
+                P(f"{root}: step {i}: {name} is {got[i]}, expected {want[i]} ({wrong.size} steps wrong)")
+        done = steps["done"].to_numpy()
+        want_done = np.zeros(len(done), bool)
+        want_done[offs + lens - 1] = True
+        if not np.array_equal(done, want_done):
+            P(f"{root}: done marks are not exactly the last step of each episode")
+        srcs = steps["action_source"]
+        for v in set(srcs.unique().to_pylist()):
+            if v is None or not ACTION_SOURCE_RE.match(v):
+                P(f"{root}: action_source {v!r} is not none, logged or pseudo:<id>")
+        is_none = np.asarray(pa.compute.equal(srcs, "none").to_numpy(zero_copy_only=False))
+        has = np.asarray(steps["action"].is_valid().to_numpy(zero_copy_only=False))
+        if np.any(is_none == has):
+            P(f"{root}: action is null where action_source is not 'none', or set where it is")
+    return rep
+
+
+def _read(path: Path, P) -> pa.Table | None:
+    try:
+        return pq.read_table(path, page_checksum_verification=True)
+    except FileNotFoundError:
+        P(f"{path}: missing")
+    except (OSError, pa.ArrowException) as e:
+        P(f"{path}: unreadable Parquet ({e})")
+    return None
+
+
+def _check_arrays(path: Path, dense: list[FieldSpec], n: int, P) -> None:
+    meta = path / "zarr.json"
+    if not meta.is_file():
+        P(f"{meta}: missing")
+        return
+    for f in dense:
+        amet = path / f.name / "zarr.json"
+        try:
+            a = json.loads(amet.read_text())
+        except FileNotFoundError:
+            P(f"{amet}: missing (field {f.name})")
+            continue
+        except (OSError, json.JSONDecodeError) as e:
+            P(f"{amet}: unreadable ({e})")
+            continue
+        if a.get("shape") != [n, *f.shape]:
+            P(f"{amet}: shape {a.get('shape')}, expected {[n, *f.shape]}")
+        if a.get("data_type") != f.dtype:
+            P(f"{amet}: data type {a.get('data_type')}, expected {f.dtype}")
