@@ -100,7 +100,8 @@ def ingest():
 
 @ingest.command("rollouts")
 @click.option("--env", "env", type=click.Choice(["nethack"]), required=True)
-@click.option("--policy", default="random", show_default=True)
+@click.option("--policy", default="random", show_default=True,
+              help="random (uniform over keys) or walk (moves, answers prompts).")
 @click.option("--episodes", type=int, required=True)
 @click.option("--split", default="train", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)

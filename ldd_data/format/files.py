@@ -87,7 +87,7 @@ class WriterLock:
                     pid = int(self.path.read_text().strip() or 0)
                 except (OSError, ValueError):
                     pid = 0
-                if pid and _pid_alive(pid) and pid != os.getpid():
+                if pid and _pid_alive(pid):
                     raise DatasetError(f"{self.path}: dataset is being written by process {pid}") from None
                 self.path.unlink(missing_ok=True)
                 continue

@@ -144,6 +144,9 @@ class TrajectoryWriter:
                 "next_episode_id": 0, "next_shard": 0, "shards": [], "files": {}, "stats": {}, "sources": {},
             }
             self._stats = self._empty_stats()
+            self.manifest["stats"] = {scope: {k: st.summarise(v) for k, v in d.items()}
+                                      for scope, d in self._stats.items()}
+            atomic_write_json(mpath, self.manifest)  # an empty dataset is a dataset
         self.spec = {f.name: f for f in self.fields}
         self.dense = [f for f in self.fields if f.dense]
         self.columns = [f for f in self.fields if not f.dense]
@@ -196,17 +199,24 @@ class TrajectoryWriter:
         try:
             yield self._source
         except BaseException:
+            self._drop_open_episode()
             self._rollback(self._source["mark"])
             self._source = None
             raise
         if self._episode is not None:
-            self._episode.abort()
+            self._drop_open_episode()
             self._rollback(self._source["mark"])
             self._source = None
             raise WriterError(f"source {path or sha256} ended with an unfinished episode; nothing kept")
         src, self._source = self._source, None
         self._done_sources.append(src)
         self._maybe_commit()
+
+    def _drop_open_episode(self) -> None:
+        """Forget the open episode's handle; the caller rolls its steps back with the source."""
+        if self._episode is not None:
+            self._episode.closed = True
+            self._episode = None
 
     def begin_episode(self, source: str, split: str = "train", task=None, instruction=None, manual=None,
                       goal=None, provenance: Provenance | None = None, metadata=None) -> EpisodeHandle:

@@ -31,13 +31,31 @@ def rollout_key(policy: str, seed: int, index: int, max_steps: int) -> str:
     return hashlib.sha256(spec.encode()).hexdigest()
 
 
+POLICIES = ("random", "walk")
+# walk: compass moves (vi keys), search and pick-up; answers prompts so games move on.
+WALK_KEYS = [ord(c) for c in "hjklyubn"] + [ord("s"), ord(",")]
+RETURN, ESCAPE = 13, 27
+
+
+def _choose(policy: str, rng: np.random.Generator, chars: np.ndarray, keys: list[int],
+            index_of: dict[int, int], walk: list[int]) -> int:
+    if policy == "random":
+        return int(rng.integers(len(keys)))
+    screen = chars.tobytes()
+    if b"--More--" in screen and RETURN in index_of:
+        return index_of[RETURN]
+    if (b"[yn" in chars[0].tobytes() or b"What do you want" in chars[0].tobytes()) and ESCAPE in index_of:
+        return index_of[ESCAPE]
+    return walk[int(rng.integers(len(walk)))]
+
+
 def play_episode(policy: str = "random", seed: int = 0, index: int = 0, max_steps: int = 200,
                  split: str = "train") -> Episode:
     import gymnasium as gym
     import nle  # noqa: F401  (registers the environments)
 
-    if policy != "random":
-        raise ValueError(f"policy {policy!r}: only 'random' is available for NetHack so far")
+    if policy not in POLICIES:
+        raise ValueError(f"policy {policy!r}: available for NetHack: {', '.join(POLICIES)}")
     env = gym.make(ENV_ID, character=CHARACTER, observation_keys=("tty_chars", "tty_colors", "tty_cursor"),
                    max_episode_steps=max_steps + 1)
     try:
@@ -46,11 +64,14 @@ def play_episode(policy: str = "random", seed: int = 0, index: int = 0, max_step
         keys = [int(a) for a in env.unwrapped.actions]
         chars, colors, cursors, actions, rewards = [], [], [], [], []
         end = "max_steps"
+        index_of = {k: i for i, k in enumerate(keys)}
+        walk = [index_of[k] for k in WALK_KEYS if k in index_of]
         for t in range(max_steps):
-            a = int(rng.integers(len(keys)))
-            chars.append(obs["tty_chars"])
-            colors.append(obs["tty_colors"])
-            cursors.append(obs["tty_cursor"])
+            a = _choose(policy, rng, obs["tty_chars"], keys, index_of, walk)
+            # NLE reuses its observation buffers between steps: copy.
+            chars.append(obs["tty_chars"].copy())
+            colors.append(obs["tty_colors"].copy())
+            cursors.append(obs["tty_cursor"].copy())
             actions.append(keys[a])
             obs, r, term, trunc, info = env.step(a)
             rewards.append(float(r))
