@@ -1,0 +1,81 @@
+"""The `ldd-data` commands: output, exit codes, error messages."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import ldd_data
+from ldd_data import Episode, TrajectoryWriter
+from ldd_data.cli import main
+from ldd_data.sources.nethack.screen import NETHACK_TTY_FIELDS
+
+
+@pytest.fixture
+def screens(tmp_path):
+    path = tmp_path / "screens"
+    chars = np.full((3, 24, 80), ord(" "), np.uint8)
+    chars[:, 0, :5] = np.frombuffer(b"Hello", np.uint8)
+    chars[1, 10, 40] = ord("@")
+    chars[:, 23, :7] = np.frombuffer(b"Dlvl:1 ", np.uint8)
+    with TrajectoryWriter(path, fields=NETHACK_TTY_FIELDS) as w:
+        w.add_episode(Episode(steps={"tty_chars": chars, "tty_colors": np.zeros((3, 24, 80), np.int8),
+                                     "tty_cursor": np.array([[0, 5]] * 3, np.uint8),
+                                     "message": ["Hello"] * 3, "status": ["\nDlvl:1"] * 3},
+                              source="test", task="find the stairs"))
+    return path
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def test_show_prints_the_screen_and_language(screens):
+    r = run("show", screens, "--episode", 0, "--step", 1)
+    assert r.exit_code == 0, r.output
+    lines = r.output.splitlines()
+    screen = [l for l in lines if l.startswith("|") and l.endswith("|")]
+    assert len(screen) == 24 and all(len(l) == 82 for l in screen)
+    assert screen[0].startswith("|Hello ") and screen[10][41] == "@"
+    assert "message: 'Hello'" in r.output and "task: find the stairs" in r.output
+    assert "action: None (source: none)" in r.output
+    r = run("show", screens, "--episode", 0, "--step", 3)
+    assert r.exit_code != 0 and "has 3 steps; no step 3" in r.output
+    r = run("show", screens, "--episode", 7)
+    assert r.exit_code != 0 and "no episode 7" in r.output
+
+
+def test_info_validate_and_export(screens, tmp_path):
+    r = run("info", screens)
+    assert r.exit_code == 0 and "1 episodes, 3 steps" in r.output and "tty_chars" in r.output
+    r = run("validate", screens)
+    assert r.exit_code == 0 and "ok" in r.output
+    r = run("export-hf", screens, tmp_path / "hf")
+    assert r.exit_code == 0, r.output
+    assert ldd_data.open(tmp_path / "hf").num_steps == 3
+
+
+def test_validate_exits_nonzero_listing_every_problem(screens):
+    m = json.loads((screens / "manifest.json").read_text())
+    victims = [r for r in m["files"] if r.endswith("steps.parquet") or r.endswith("stats.json")]
+    for rel in victims:
+        (screens / rel).write_bytes(b"garbage")
+    r = run("validate", screens)
+    assert r.exit_code == 1
+    for rel in victims:
+        assert rel in r.output
+    assert f"{len([l for l in r.output.splitlines() if l.startswith('problem:')])} problems" in r.output
+
+
+def test_missing_dataset_is_a_clear_error(tmp_path):
+    r = run("stats", tmp_path / "nothing-here")
+    assert r.exit_code == 1 and "no such dataset directory" in r.output and "Traceback" not in r.output
+
+
+def test_console_scripts_are_installed():
+    for cmd in ("ldd-data", "ldd-train"):
+        exe = __import__("pathlib").Path(sys.executable).with_name(cmd)
+        r = subprocess.run([str(exe), "--version"], capture_output=True, text=True)
+        assert r.returncode == 0 and "0.1.0" in r.stdout
