@@ -19,6 +19,7 @@ import pyarrow.parquet as pq
 
 from .files import DatasetError, read_json
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
+from .zarr_shard import open_fast
 from .schema import STEP_RESERVED, FieldSpec, episode_schema, step_schema
 
 
@@ -134,7 +135,7 @@ class Dataset:
 class LocalDataset(Dataset):
     """A native dataset directory (manifest.json + shards/)."""
 
-    def __init__(self, path: str | Path, cache_shards: int = 4):
+    def __init__(self, path: str | Path, cache_shards: int = 4, chunk_cache_bytes: int = 32 << 20):
         self.root = Path(path)
         mpath = self.root / MANIFEST
         if not self.root.is_dir():
@@ -147,8 +148,10 @@ class LocalDataset(Dataset):
         self.shards = self.manifest["shards"]
         self._starts = [s["start"] for s in self.shards]
         self._tables: OrderedDict[int, pa.Table] = OrderedDict()
+        self._converted: OrderedDict[int, dict[str, Any]] = OrderedDict()
         self._arrays: dict[tuple[int, str], Any] = {}
         self._cache_shards = cache_shards
+        self._chunk_cache_bytes = chunk_cache_bytes
 
     def __repr__(self) -> str:
         return f"LocalDataset({str(self.root)!r}, episodes={self.num_episodes}, steps={self.num_steps})"
@@ -186,19 +189,68 @@ class LocalDataset(Dataset):
             self._tables.move_to_end(k)
         return t
 
-    def array(self, k: int, name: str):
-        """The Zarr array of field ``name`` in shard number ``k`` (opened once)."""
-        a = self._arrays.get((k, name))
+    def array(self, k: int, name: str, fast: bool = True):
+        """The array of field ``name`` in shard number ``k`` (opened once): our fast reader for
+        the layout our writer makes, zarr-python otherwise (or with ``fast=False``)."""
+        a = self._arrays.get((k, name, fast))
         if a is None:
             import zarr
             path = self.shard_path(self.shards[k]) / "arrays.zarr"
+            if fast:
+                a = open_fast(path / name, self._chunk_cache_bytes)
+                if a is not None:
+                    self._arrays[(k, name, fast)] = a
+                    return a
             try:
                 a = zarr.open_array(store=zarr.storage.LocalStore(path, read_only=True), path=name,
                                     zarr_format=3, mode="r")
             except Exception as e:  # zarr raises several types for a missing or broken array
                 raise DatasetError(f"{path / name}: cannot open Zarr array ({type(e).__name__}: {e})") from None
-            self._arrays[(k, name)] = a
+            self._arrays[(k, name, fast)] = a
         return a
+
+    def _columns(self, k: int) -> dict[str, Any]:
+        """Shard ``k``'s step columns converted to numpy / lists once (windows then just slice)."""
+        c = self._converted.get(k)
+        if c is None:
+            t = self._step_table(k)
+            c = {n: column_to_numpy(t[n], t.schema.field(n).type) for n in t.column_names}
+            self._converted[k] = c
+            if len(self._converted) > self._cache_shards:
+                self._converted.popitem(last=False)
+        else:
+            self._converted.move_to_end(k)
+        return c
+
+    def steps(self, start: int, stop: int, fields: Iterable[str] | None = None) -> dict[str, Any]:
+        self._check_range(start, stop)
+        dense, cols = self._select(fields)
+        names = self._column_names(cols)
+        parts: dict[str, list] = {n: [] for n in names + [f.name for f in dense]}
+        k = max(0, bisect.bisect_right(self._starts, start) - 1)
+        pos = start
+        while pos < stop:
+            sh = self.shards[k]
+            lo, hi = pos - sh["start"], min(stop, sh["start"] + sh["steps"]) - sh["start"]
+            c = self._columns(k)
+            for n in names:
+                parts[n].append(c[n][lo:hi])
+            for f in dense:
+                parts[f.name].append(self._read_dense(k, f, lo, hi))
+            pos = sh["start"] + hi
+            k += 1
+        if not parts["t"]:
+            return super().steps(start, stop, fields)
+        parts_dense = {f.name for f in dense}
+        out: dict[str, Any] = {}
+        for n, p in parts.items():
+            if len(p) == 1:  # a copy: the pieces are views of cached columns
+                out[n] = p[0].copy() if isinstance(p[0], np.ndarray) and n not in parts_dense else p[0]
+            elif isinstance(p[0], list):
+                out[n] = [v for piece in p for v in piece]
+            else:
+                out[n] = np.concatenate(p)
+        return out
 
     def _read_dense(self, k: int, f: FieldSpec, lo: int, hi: int) -> np.ndarray:
         try:

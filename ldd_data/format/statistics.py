@@ -55,15 +55,43 @@ def _update_numeric(d: dict, values: np.ndarray, nulls: int = 0) -> None:
     d["sumsq"] += float(np.square(v).sum())
 
 
+BLOCK = 1 << 16  # elements per bincount call: keeps its widened copy in cache
+
+
+def _byte_counts(b: np.ndarray) -> np.ndarray:
+    """Counts of each byte value; pairs of bytes are counted as uint16 (half the calls), then folded."""
+    counts = np.zeros(256, np.int64)
+    even = b.size - (b.size % 2)
+    if even:
+        pairs = b[:even].view(np.uint16)
+        c16 = np.zeros(1 << 16, np.int64)
+        for i in range(0, pairs.size, BLOCK):
+            c16 += np.bincount(pairs[i:i + BLOCK], minlength=1 << 16)
+        grid = c16.reshape(256, 256)  # [high byte, low byte]
+        counts += grid.sum(axis=0) + grid.sum(axis=1)
+    if b.size % 2:
+        counts[b[-1]] += 1
+    return counts
+
+
 def _histogram(values: np.ndarray) -> dict[int, int]:
     flat = values.ravel()
     if flat.size == 0:
         return {}
-    if flat.dtype == np.bool_:
-        flat = flat.view(np.uint8)
-    if flat.dtype == np.uint8:
-        counts = np.bincount(flat, minlength=256)
-        return {i: int(c) for i, c in enumerate(counts) if c}
+    if flat.dtype.itemsize == 1 and flat.dtype.kind in "biu":
+        counts = _byte_counts(flat.view(np.uint8))
+        nz = np.nonzero(counts)[0]
+        keys = nz.astype(np.uint8).view(flat.dtype).astype(np.int64) if flat.dtype != np.bool_ else nz
+        return {int(k): int(counts[i]) for k, i in zip(keys, nz)}
+    if flat.dtype.itemsize == 2 and flat.dtype.kind in "iu":
+        # bincount over the raw bit patterns: no widening copy of a large grid
+        bits = flat.view(np.uint16)
+        counts = np.zeros(1 << 16, np.int64)
+        for i in range(0, bits.size, BLOCK):
+            counts += np.bincount(bits[i:i + BLOCK], minlength=1 << 16)
+        nz = np.nonzero(counts)[0]
+        keys = nz.astype(np.uint16).view(flat.dtype).astype(np.int64)
+        return {int(k): int(counts[i]) for k, i in zip(keys, nz)}
     lo, hi = int(flat.min()), int(flat.max())
     if hi - lo < (1 << 20):
         counts = np.bincount((flat.astype(np.int64) - lo))
@@ -71,6 +99,25 @@ def _histogram(values: np.ndarray) -> dict[int, int]:
         return {int(i + lo): int(counts[i]) for i in nz}
     vals, counts = np.unique(flat, return_counts=True)
     return {int(v): int(c) for v, c in zip(vals, counts)}
+
+
+def _update_from_histogram(d: dict, hist: dict[int, int], nulls: int) -> None:
+    """Moments of integer data from its histogram: exact, and no float copy of the grid."""
+    d["nulls"] += int(nulls)
+    h = d["histogram"]
+    for k, c in hist.items():
+        key = str(k)
+        h[key] = h.get(key, 0) + c
+    if not hist:
+        return
+    keys = np.fromiter(hist.keys(), np.float64, len(hist))
+    cnts = np.fromiter(hist.values(), np.float64, len(hist))
+    d["count"] += int(cnts.sum())
+    lo, hi = float(keys.min()), float(keys.max())
+    d["min"] = lo if d["min"] is None else min(d["min"], lo)
+    d["max"] = hi if d["max"] is None else max(d["max"], hi)
+    d["sum"] += float((keys * cnts).sum())
+    d["sumsq"] += float((keys * keys * cnts).sum())
 
 
 def _update_text(d: dict, arr: pa.Array) -> None:
@@ -98,12 +145,10 @@ def update_field_stats(d: dict, spec: FieldSpec, values) -> None:
         arr = values.drop_null().to_numpy(zero_copy_only=False)
     else:
         nulls, arr = 0, np.asarray(values)
-    _update_numeric(d, arr, nulls)
     if "histogram" in d:
-        h = d["histogram"]
-        for k, c in _histogram(arr).items():
-            key = str(k)
-            h[key] = h.get(key, 0) + c
+        _update_from_histogram(d, _histogram(arr), nulls)
+    else:
+        _update_numeric(d, arr, nulls)
 
 
 def merge_field_stats(a: dict, b: dict) -> dict:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import os
 import shutil
 import time
@@ -32,6 +31,7 @@ from .files import (DatasetError, WriterLock, atomic_write_json, fsync_dir, read
 from .schema import (ACTION_SOURCE_RE, EPISODE_LANGUAGE, EPISODE_PROVENANCE, FORMAT_VERSION, Episode,
                      FieldSpec, Provenance, SchemaError, episode_schema, normalise_fields, step_schema)
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
+from .zarr_shard import write_array, write_group
 
 SPLIT_RE = __import__("re").compile(r"^[A-Za-z0-9_]+$")
 CHUNK_BYTES = 128 * 1024  # uncompressed bytes per Zarr chunk: a few windows per read
@@ -441,9 +441,6 @@ class TrajectoryWriter:
 
     # ------------------------------------------------------------------ shards and commits
     def _write_shard(self, batches: list[dict[str, Any]], rows: list[dict[str, Any]]) -> None:
-        import zarr
-        from zarr.codecs import Crc32cCodec, ZstdCodec
-
         sid = self.manifest["next_shard"] + len(self._pending)
         name = shard_dir_name(sid)
         staging = self.root / "_staging" / name
@@ -473,18 +470,12 @@ class TrajectoryWriter:
             write_bytes_durable(staging / rel, data)
 
         if self.dense and n:
-            store = zarr.storage.LocalStore(staging / "arrays.zarr")
-            group = zarr.create_group(store=store, zarr_format=3, attributes={"start": start, "steps": n})
+            write_group(staging / "arrays.zarr", {"start": start, "steps": n})
             for f in self.dense:
                 data = np.concatenate([b[f.name] for b in batches]) if len(batches) > 1 else batches[0][f.name]
                 st.update_field_stats(stats["steps"][f.name], f, data)
-                c = _chunk_frames(f)
-                arr = group.create_array(
-                    f.name, shape=data.shape, dtype=f.np_dtype, chunks=(min(c, n), *f.shape),
-                    shards=(math.ceil(n / min(c, n)) * min(c, n), *f.shape), fill_value=0,
-                    compressors=[ZstdCodec(level=self.compression_level), Crc32cCodec()],
-                    attributes={"kind": f.kind})
-                arr[:] = data
+                write_array(staging / "arrays.zarr" / f.name, data, _chunk_frames(f), self.compression_level,
+                            {"kind": f.kind})
         atomic_write_json(staging / "stats.json", stats)
 
         # Checksums of every file, then move the finished shard into place in one rename.

@@ -130,9 +130,22 @@ def test_reader_names_the_tampered_zarr_file(dataset):
     rel = _files(dataset, "/arrays.zarr/tty_chars/c/")[0]
     flip(dataset / rel, 40)  # inside the first chunk: its crc32c fails
     ds = ldd_data.open(dataset)
-    with pytest.raises(DatasetError, match=r"arrays.zarr/tty_chars: corrupt or missing data"):
+    with pytest.raises(DatasetError, match=r"arrays.zarr/tty_chars/c/0/0/0: chunk 0 fails its crc32c check"):
         ds.episode(0)
     assert ds.episode(0, fields=["message"])["message"]  # other fields still read
+    with pytest.raises(Exception, match="crc32c|checksum|Checksum"):  # zarr-python agrees
+        ds.array(0, "tty_chars", fast=False)[0:5]
+
+
+def test_reader_names_a_truncated_or_missing_zarr_shard(dataset):
+    rel = _files(dataset, "/arrays.zarr/symbols/c/")[0]
+    p = dataset / rel
+    p.write_bytes(p.read_bytes()[:-10])
+    with pytest.raises(DatasetError, match=r"symbols/c/0/0/0/0: shard index fails its crc32c check"):
+        ldd_data.open(dataset).episode(0)
+    p.unlink()
+    with pytest.raises(DatasetError, match=r"symbols/c/0/0/0/0: missing"):
+        ldd_data.open(dataset).episode(0)
 
 
 def test_missing_shard_and_missing_file(dataset):
