@@ -3,7 +3,8 @@
     python benchmarks/format_io.py [--frames 50000] [--out bench-out/format_io]
 
 Frames are real NetHack screens (NLE, walking policy), tiled to the requested count. Figures are
-frames per second on this machine (one process); the last line is one JSON object.
+frames per second on this machine (one process; reads are the best of 3 passes, writes one pass);
+the last line is one JSON object.
   write       TrajectoryWriter end to end: validation, statistics, Parquet + Zarr, checksums, commits
   read_seq    Dataset.steps over the whole dataset in blocks of 4096 (all fields)
   read_win    random [32]-step windows (all fields), warm: the decoded-chunk cache holds the data
@@ -45,10 +46,14 @@ def tile(eps, n_target):
     return out
 
 
-def timed(fn):
-    t = time.perf_counter()
-    r = fn()
-    return time.perf_counter() - t, r
+def timed(fn, repeat: int = 1):
+    """Best of ``repeat`` runs (reads repeat 3 times: the first pays for opening files)."""
+    best, r = float("inf"), None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        r = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, r
 
 
 def main():
@@ -82,31 +87,31 @@ def main():
     def read_seq():
         for a in range(0, n, BLOCK):
             ds.steps(a, min(n, a + BLOCK))
-    t_seq, _ = timed(read_seq)
+    t_seq, _ = timed(read_seq, 3)
     rng = np.random.default_rng(0)
     starts = rng.integers(0, n - WINDOW, N_WINDOWS)
 
     def read_win():
         for s in starts:
             ds.steps(int(s), int(s) + WINDOW)
-    t_win, _ = timed(read_win)
+    t_win, _ = timed(read_win, 3)
     cold = ldd_data.LocalDataset(out / "ds", chunk_cache_bytes=0)
-    t_win_cold, _ = timed(lambda: [cold.steps(int(s), int(s) + WINDOW) for s in starts])
+    t_win_cold, _ = timed(lambda: [cold.steps(int(s), int(s) + WINDOW) for s in starts], 3)
     # the same reads of the dense arrays alone (what a dynamics model consumes)
-    t_seq_dense, _ = timed(lambda: [ds.steps(a, min(n, a + BLOCK), fields=dense) for a in range(0, n, BLOCK)])
+    t_seq_dense, _ = timed(lambda: [ds.steps(a, min(n, a + BLOCK), fields=dense) for a in range(0, n, BLOCK)], 3)
 
     def raw():
         for a in range(0, n, BLOCK):
             for k in dense:
                 arrays[k][a:a + BLOCK].copy()
-    t_raw, _ = timed(raw)
-    t_raw_win, _ = timed(lambda: [[arrays[k][s:s + WINDOW].copy() for k in dense] for s in starts])
+    t_raw, _ = timed(raw, 3)
+    t_raw_win, _ = timed(lambda: [[arrays[k][s:s + WINDOW].copy() for k in dense] for s in starts], 3)
 
     t_export, _ = timed(lambda: export_hf(ds, out / "hf"))
     hf = datasets.load_dataset(str(out / "hf"), split="train", cache_dir=str(out / "hf-cache"))
     hf = hf.with_format("numpy", columns=list(dense) + ["message", "status"])
-    t_hf_seq, _ = timed(lambda: [hf[a:a + BLOCK] for a in range(0, n, BLOCK)])
-    t_hf_win, _ = timed(lambda: [hf[int(s):int(s) + WINDOW] for s in starts])
+    t_hf_seq, _ = timed(lambda: [hf[a:a + BLOCK] for a in range(0, n, BLOCK)], 3)
+    t_hf_win, _ = timed(lambda: [hf[int(s):int(s) + WINDOW] for s in starts], 3)
 
     def mb(p):
         return sum(f.stat().st_size for f in Path(p).rglob("*") if f.is_file()) / 1e6
