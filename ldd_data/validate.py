@@ -32,6 +32,9 @@ def validate(path: str | Path, checksums: bool = True, progress: bool = False) -
     root = Path(path)
     rep = Report()
     P = rep.problems.append
+    from .hub import EXPORT_MANIFEST
+    if not (root / MANIFEST).exists() and (root / EXPORT_MANIFEST).exists():
+        return validate_export(root, rep)
     try:
         m = read_json(root / MANIFEST)
     except DatasetError as e:
@@ -157,6 +160,46 @@ def validate(path: str | Path, checksums: bool = True, progress: bool = False) -
         has = np.asarray(steps["action"].is_valid().to_numpy(zero_copy_only=False))
         if np.any(is_none == has):
             P(f"{root}: action is null where action_source is not 'none', or set where it is")
+    return rep
+
+
+def validate_export(root: Path, rep: Report) -> Report:
+    """An exported Hub folder: every Parquet file readable, rows per split as the export says."""
+    from .hub import EXPORT_MANIFEST, HubDataset
+    P = rep.problems.append
+    try:
+        m = read_json(root / EXPORT_MANIFEST)
+    except DatasetError as e:
+        P(str(e))
+        return rep
+    want = m.get("export", {}).get("splits", {})
+    if not (root / "README.md").is_file():
+        P(f"{root / 'README.md'}: missing (the dataset card names the configs and splits)")
+    for split, rows in want.items():
+        got = 0
+        for sub in ("steps", "episodes"):
+            files = sorted((root / sub / split).glob("*.parquet"))
+            if not files:
+                P(f"{root / sub / split}: no Parquet files")
+            for f in files:
+                try:
+                    n = pq.ParquetFile(f).metadata.num_rows
+                except (OSError, pa.ArrowException) as e:
+                    P(f"{f}: unreadable Parquet ({e})")
+                    continue
+                rep.checked_files += 1
+                if sub == "steps":
+                    got += n
+        if got != rows:
+            P(f"{root / 'steps' / split}: {got} rows, the export says {rows}")
+    if not rep.problems:
+        try:
+            ds = HubDataset(root)
+            if sum(want.values()) != ds.num_steps or len(ds.episodes) != ds.num_episodes:
+                P(f"{root}: {sum(want.values())} step rows and {len(ds.episodes)} episode rows, "
+                  f"the manifest says {ds.num_steps} and {ds.num_episodes}")
+        except DatasetError as e:
+            P(str(e))
     return rep
 
 

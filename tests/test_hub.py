@@ -118,3 +118,16 @@ def test_open_repo_id_from_the_hub_cache_offline(exported, tmp_path):
     r = _run("import ldd_data\nldd_data.open('ldd-test/absent')", cache)
     assert r.returncode != 0
     assert "ldd-test/absent: not a local dataset" in r.stderr and "HF_HUB_OFFLINE" in r.stderr
+
+
+def test_validate_an_exported_folder(exported, tmp_path):
+    from ldd_data.validate import validate
+    _, out, _ = exported
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    rep = validate(copy)
+    assert rep.ok and rep.checked_files == 6, rep.problems
+    victim = sorted((copy / "steps" / "train").glob("*.parquet"))[0]
+    victim.write_bytes(victim.read_bytes()[:100])
+    rep = validate(copy)
+    assert any(str(victim) in p and "unreadable Parquet" in p for p in rep.problems), rep.problems
