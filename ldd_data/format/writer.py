@@ -262,6 +262,87 @@ class TrajectoryWriter:
         self._flush()
         self._commit()
 
+    def absorb(self, other: str | os.PathLike, remove: bool = False) -> dict[str, int]:
+        """Add every committed shard of the dataset at ``other`` (same fields) in one commit.
+
+        This is how parallel ingest merges: each worker writes its own dataset, then one process
+        absorbs them. Arrays are hard-linked (copied across file systems); the small Parquet tables
+        are rewritten with this dataset's episode ids and offsets. ``other`` stays valid until the
+        commit; with ``remove=True`` it is deleted afterwards.
+        """
+        self.commit()
+        src = Path(other)
+        m = read_json(src / MANIFEST)
+        problems = check_manifest(m)
+        if problems:
+            raise WriterError(f"{src / MANIFEST}: " + "; ".join(problems))
+        if normalise_fields(FieldSpec.from_json(f) for f in m["fields"]) != self.fields:
+            raise WriterError(f"{src}: its fields differ from {self.root}'s; cannot absorb")
+        dup = [k for k in m["sources"] if self.has_source(k)]
+        if dup:
+            raise WriterError(f"{src}: {len(dup)} sources are already in {self.root} (e.g. {m['sources'][dup[0]].get('path') or dup[0]})")
+        id_base = self._next_episode_id
+        step_base = self.manifest["counts"]["steps"]
+        for sh in m["shards"]:
+            self._absorb_shard(src, m, sh, id_base, step_base)
+        self._next_episode_id = id_base + m["next_episode_id"]
+        for sha, info in m["sources"].items():
+            info = dict(info)
+            self._done_sources.append({"sha256": sha, "path": info.pop("path", None),
+                                       "converter": info.pop("converter", None),
+                                       "converter_version": info.pop("converter_version", None),
+                                       "licence": info.pop("licence", None), "episodes": info.pop("episodes", 0),
+                                       "steps": info.pop("steps", 0), "info": info})
+        self._commit()
+        if remove:
+            shutil.rmtree(src, ignore_errors=True)
+        return {"episodes": m["counts"]["episodes"], "steps": m["counts"]["steps"], "shards": len(m["shards"]),
+                "sources": len(m["sources"])}
+
+    def _absorb_shard(self, src: Path, m: dict, sh: dict, id_base: int, step_base: int) -> None:
+        sid = self.manifest["next_shard"] + len(self._pending)
+        name = shard_dir_name(sid)
+        old = src / SHARDS / shard_dir_name(sh["id"])
+        staging = self.root / "_staging" / name
+        shutil.rmtree(staging, ignore_errors=True)
+        staging.mkdir(parents=True)
+        checks: dict[str, dict] = {}
+        old_prefix = f"{SHARDS}/{shard_dir_name(sh['id'])}/"
+        for rel, info in m["files"].items():
+            if not rel.startswith(old_prefix) or rel.endswith(".parquet"):
+                continue
+            sub = rel[len(old_prefix):]
+            dst = staging / sub
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                os.link(src / rel, dst)
+            except OSError:
+                shutil.copy2(src / rel, dst)
+            if dst.stat().st_size != info["bytes"]:
+                raise WriterError(f"{src / rel}: {dst.stat().st_size} bytes, its manifest says {info['bytes']}")
+            checks[f"{SHARDS}/{name}/{sub}"] = info
+        start = self.manifest["counts"]["steps"] + sum(p["steps"] for p in self._pending)
+        try:
+            steps = pq.read_table(old / "steps.parquet", page_checksum_verification=True)
+            eps = pq.read_table(old / "episodes.parquet", page_checksum_verification=True)
+        except (OSError, pa.ArrowException) as e:
+            raise WriterError(f"{old}: unreadable shard table ({e})") from None
+        steps = steps.set_column(0, steps.schema.field(0), pa.compute.add(steps["episode_id"], id_base))
+        eps = eps.set_column(0, eps.schema.field(0), pa.compute.add(eps["episode_id"], id_base))
+        i = eps.schema.get_field_index("offset")
+        eps = eps.set_column(i, eps.schema.field(i), pa.compute.add(eps["offset"], step_base))
+        for rel, table in (("steps.parquet", steps), ("episodes.parquet", eps)):
+            data = self._parquet_bytes(table)
+            write_bytes_durable(staging / rel, data)
+            checks[f"{SHARDS}/{name}/{rel}"] = {"sha256": sha256_bytes(data), "bytes": len(data)}
+        stats = read_json(staging / "stats.json")
+        (self.root / SHARDS).mkdir(exist_ok=True)
+        os.replace(staging, self.root / SHARDS / name)
+        fsync_dir(self.root / SHARDS)
+        rows = eps.select(["episode_id", "split", "source", "length"]).to_pylist()
+        self._pending.append({"id": sid, "start": start, "steps": sh["steps"], "episodes": len(rows),
+                              "files": checks, "stats": stats, "rows": rows})
+
     def close(self) -> None:
         if self.closed:
             return
@@ -470,7 +551,8 @@ class TrajectoryWriter:
             write_bytes_durable(staging / rel, data)
 
         if self.dense and n:
-            write_group(staging / "arrays.zarr", {"start": start, "steps": n})
+            # no global offsets inside a shard's files but the tables': shards stay relocatable (absorb)
+            write_group(staging / "arrays.zarr", {"steps": n})
             for f in self.dense:
                 data = np.concatenate([b[f.name] for b in batches]) if len(batches) > 1 else batches[0][f.name]
                 st.update_field_stats(stats["steps"][f.name], f, data)

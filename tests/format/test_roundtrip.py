@@ -214,3 +214,41 @@ def test_manifest_is_declared_json(tmp_path, rng):
         assert (tmp_path / "ds" / rel).stat().st_size == info["bytes"] and len(info["sha256"]) == 64
     assert any(r.endswith("steps.parquet") for r in m["files"])
     assert any("/arrays.zarr/tty_chars/" in r for r in m["files"])
+
+
+def test_absorb_merges_worker_datasets(tmp_path, rng):
+    from ldd_data.validate import validate
+    main_eps = [make_episode(rng, n) for n in (5, 8)]
+    w1_eps = [make_episode(rng, n, split="test") for n in (3, 40, 1)]
+    w2_eps = [make_episode(rng, n) for n in (12,)]
+    for name, eps, tag in (("w1", w1_eps, "a"), ("w2", w2_eps, "b")):
+        with TrajectoryWriter(tmp_path / name, fields=ALL_FIELDS, shard_bytes=40_000) as w:
+            for i, e in enumerate(eps):
+                with w.source(tag * 63 + str(i), path=f"{name}/{i}"):
+                    w.add_episode(e)
+    with TrajectoryWriter(tmp_path / "main", fields=ALL_FIELDS) as w:
+        for e in main_eps:
+            w.add_episode(e)
+        r1 = w.absorb(tmp_path / "w1")
+        r2 = w.absorb(tmp_path / "w2", remove=True)
+        with pytest.raises(WriterError, match="already in"):
+            w.absorb(tmp_path / "w1")
+        last = w.add_episode(make_episode(rng, 2))
+    assert (r1["episodes"], r1["steps"], r2["episodes"]) == (3, 44, 1)
+    assert r1["shards"] > 1 and not (tmp_path / "w2").exists() and (tmp_path / "w1").exists()
+    ds = ldd_data.open(tmp_path / "main")
+    assert ds.episode_ids() == [0, 1, 2, 3, 4, 5, 6] and last == 6
+    for eid, e in enumerate(main_eps + w1_eps + w2_eps):
+        assert_episode_equal(e, ds.episode(eid))
+    assert ds.episode_info(3)["source_path"] == "a/b.ttyrec" and ds.episode_info(3)["split"] == "test"
+    assert ds.manifest["sources"]["a" * 63 + "1"]["path"] == "w1/1"
+    assert ds.manifest["counts"]["splits"]["test"] == {"episodes": 3, "steps": 44}
+    assert ds.manifest["stats"]["steps"]["cursor"]["count"] == 2 * ds.num_steps
+    rep = validate(tmp_path / "main")
+    assert rep.ok and not rep.warnings, rep.problems
+    other = [FieldSpec("x", "uint8", (2,))]
+    with TrajectoryWriter(tmp_path / "odd", fields=other):
+        pass
+    with TrajectoryWriter(tmp_path / "main") as w:
+        with pytest.raises(WriterError, match="fields differ"):
+            w.absorb(tmp_path / "odd")
