@@ -20,8 +20,11 @@ def test_nethack_rollouts_are_real_screens_and_resume(tmp_path):
         assert 1 <= n <= 60
         assert ep["message"][0]  # a game opens with a message (the welcome, or what lies at the start)
         for t in range(n):  # language fields are read off the very screen they sit beside
-            assert ep["message"][t] == ep["tty_chars"][t, 0].tobytes().decode("latin-1").rstrip()
+            row0 = ep["tty_chars"][t, 0].tobytes().decode("latin-1").rstrip()
+            want = "" if row0.startswith(" ") else row0.removesuffix("--More--").rstrip()
+            assert ep["message"][t] == want
             assert "Dlvl:" in ep["status"][t]
+            assert ep["dlvl"][t] >= 1 and ep["hp_max"][t] >= 1
         assert len({ep["tty_chars"][t].tobytes() for t in range(n)}) > 1  # live screens, not one buffer
 
         assert set(ep["action_source"]) == {"logged"} and (ep["action"] > 0).all()

@@ -16,7 +16,7 @@ from typing import Iterator
 import numpy as np
 
 from ...format.schema import Episode, Provenance
-from .screen import message_line, status_lines
+from .screen import language_fields, message_line
 
 ENV_ID = "NetHackChallenge-v0"
 CHARACTER = "mon-hum-neu-mal"  # the paper's human monk
@@ -87,8 +87,7 @@ def play_episode(policy: str = "random", seed: int = 0, index: int = 0, max_step
     chars_a = np.stack(chars)
     return Episode(
         steps={"tty_chars": chars_a, "tty_colors": np.stack(colors), "tty_cursor": np.stack(cursors),
-               "message": [message_line(c) for c in chars_a], "status": [status_lines(c) for c in chars_a],
-               "action": actions, "action_source": "logged", "reward": rewards},
+               **language_fields(chars_a), "action": actions, "action_source": "logged", "reward": rewards},
         source=f"rollout:nethack:{policy}", split=split, task="play NetHack as a human monk",
         won=False, score=float(sum(rewards)), death=death,
         provenance=Provenance(source_path=None, source_sha256=rollout_key(policy, seed, index, max_steps),
