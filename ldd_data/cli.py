@@ -120,5 +120,26 @@ def ingest_rollouts(env, policy, episodes, split, seed, max_steps, action_free, 
     click.echo(f"{out}: {r['written']} episodes written ({r['steps']} steps), {r['skipped']} already there")
 
 
+@main.group()
+def record():
+    """Record games in their native format (for demos, tests and benchmarks)."""
+
+
+@record.command("nethack")
+@click.option("--episodes", type=int, required=True)
+@click.option("--out", required=True, help="Directory for nle.<pid>.<n>.ttyrec3.bz2 and nle.<pid>.xlogfile.")
+@click.option("--policy", type=click.Choice(["random", "walk"]), default="walk", show_default=True)
+@click.option("--max-steps", type=int, default=1000, show_default=True,
+              help="Stop a game after this many steps (it still gets an xlogfile row).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the policy (NetHackChallenge refuses game seeds).")
+def record_nethack(episodes, out, policy, max_steps, seed):
+    """Play NetHackChallenge-v0 (human monk) and save ttyrec3 + xlogfile, every game listed."""
+    from .sources.nethack.record import record as run
+    games = run(out, episodes, policy, seed, max_steps, progress=True)
+    ended = sum(g["ended"] for g in games)
+    click.echo(f"{out}: {len(games)} games recorded ({ended} ended by the game, {len(games) - ended} stopped at "
+               f"{max_steps} steps), {sum(g['steps'] for g in games)} steps")
+
+
 if __name__ == "__main__":
     main()

@@ -69,3 +69,21 @@ def test_bad_xlogfile_line_is_reported_not_fatal(tmp_path):
     games, problems = discover([root])
     assert len(games) == 1 and games[0].game.fields["turns"] == 3  # the good line still counts
     assert len(problems) == 1 and "xlogfile:2" in problems[0] and "not key=value" in problems[0]
+
+
+def test_record_lists_every_game_in_the_xlogfile(tmp_path):
+    from click.testing import CliRunner
+
+    from ldd_data.cli import main
+    r = CliRunner().invoke(main, ["record", "nethack", "--episodes", "3", "--out", str(tmp_path / "rec"),
+                                  "--max-steps", "50", "--policy", "random"])
+    assert r.exit_code == 0, r.output
+    files = sorted(p.name for p in (tmp_path / "rec").iterdir())
+    assert len([f for f in files if f.endswith(".ttyrec3.bz2")]) == 3 and len([f for f in files if f.endswith(".xlogfile")]) == 1
+    games, problems = discover([tmp_path / "rec"])
+    assert problems == [] and len(games) == 3
+    for g in games:
+        assert g.game is not None and g.game.fields["ttyrecname"] == g.parts[0].name
+        assert g.parts[0].stat().st_size > 100
+        assert g.game.fields["role"] == "Mon" and g.game.fields["turns"] >= 1
+    assert "3 games recorded" in r.output

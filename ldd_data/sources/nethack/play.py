@@ -37,7 +37,7 @@ WALK_KEYS = [ord(c) for c in "hjklyubn"] + [ord("s"), ord(",")]
 RETURN, ESCAPE = 13, 27
 
 
-def _choose(policy: str, rng: np.random.Generator, chars: np.ndarray, keys: list[int],
+def choose_action(policy: str, rng: np.random.Generator, chars: np.ndarray, keys: list[int],
             index_of: dict[int, int], walk: list[int]) -> int:
     if policy == "random":
         return int(rng.integers(len(keys)))
@@ -67,7 +67,7 @@ def play_episode(policy: str = "random", seed: int = 0, index: int = 0, max_step
         index_of = {k: i for i, k in enumerate(keys)}
         walk = [index_of[k] for k in WALK_KEYS if k in index_of]
         for t in range(max_steps):
-            a = _choose(policy, rng, obs["tty_chars"], keys, index_of, walk)
+            a = choose_action(policy, rng, obs["tty_chars"], keys, index_of, walk)
             # NLE reuses its observation buffers between steps: copy.
             chars.append(obs["tty_chars"].copy())
             colors.append(obs["tty_colors"].copy())
