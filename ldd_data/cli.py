@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import click
 
@@ -118,6 +119,34 @@ def ingest_rollouts(env, policy, episodes, split, seed, max_steps, action_free, 
     except (DatasetError, ValueError) as e:
         raise click.ClickException(str(e)) from None
     click.echo(f"{out}: {r['written']} episodes written ({r['steps']} steps), {r['skipped']} already there")
+
+
+@ingest.command("ttyrec")
+@click.argument("sources", nargs=-1, required=True, type=click.Path(exists=True))
+@click.option("--out", required=True, help="Dataset directory (created, or resumed).")
+@click.option("--workers", type=int, default=1, show_default=True, help="Parallel worker processes.")
+@click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True)
+@click.option("--split", default="train", show_default=True)
+@click.option("--salt", default="ldd", show_default=True, help="Salt of the player-name pseudonyms.")
+def ingest_ttyrec(sources, out, workers, engine, split, salt):
+    """NetHack recordings (files or directories: public-server, NLE, loose) into a dataset.
+
+    Writes OUT/ingest-report.json; exits 1 when any game failed, after ingesting every good one.
+    Run it again to skip what is in and retry what failed.
+    """
+    from .sources.nethack.recordings import REPORT, ingest_ttyrec as run
+    r = run(sources, out, workers=workers, engine=engine, split=split, salt=salt, progress=True)
+    s = r["summary"]
+    for p in r["problems"]:
+        click.echo(f"problem: {p}", err=True)
+    for e in r["sources"]:
+        if e["status"] == "failed":
+            click.echo(f"failed: {e['error']}", err=True)
+    rate = s["frames"] / s["seconds"] if s["seconds"] else 0.0
+    click.echo(f"{out}: {s['games']} games: {s['ok']} ingested, {s['skipped']} already in, {s['failed']} failed; "
+               f"{s['frames']} frames in {s['seconds']:.1f} s ({rate:,.0f} frames/s); report: {Path(out) / REPORT}")
+    if s["failed"] or r["problems"]:
+        sys.exit(1)
 
 
 @main.group()

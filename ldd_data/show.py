@@ -27,6 +27,10 @@ def render_grid(a: np.ndarray, as_text: bool) -> list[str]:
 def render_step(ds: Dataset, episode_id: int, t: int) -> str:
     info = ds.episode_info(episode_id)
     step = ds.window(episode_id, t, 1)
+    # columns as stored, so that a missing value prints as None rather than the reader's fill
+    offset = int(info["offset"]) + t
+    table, _ = ds.read(offset, offset + 1, fields=[f.name for f in ds.fields if not f.dense])
+    raw = {n: table[n][0].as_py() for n in table.column_names}
     L = [f"episode {episode_id} ({info['split']}, {info['source']}) step {t} of {info['length']}"]
     for k in ("task", "instruction", "goal", "manual"):
         if info.get(k):
@@ -42,9 +46,8 @@ def render_step(ds: Dataset, episode_id: int, t: int) -> str:
             else:
                 L.append(f"{f.name}: {a.tolist()}")
         elif f.kind == "action":
-            L.append(f"action: {v[0] if step['action_source'][0] != 'none' else None} "
-                     f"(source: {step['action_source'][0]})")
+            L.append(f"action: {raw['action']} (source: {raw['action_source']})")
         else:
-            L.append(f"{f.name}: {v[0]!r}" if f.dtype == "string" else f"{f.name}: {v[0]}")
-    L.append(f"done: {bool(step['done'][0])}  reward: {step['reward'][0]}  timestamp: {step['timestamp'][0]}")
+            L.append(f"{f.name}: {raw[f.name]!r}")
+    L.append(f"done: {raw['done']}  reward: {raw['reward']}  timestamp: {raw['timestamp']}")
     return "\n".join(L)

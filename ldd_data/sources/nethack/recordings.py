@@ -1,0 +1,213 @@
+"""Ingest NetHack screen recordings (ttyrec) into a dataset: discovery, decoding, language, writing.
+
+One game (its ordered part files) is one source and one episode. Its source key is the sha256 of
+its files' sha256s, so a rerun skips games already in, and a game whose file changed is new.
+A game that fails to decode leaves nothing behind and is reported; the others go on.
+
+Parallel runs (``workers > 1`` or the Ray engine) give each worker its own dataset directory under
+``<out>/_workers/`` and absorb them into ``out`` at the end (one manifest merge per worker); an
+interrupted run's worker directories are absorbed first when the command is run again.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import shutil
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from ...format.files import atomic_write_json, sha256_file
+from ...format.schema import Provenance
+from ...format.writer import TrajectoryWriter
+from .layout import GameFiles, discover
+from .screen import NETHACK_TTY_FIELDS, language_fields
+from .xlogfile import episode_metadata
+
+CONVERTER = "ldd.ttyrec"
+CONVERTER_VERSION = "1"
+LICENCE = "NetHack General Public License"
+REPORT = "ingest-report.json"
+WORKERS_DIR = "_workers"
+BATCH = 1024
+
+
+def game_key(game: GameFiles) -> tuple[str, list[str]]:
+    """(source key, sha256 of each part)."""
+    shas = [sha256_file(p) for p in game.parts]
+    key = shas[0] if len(shas) == 1 else hashlib.sha256("\n".join(shas).encode()).hexdigest()
+    return key, shas
+
+
+def _episode_header(game: GameFiles, key: str, shas: list[str], salt: str) -> dict[str, Any]:
+    from ..ttyrec import detect
+    info = detect(game.parts[0])
+    meta: dict[str, Any] = {"layout": game.layout, "parts": game.rel, "part_sha256": shas,
+                            "ttyrec_version": info.version, "compression": info.compression,
+                            "decoder": f"{CONVERTER} {CONVERTER_VERSION}"}
+    won = score = death = None
+    if game.game is not None:
+        meta["xlogfile"] = episode_metadata(game.game, salt)
+        won, score, death = game.game.won, game.game.fields.get("points"), game.game.death
+    else:
+        meta["xlogfile"] = None
+    return {"meta": meta, "won": won, "score": None if score is None else float(score), "death": death,
+            "version": info.version}
+
+
+def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", salt: str = "ldd") -> dict[str, Any]:
+    """Decode one game into the writer; returns its report entry (never raises for bad input)."""
+    from ..ttyrec import decode
+    rel = game.rel
+    entry: dict[str, Any] = {"source": rel[0] if len(rel) == 1 else rel, "layout": game.layout}
+    t0 = time.perf_counter()
+    try:
+        key, shas = game_key(game)
+    except OSError as e:
+        return {**entry, "status": "failed", "error": f"{game.parts[0]}: unreadable ({e.strerror or e})", "frames": 0}
+    entry["sha256"] = key
+    if w.has_source(key):
+        return {**entry, "status": "skipped", "frames": 0}
+    frames = 0
+    try:
+        head = _episode_header(game, key, shas, salt)
+        with w.source(key, path=rel[0], converter=CONVERTER, converter_version=CONVERTER_VERSION,
+                      licence=LICENCE, parts=rel):
+            h = w.begin_episode("ttyrec", split, task="play NetHack",
+                                provenance=Provenance(rel[0], key, CONVERTER, CONVERTER_VERSION, LICENCE),
+                                metadata=head["meta"])
+            last_score = None
+            for batch in decode(game.parts, batch_size=BATCH):
+                steps = _steps(batch, head["version"], last_score)
+                if len(batch.score):
+                    known = batch.score[batch.score >= 0]
+                    last_score = int(known[-1]) if len(known) else last_score
+                h.append(steps)
+                frames += len(batch)
+            if frames == 0:
+                raise ValueError("no terminal output in the recording")
+            h.finish(won=head["won"], score=head["score"], death=head["death"])
+    except Exception as e:  # any failure of one game is reported, and the next game goes on
+        from ..ttyrec import TtyrecError
+        msg = str(e) if isinstance(e, (TtyrecError, ValueError, OSError)) else (
+            f"{type(e).__name__}: {e} ({traceback.format_exc(limit=3).splitlines()[-3].strip()})")
+        if not any(str(p) in msg for p in game.parts):
+            msg = f"{game.parts[0]}: {msg}"
+        return {**entry, "status": "failed", "error": msg, "frames": 0}
+    return {**entry, "status": "ok", "frames": frames, "xlogfile": game.game is not None,
+            "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
+    chars = batch.tty_chars
+    steps: dict[str, Any] = {"tty_chars": chars, "tty_colors": batch.tty_colors, "tty_cursor": batch.tty_cursor,
+                             "timestamp": batch.timestamp, **language_fields(chars)}
+    if version >= 2:  # keypresses are logged: the key pressed after each frame
+        act = batch.action.astype(np.int64)
+        steps["action"] = [None if a < 0 else int(a) for a in act]
+        steps["action_source"] = ["none" if a < 0 else "logged" for a in act]
+    if version >= 3:  # in-game score: its change is the reward, as in NLE's score task
+        score = batch.score.astype(np.float64)
+        prev = np.concatenate([[np.nan if last_score is None else last_score], score[:-1]])
+        reward = np.where((score >= 0) & (prev >= 0), score - prev, np.nan)
+        steps["reward"] = [None if np.isnan(r) else float(r) for r in reward]
+    return steps
+
+
+# ---------------------------------------------------------------------------------------- running
+def _worker(games: list[GameFiles], out: str, split: str, salt: str, queue) -> None:
+    with TrajectoryWriter(out, fields=NETHACK_TTY_FIELDS, name=Path(out).name) as w:
+        for g in games:
+            queue.put(convert_game(w, g, split, salt))
+    queue.put(None)
+
+
+def _split_work(games: list[GameFiles], n: int) -> list[list[GameFiles]]:
+    """Balance workers by bytes: largest games first, each to the least loaded worker."""
+    sizes = [(sum(p.stat().st_size for p in g.parts if p.exists()), i) for i, g in enumerate(games)]
+    loads = [[0, []] for _ in range(n)]
+    for size, i in sorted(sizes, reverse=True):
+        k = min(range(n), key=lambda j: loads[j][0])
+        loads[k][0] += size
+        loads[k][1].append(i)
+    return [[games[i] for i in sorted(idx)] for _, idx in loads if idx]
+
+
+def _absorb_workers(out: Path) -> int:
+    root = out / WORKERS_DIR
+    n = 0
+    if root.is_dir():
+        with TrajectoryWriter(out, fields=NETHACK_TTY_FIELDS, name=out.name) as w:
+            for d in sorted(root.iterdir()):
+                if (d / "manifest.json").exists():
+                    (d / ".writer.lock").unlink(missing_ok=True)  # its process is gone
+                    n += w.absorb(d, remove=True)["episodes"]
+                else:
+                    shutil.rmtree(d, ignore_errors=True)
+        shutil.rmtree(root, ignore_errors=True)
+    return n
+
+
+def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, workers: int = 1,
+                  engine: str = "local", split: str = "train", salt: str = "ldd",
+                  progress: bool = True) -> dict[str, Any]:
+    """Ingest every game under ``sources`` into dataset ``out``; writes ``out/ingest-report.json``."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    t0 = time.perf_counter()
+    games, problems = discover(list(sources))
+    out.mkdir(parents=True, exist_ok=True)
+    recovered = _absorb_workers(out)
+    entries: list[dict[str, Any]] = []
+    bar = tqdm(total=len(games), desc="ingest ttyrec", unit="game", disable=not progress)
+
+    def take(e):
+        entries.append(e)
+        bar.update(1)
+        bar.set_postfix(frames=sum(x["frames"] for x in entries), failed=sum(x["status"] == "failed" for x in entries))
+
+    if engine == "ray":
+        from .ray_engine import run_ray
+        for e in run_ray(games, out, max(1, workers), split, salt):
+            take(e)
+    elif workers <= 1 or len(games) <= 1:
+        with TrajectoryWriter(out, fields=NETHACK_TTY_FIELDS, name=out.name) as w:
+            for g in games:
+                take(convert_game(w, g, split, salt))
+    else:
+        chunks = _split_work(games, workers)
+        ctx = mp.get_context("fork")
+        queue = ctx.Queue()
+        procs = []
+        for i, chunk in enumerate(chunks):
+            p = ctx.Process(target=_worker, args=(chunk, str(out / WORKERS_DIR / f"w{i:03d}"), split, salt, queue))
+            p.start()
+            procs.append(p)
+        done = 0
+        while done < len(procs):
+            e = queue.get()
+            if e is None:
+                done += 1
+            else:
+                take(e)
+        for p in procs:
+            p.join()
+            if p.exitcode != 0:
+                problems.append(f"worker {p.pid} exited with code {p.exitcode}")
+        _absorb_workers(out)
+    bar.close()
+    seconds = time.perf_counter() - t0
+    report = {"sources": entries, "problems": problems,
+              "summary": {"games": len(games), "ok": sum(e["status"] == "ok" for e in entries),
+                          "skipped": sum(e["status"] == "skipped" for e in entries),
+                          "failed": sum(e["status"] == "failed" for e in entries),
+                          "frames": sum(e["frames"] for e in entries), "seconds": round(seconds, 3),
+                          "recovered_episodes": recovered, "workers": workers, "engine": engine}}
+    atomic_write_json(out / REPORT, report)
+    return report

@@ -1,0 +1,944 @@
+"""Decoding ttyrecs the way a real terminal showed them: frames of 24x80 chars, colours, cursor.
+
+Why our own emulator: NLE's C converter is fast but wrong in known ways (it drops the last record,
+splits UTF-8 characters into one cell per byte, lets an SGR reset end DEC line drawing, ignores
+scroll regions); the compiled emulators on PyPI get the text right but hand back colours only
+through per-cell Python objects, which is slower than NLE; pyte is right but ~30x slower. This
+module is an xterm-compatible emulator written for throughput in pure Python: the record is cut
+into tokens by one compiled regex, a run of printable text is written with a single slice
+assignment into flat ``bytearray`` screens, colours are computed at write time with
+``bytes.translate``, and a frame is two numpy copies of a ``[24, 80]`` view. See
+``benchmarks/ttyrec_engines.py`` for the measured comparison.
+
+Conventions (what the arrays mean):
+
+* ``tty_chars`` uint8: one byte per cell. Line-drawing glyphs (DEC special graphics, CP437
+  IBMgraphics, their Unicode images) are folded to NetHack's plain ASCII symbols as NLE does
+  (tables in ``charmaps``). UTF-8 recordings take one cell per character.
+* ``tty_colors`` int8, NLE's encoding: foreground 0-7 for SGR 30-37, +8 when bold (SGR 1) or
+  bright (SGR 90-97); a cell in the default foreground is 7, or 0 when it holds a blank; erased
+  cells are 0. **Reverse video adds 16** (so values are 0-31), exactly as NLE encodes it.
+* ``tty_background`` int8 (optional): background 0-15, -1 for the terminal default. Erased cells
+  take the current background, as xterm does.
+* ``tty_cursor`` uint8 (row, col) on the 24x80 crop. A cursor outside the crop reads as row 24 /
+  col 80 (NLE's "offscreen" convention); a cursor waiting to wrap after the last column reads as
+  one past that column.
+* ``timestamp`` float64 seconds since the epoch, of the record that produced the frame.
+
+Frames: one per terminal-output record with a non-empty payload (v1: every record; v2/v3:
+channel 0), taken after the whole record has been applied. The last record is kept. An escape
+sequence or UTF-8 character cut by a record boundary takes effect in the frame of the record
+that completes it.
+
+Terminal size: v1 files do not record it, and public-server players used wide and tall terminals
+(menus drawn at column 83, status lines under row 24). Each part file is scanned once before it is
+decoded, and emulated at the largest row and column it addresses (cursor positioning, scroll
+regions), never below 80x24; frames are the top-left 24x80 crop. A file that only addresses
+24 rows scrolls at row 24, as the real terminal did.
+
+Keypresses (v2/v3 channel 1) belong to the frame that was on screen when the key was pressed: the
+last frame before the key. ``action[t]`` is the first key pressed while frame ``t`` was the newest
+(-1 if none); every key, including further keys on the same frame, is in ``FrameBatch.keys``.
+The frames that have a key, in order, are NLE's converter frames, and their keys are NLE's
+``keypresses`` (see tests). Scores (v3 channel 2) likewise: ``score[t]`` is the last score logged
+while frame ``t`` was newest, carried forward; -1 before the first.
+
+Damage: :class:`TtyrecError` is raised where the file is damaged, *after* every frame decoded
+before the damage has been yielded (the partial batch is flushed first), so the caller chooses
+whether to keep or drop a partial game. ``err.frames`` says how many frames were yielded.
+"""
+from __future__ import annotations
+
+import codecs
+import os
+import re
+from dataclasses import dataclass, field
+from typing import Iterable, Iterator, Sequence
+
+import numpy as np
+
+from . import charmaps
+from .container import (CH_KEY, CH_OUTPUT, CH_SCORE, MAX_RECORD_BYTES, TtyrecError,
+                        _iter_tuples)
+
+__all__ = ["Terminal", "Geometry", "FrameBatch", "scan_geometry", "decode", "decode_records",
+           "ROWS", "COLS", "MAX_COLS", "MAX_ROWS"]
+
+ROWS, COLS = 24, 80
+MAX_COLS, MAX_ROWS = 1024, 512  # a file addressing further than this is emulated at this size
+_CARRY_LIMIT = 4096  # an unterminated string sequence longer than this is dropped
+
+# Tokens of terminal output. findall() hands back one tuple per token:
+#  1 text run | 2,3,4 CSI params, intermediates, final | 5,6 ESC intermediates, final |
+#  7 string sequence (OSC/DCS/APC/PM/SOS) | 8 incomplete sequence at the end | 9 one control byte
+_TOKEN = re.compile(
+    rb"([^\x00-\x1f\x7f]+)"
+    rb"|\x1b\[([0-?]*)([ -/]*)([@-~])"
+    rb"|\x1b([ -/]*)([0-OQ-WYZ\\`-~])"
+    rb"|(\x1b[\]P_^X][^\x07\x1b]*(?:\x07|\x1b\\))"
+    rb"|(\x1b(?:\[[0-?]*[ -/]*|[\]P_^X][^\x07\x1b]*\x1b?|[ -/]*))\Z"
+    rb"|([\x00-\x1f\x7f])",
+    re.S,
+)
+
+# Geometry scan: sequences that address a row or column; after an absolute column (a cursor
+# move or a carriage return), the plain text that follows, with the colour / erase / cursor-forward
+# sequences it may contain, whose end is a column the player's screen had.
+_ADDR = re.compile(rb"(?:\x1b\[(\d*)(?:;(\d*))?([Hfdr`G])|(\r\n?))((?:[\x20-\x7e]|\x1b\[[0-9;]*[mKC])*)")
+_RUN_ESC = re.compile(rb"\x1b\[([0-9;]*)([mKC])")
+
+
+def _run_width(run: bytes) -> int:
+    """Columns a scanned run advances: printable bytes plus cursor-forward counts."""
+    if b"\x1b" not in run:
+        return len(run)
+    width = len(_RUN_ESC.sub(b"", run))
+    for arg, f in _RUN_ESC.findall(run):
+        if f == b"C":
+            width += int(arg.split(b";")[0] or 1)
+    return width
+
+
+_BLANK = 0x20
+# Colour bytes for a run in the default foreground: blank -> 0, anything else -> 7 (+16 reverse).
+_DEFAULT_FG = bytes([0 if b == _BLANK else 7 for b in range(256)])
+_DEFAULT_FG_REV = bytes([16 if b == _BLANK else 23 for b in range(256)])
+
+
+def _utf8_incomplete_tail(b: bytes) -> int:
+    """How many bytes at the end of ``b`` start a UTF-8 character that is not complete yet."""
+    n = len(b)
+    for k in range(1, min(4, n) + 1):
+        c = b[n - k]
+        if c < 0x80:
+            return 0
+        if c >= 0xC0:
+            need = 2 if c < 0xE0 else 3 if c < 0xF0 else 4
+            return k if k < need else 0
+    return 0
+
+
+def _xterm256_to_16(n: int) -> int:
+    if n < 16:
+        return n
+    if n >= 232:  # grey ramp
+        g = (n - 232) * 10 + 8
+        return 0 if g < 48 else 8 if g < 128 else 7 if g < 200 else 15
+    n -= 16
+    r, g, b = n // 36, (n // 6) % 6, n % 6
+    return _rgb_to_16(*(0 if v == 0 else 55 + 40 * v for v in (r, g, b)))
+
+
+def _rgb_to_16(r: int, g: int, b: int) -> int:
+    hi = max(r, g, b)
+    if hi < 64:
+        return 0
+    base = (1 if r > hi // 2 else 0) | (2 if g > hi // 2 else 0) | (4 if b > hi // 2 else 0)
+    return base + (8 if hi > 191 else 0)
+
+
+class Terminal:
+    """An xterm-like screen of ``cols`` x ``rows`` cells fed with raw output bytes.
+
+    ``encoding`` is "utf-8" (one cell per character) or "cp437" (one cell per byte, IBMgraphics).
+    ``sgr="nle"`` reads colour sequences as NLE's converter does (measured on it): only SGR 0,
+    1/22, 7/27, 30-37, 39, 40-47, 49 count; bright colours (90-97, 100-107) are ignored; an
+    extended colour (38 or 48) ends the sequence, so ``38;5;n`` leaves the colour as it was.
+    The default, ``"xterm"``, shows what a real terminal showed (256-colour indices 0-15 are the
+    16 colours, higher ones the nearest of them).
+    ``chars``, ``colors``, ``background`` are numpy ``[rows, cols]`` views of the live screen.
+    """
+
+    def __init__(self, cols: int = COLS, rows: int = ROWS, encoding: str = "utf-8",
+                 sgr: str = "xterm"):
+        if encoding not in ("utf-8", "cp437"):
+            raise ValueError(f"encoding {encoding!r}: use 'utf-8' or 'cp437'")
+        if sgr not in ("xterm", "nle"):
+            raise ValueError(f"sgr {sgr!r}: use 'xterm' or 'nle'")
+        self.utf8 = encoding == "utf-8"
+        self.nle_sgr = sgr == "nle"
+        self._carry = b""
+        self._alloc(cols, rows)
+        self.reset()
+
+    # ---- state -----------------------------------------------------------------------------
+    def _alloc(self, cols: int, rows: int) -> None:
+        self.W, self.H = int(cols), int(rows)
+        n = self.W * self.H
+        self._main = (bytearray(b" " * n), bytearray(n), bytearray(b"\xff" * n))
+        self._alt = None
+        self._bind(self._main)
+
+    def _bind(self, bufs) -> None:
+        self._ch, self._fg, self._bg = bufs
+        self.chars = np.frombuffer(self._ch, np.uint8).reshape(self.H, self.W)
+        self.colors = np.frombuffer(self._fg, np.int8).reshape(self.H, self.W)
+        self.background = np.frombuffer(self._bg, np.int8).reshape(self.H, self.W)
+
+    def reset(self) -> None:
+        """Full reset (RIS): clear screen, home cursor, default pen, modes and charsets."""
+        if self._alt is not None and self._ch is self._alt[0]:
+            self._bind(self._main)
+        self._clear_all(self._main)
+        self.x = self.y = 0
+        self.wrap_pending = False
+        self.top, self.bot = 0, self.H - 1
+        self.autowrap, self.origin, self.insert = True, False, False
+        self.g = [False, False]  # G0, G1: True = DEC special graphics
+        self.gl = 0
+        self.tabs = set(range(8, self.W, 8))
+        self._saved = None
+        self._alt_saved = None
+        self._set_pen(-1, -1, False, False)
+
+    def _clear_all(self, bufs) -> None:
+        ch, fg, bg = bufs
+        n = len(ch)
+        ch[:] = b" " * n
+        fg[:] = bytes(n)
+        bg[:] = b"\xff" * n
+
+    def _set_pen(self, fg: int, bg: int, bold: bool, reverse: bool) -> None:
+        self.pen_fg, self.pen_bg, self.bold, self.reverse = fg, bg, bold, reverse
+        if fg < 0:
+            self._pen_byte = None
+            self._pen_table = _DEFAULT_FG_REV if reverse else _DEFAULT_FG
+        else:
+            code = (fg | 8) if (bold and fg < 8) else fg
+            self._pen_byte = bytes([code + (16 if reverse else 0)])
+            self._pen_table = None
+        self._bg_byte = bytes([bg & 0xFF])
+
+    @property
+    def dec(self) -> bool:
+        return self.g[self.gl]
+
+    def cursor(self) -> tuple[int, int]:
+        """(row, col) on the 24x80 crop, NLE style: 24 / 80 when outside it."""
+        x = self.x + 1 if self.wrap_pending else self.x
+        return min(self.y, ROWS), min(x, COLS)
+
+    def resize(self, cols: int, rows: int) -> None:
+        """Change the size keeping the top-left content of both screens (like resizing a
+        terminal window); the cursor is clamped, margins and tab stops reset."""
+        cols, rows = int(cols), int(rows)
+        if (cols, rows) == (self.W, self.H):
+            return
+        W, H = self.W, self.H
+        on_alt = self._alt is not None and self._ch is self._alt[0]
+        old = [self._main] + ([self._alt] if self._alt is not None else [])
+        h, w = min(rows, H), min(cols, W)
+        new = []
+        for bufs in old:
+            nb = (bytearray(b" " * (cols * rows)), bytearray(cols * rows),
+                  bytearray(b"\xff" * (cols * rows)))
+            for src, dst in zip(bufs, nb):
+                a = np.frombuffer(src, np.uint8).reshape(H, W)
+                np.frombuffer(dst, np.uint8).reshape(rows, cols)[:h, :w] = a[:h, :w]
+            new.append(nb)
+        self.W, self.H = cols, rows
+        self._main = new[0]
+        self._alt = new[1] if len(new) > 1 else None
+        self._bind(self._alt if on_alt else self._main)
+        self.x, self.y = min(self.x, cols - 1), min(self.y, rows - 1)
+        self.wrap_pending = False
+        self.top, self.bot = 0, rows - 1
+        self.tabs = set(range(8, cols, 8))
+
+    # ---- feeding ---------------------------------------------------------------------------
+    def feed(self, data: bytes) -> None:
+        """Apply one chunk of terminal output."""
+        if self._carry:
+            data = self._carry + data
+            self._carry = b""
+        if self.utf8 and data and data[-1] >= 0x80:
+            k = _utf8_incomplete_tail(data)
+            if k:
+                self._carry = data[-k:]
+                data = data[:-k]
+        W = self.W
+        ch, fg, bg = self._ch, self._fg, self._bg
+        for text, params, inter, final, einter, efinal, string, pending, ctl in _TOKEN.findall(data):
+            if text:
+                if self.utf8:
+                    if text.isascii():
+                        b = text.translate(charmaps.DEC_TABLE) if self.g[self.gl] else text
+                    else:
+                        s = text.decode("utf-8", "replace")
+                        if self.g[self.gl]:
+                            s = s.translate(_DEC_STR)
+                        b = charmaps.fold_text(s)
+                else:
+                    b = text.translate(charmaps.DEC_CP437_TABLE if self.g[self.gl]
+                                       else charmaps.CP437_TABLE)
+                n = len(b)
+                x = self.x
+                if n < W - x and not self.wrap_pending and not self.insert:
+                    p = self.y * W + x
+                    ch[p:p + n] = b
+                    fg[p:p + n] = (self._pen_byte * n) if self._pen_table is None \
+                        else b.translate(self._pen_table)
+                    bg[p:p + n] = self._bg_byte * n
+                    self.x = x + n
+                else:
+                    self._print_slow(b)
+            elif final:
+                self._csi(params, inter, final)
+                # CSI handlers may switch screens or resize nothing; rebind locals cheaply
+                ch, fg, bg = self._ch, self._fg, self._bg
+            elif ctl:
+                c = ctl[0]
+                if c == 0x0A or c == 0x0B or c == 0x0C:
+                    self._linefeed()
+                elif c == 0x0D:
+                    self.x = 0
+                    self.wrap_pending = False
+                elif c == 0x08:
+                    if self.wrap_pending:
+                        self.wrap_pending = False
+                    if self.x > 0:
+                        self.x -= 1
+                elif c == 0x0E:
+                    self.gl = 1
+                elif c == 0x0F:
+                    self.gl = 0
+                elif c == 0x09:
+                    self._tab(1)
+                # BEL, NUL, a lone ESC, other C0 controls: no effect on the screen
+            elif efinal:
+                self._esc(einter, efinal)
+                ch, fg, bg = self._ch, self._fg, self._bg
+            elif pending:
+                if len(pending) <= _CARRY_LIMIT:
+                    self._carry = pending + self._carry
+            # string sequences (titles, DCS): ignored
+
+    def _print_slow(self, b: bytes) -> None:
+        """Text that wraps, fills the last column, or is inserted."""
+        W = self.W
+        while b:
+            if self.wrap_pending:
+                self.wrap_pending = False
+                if self.autowrap:
+                    self.x = 0
+                    self._linefeed()
+            x, y = self.x, self.y
+            room = W - x
+            if not self.autowrap and len(b) > room:
+                # Without autowrap the last column is overwritten by each further character.
+                b = b[:room - 1] + b[-1:]
+            seg, b = b[:room], b[room:]
+            n = len(seg)
+            p = y * W + x
+            if self.insert:
+                self._shift_right(y, x, n)
+            self._ch[p:p + n] = seg
+            self._fg[p:p + n] = (self._pen_byte * n) if self._pen_table is None \
+                else seg.translate(self._pen_table)
+            self._bg[p:p + n] = self._bg_byte * n
+            if x + n >= W:
+                self.x = W - 1
+                self.wrap_pending = self.autowrap
+            else:
+                self.x = x + n
+            if not self.autowrap:
+                break
+
+    # ---- primitives ------------------------------------------------------------------------
+    def _fill(self, start: int, end: int) -> None:
+        """Erase cells [start, end) of the flat screen (blank, colour 0, current background)."""
+        if end <= start:
+            return
+        n = end - start
+        self._ch[start:end] = b" " * n
+        self._fg[start:end] = bytes(n)
+        self._bg[start:end] = self._bg_byte * n
+
+    def _scroll_up(self, top: int, bot: int, n: int) -> None:
+        W = self.W
+        n = min(n, bot - top + 1)
+        if n <= 0:
+            return
+        s, e, k = top * W, (bot + 1) * W, n * W
+        for buf in (self._ch, self._fg, self._bg):
+            buf[s:e - k] = buf[s + k:e]
+        self._fill(e - k, e)
+
+    def _scroll_down(self, top: int, bot: int, n: int) -> None:
+        W = self.W
+        n = min(n, bot - top + 1)
+        if n <= 0:
+            return
+        s, e, k = top * W, (bot + 1) * W, n * W
+        for buf in (self._ch, self._fg, self._bg):
+            buf[s + k:e] = buf[s:e - k]
+        self._fill(s, s + k)
+
+    def _linefeed(self) -> None:
+        self.wrap_pending = False
+        if self.y == self.bot:
+            self._scroll_up(self.top, self.bot, 1)
+        elif self.y < self.H - 1:
+            self.y += 1
+
+    def _reverse_index(self) -> None:
+        self.wrap_pending = False
+        if self.y == self.top:
+            self._scroll_down(self.top, self.bot, 1)
+        elif self.y > 0:
+            self.y -= 1
+
+    def _tab(self, n: int) -> None:
+        self.wrap_pending = False
+        x = self.x
+        for _ in range(n):
+            x = min((t for t in self.tabs if t > x), default=self.W - 1)
+        self.x = min(x, self.W - 1)
+
+    def _shift_right(self, y: int, x: int, n: int) -> None:
+        W = self.W
+        n = min(n, W - x)
+        s, e = y * W + x, (y + 1) * W
+        for buf in (self._ch, self._fg, self._bg):
+            buf[s + n:e] = buf[s:e - n]
+        self._fill(s, s + n)
+
+    def _goto(self, row: int, col: int) -> None:
+        """Absolute move, 0-based; rows relative to the scroll region in origin mode."""
+        if self.origin:
+            row = min(max(row + self.top, self.top), self.bot)
+        self.y = min(max(row, 0), self.H - 1)
+        self.x = min(max(col, 0), self.W - 1)
+        self.wrap_pending = False
+
+    def _save(self) -> tuple:
+        return (self.x, self.y, self.pen_fg, self.pen_bg, self.bold, self.reverse,
+                tuple(self.g), self.gl, self.origin, self.wrap_pending)
+
+    def _restore(self, s) -> None:
+        if s is None:
+            self.x = self.y = 0
+            self.wrap_pending = False
+            self._set_pen(-1, -1, False, False)
+            self.origin = False
+            return
+        x, y, fgc, bgc, bold, rev, g, gl, origin, wp = s
+        self.x, self.y = min(x, self.W - 1), min(y, self.H - 1)
+        self._set_pen(fgc, bgc, bold, rev)
+        self.g, self.gl, self.origin, self.wrap_pending = list(g), gl, origin, wp
+
+    def _use_alt(self, on: bool, clear: bool) -> None:
+        if on:
+            if self._alt is None:
+                n = self.W * self.H
+                self._alt = (bytearray(b" " * n), bytearray(n), bytearray(b"\xff" * n))
+            if self._ch is not self._alt[0]:
+                self._bind(self._alt)
+            if clear:
+                self._clear_all(self._alt)
+        elif self._alt is not None and self._ch is self._alt[0]:
+            self._bind(self._main)
+
+    # ---- escape sequences ------------------------------------------------------------------
+    def _esc(self, inter: bytes, final: bytes) -> None:
+        f = final[0]
+        if inter:
+            i = inter[0]
+            if i == 0x28 or i == 0x29:  # ESC ( F / ESC ) F: designate G0 / G1
+                self.g[i - 0x28] = f == 0x30  # '0' = DEC special graphics; anything else text
+            elif i == 0x23 and f == 0x38:  # ESC # 8 DECALN
+                n = self.W * self.H
+                self._ch[:] = b"E" * n
+                self._fg[:] = bytes([7]) * n
+                self._bg[:] = b"\xff" * n
+            return
+        if f == 0x37:      # ESC 7 DECSC
+            self._saved = self._save()
+        elif f == 0x38:    # ESC 8 DECRC
+            self._restore(self._saved)
+        elif f == 0x44:    # ESC D IND
+            self._linefeed()
+        elif f == 0x45:    # ESC E NEL
+            self.x = 0
+            self._linefeed()
+        elif f == 0x4D:    # ESC M RI
+            self._reverse_index()
+        elif f == 0x48:    # ESC H HTS
+            self.tabs.add(self.x)
+        elif f == 0x63:    # ESC c RIS
+            self.reset()
+        # ESC = / ESC > keypad modes, ESC N / O single shifts, others: no effect on the screen
+
+    def _csi(self, params: bytes, inter: bytes, final: bytes) -> None:
+        f = final[0]
+        private = params[:1] in (b"?", b">", b"=", b"<")
+        if private:
+            params = params[1:]
+        if params:
+            try:
+                args = [int(p) if p else 0 for p in params.replace(b":", b";").split(b";")]
+            except ValueError:
+                return
+        else:
+            args = []
+        a0 = args[0] if args else 0
+        n1 = a0 or 1
+        if inter:
+            if inter == b"!" and f == 0x70:  # CSI ! p DECSTR soft reset
+                self.insert = self.origin = False
+                self.autowrap = True
+                self.top, self.bot = 0, self.H - 1
+                self.g, self.gl = [False, False], 0
+                self._set_pen(-1, -1, False, False)
+            return
+        if private:
+            if f == 0x68 or f == 0x6C:
+                self._decmode(args, f == 0x68)
+            return
+        if f == 0x6D:  # m SGR
+            self._sgr(args)
+        elif f == 0x48 or f == 0x66:  # H f CUP
+            self._goto((a0 or 1) - 1, (args[1] or 1) - 1 if len(args) > 1 else 0)
+        elif f == 0x4B:  # K EL
+            W, p = self.W, self.y * self.W
+            if a0 == 0:
+                self._fill(p + self.x, p + W)
+            elif a0 == 1:
+                self._fill(p, p + self.x + 1)
+            elif a0 == 2:
+                self._fill(p, p + W)
+            self.wrap_pending = False
+        elif f == 0x4A:  # J ED
+            W, p = self.W, self.y * self.W + self.x
+            if a0 == 0:
+                self._fill(p, self.W * self.H)
+            elif a0 == 1:
+                self._fill(0, p + 1)
+            elif a0 == 2 or a0 == 3:
+                self._fill(0, self.W * self.H)
+            self.wrap_pending = False
+        elif f == 0x41:  # A CUU
+            lim = self.top if self.y >= self.top else 0
+            self.y = max(self.y - n1, lim)
+            self.wrap_pending = False
+        elif f == 0x42 or f == 0x65:  # B CUD, e VPR
+            lim = self.bot if self.y <= self.bot else self.H - 1
+            self.y = min(self.y + n1, lim)
+            self.wrap_pending = False
+        elif f == 0x43 or f == 0x61:  # C CUF, a HPR
+            self.x = min(self.x + n1, self.W - 1)
+            self.wrap_pending = False
+        elif f == 0x44:  # D CUB
+            self.x = max(self.x - n1, 0)
+            self.wrap_pending = False
+        elif f == 0x45:  # E CNL
+            self.x = 0
+            self._csi(params, b"", b"B")
+        elif f == 0x46:  # F CPL
+            self.x = 0
+            self._csi(params, b"", b"A")
+        elif f == 0x47 or f == 0x60:  # G CHA, ` HPA
+            self.x = min(n1 - 1, self.W - 1)
+            self.wrap_pending = False
+        elif f == 0x64:  # d VPA
+            self._goto(n1 - 1, self.x)
+        elif f == 0x72:  # r DECSTBM
+            top = n1 - 1
+            bot = (args[1] if len(args) > 1 and args[1] else self.H) - 1
+            bot = min(bot, self.H - 1)
+            if top < bot:
+                self.top, self.bot = top, bot
+                self._goto(0, 0)
+        elif f == 0x58:  # X ECH
+            p = self.y * self.W + self.x
+            self._fill(p, p + min(n1, self.W - self.x))
+            self.wrap_pending = False
+        elif f == 0x50:  # P DCH
+            W, y, x = self.W, self.y, self.x
+            n = min(n1, W - x)
+            s, e = y * W + x, (y + 1) * W
+            for buf in (self._ch, self._fg, self._bg):
+                buf[s:e - n] = buf[s + n:e]
+            self._fill(e - n, e)
+            self.wrap_pending = False
+        elif f == 0x40:  # @ ICH
+            self._shift_right(self.y, self.x, n1)
+            self.wrap_pending = False
+        elif f == 0x4C:  # L IL
+            if self.top <= self.y <= self.bot:
+                self._scroll_down(self.y, self.bot, n1)
+                self.x = 0
+                self.wrap_pending = False
+        elif f == 0x4D:  # M DL
+            if self.top <= self.y <= self.bot:
+                self._scroll_up(self.y, self.bot, n1)
+                self.x = 0
+                self.wrap_pending = False
+        elif f == 0x53:  # S SU
+            self._scroll_up(self.top, self.bot, n1)
+        elif f == 0x54:  # T SD
+            if len(args) <= 1:
+                self._scroll_down(self.top, self.bot, n1)
+        elif f == 0x62:  # b REP: repeat the preceding character
+            if self.x > 0 or self.wrap_pending:
+                x = self.x if self.wrap_pending else self.x - 1
+                c = self._ch[self.y * self.W + x]
+                self._print_slow(bytes([c]) * min(n1, self.W * self.H))
+        elif f == 0x49:  # I CHT
+            self._tab(n1)
+        elif f == 0x5A:  # Z CBT
+            x = self.x
+            for _ in range(n1):
+                x = max((t for t in self.tabs if t < x), default=0)
+            self.x = x
+            self.wrap_pending = False
+        elif f == 0x67:  # g TBC
+            if a0 == 0:
+                self.tabs.discard(self.x)
+            elif a0 == 3:
+                self.tabs.clear()
+        elif f == 0x68 or f == 0x6C:  # h l SM RM
+            if 4 in args:
+                self.insert = f == 0x68
+        elif f == 0x73 and not args:  # s SCOSC
+            self._saved = self._save()
+        elif f == 0x75:  # u SCORC
+            self._restore(self._saved)
+        # n DSR, c DA, t XTWINOPS, z (NetHack's vt_tiledata), others: no effect on the screen
+
+    def _decmode(self, args: list[int], on: bool) -> None:
+        for m in args:
+            if m == 7:
+                self.autowrap = on
+                if not on:
+                    self.wrap_pending = False
+            elif m == 6:
+                self.origin = on
+                self._goto(0, 0)
+            elif m == 1049:
+                if on:
+                    self._alt_saved = self._save()
+                    self._use_alt(True, True)
+                else:
+                    self._use_alt(False, False)
+                    self._restore(self._alt_saved)
+            elif m == 47 or m == 1047:
+                self._use_alt(on, m == 1047 and on)
+            elif m == 1048:
+                if on:
+                    self._alt_saved = self._save()
+                else:
+                    self._restore(self._alt_saved)
+
+    def _sgr(self, args: list[int]) -> None:
+        fgc, bgc, bold, rev = self.pen_fg, self.pen_bg, self.bold, self.reverse
+        if not args:
+            args = [0]
+        if self.nle_sgr:
+            for a in args:
+                if a == 0:
+                    fgc, bgc, bold, rev = -1, -1, False, False
+                elif a == 1 or a == 22:
+                    bold = a == 1
+                elif a == 7 or a == 27:
+                    rev = a == 7
+                elif 30 <= a <= 37:
+                    fgc = a - 30
+                elif 40 <= a <= 47:
+                    bgc = a - 40
+                elif a == 39:
+                    fgc = -1
+                elif a == 49:
+                    bgc = -1
+                elif a == 38 or a == 48:
+                    break  # NLE stops reading the sequence at an extended colour
+            self._set_pen(fgc, bgc, bold, rev)
+            return
+        i, n = 0, len(args)
+        while i < n:
+            a = args[i]
+            if a == 0:
+                fgc, bgc, bold, rev = -1, -1, False, False
+            elif a == 1:
+                bold = True
+            elif a == 22 or a == 21:
+                bold = False
+            elif a == 7:
+                rev = True
+            elif a == 27:
+                rev = False
+            elif 30 <= a <= 37:
+                fgc = a - 30
+            elif a == 39:
+                fgc = -1
+            elif 40 <= a <= 47:
+                bgc = a - 40
+            elif a == 49:
+                bgc = -1
+            elif 90 <= a <= 97:
+                fgc = a - 90 + 8
+            elif 100 <= a <= 107:
+                bgc = a - 100 + 8
+            elif a == 38 or a == 48:
+                c = None
+                if i + 2 < n and args[i + 1] == 5:
+                    c = _xterm256_to_16(args[i + 2] & 0xFF)
+                    i += 2
+                elif i + 4 < n and args[i + 1] == 2:
+                    c = _rgb_to_16(args[i + 2], args[i + 3], args[i + 4])
+                    i += 4
+                if c is not None:
+                    if a == 38:
+                        fgc = c
+                    else:
+                        bgc = c
+            # 2 dim, 3 italic, 4 underline, 5 blink, 8 invisible, 9 strike and their resets:
+            # not represented
+            i += 1
+        self._set_pen(fgc, bgc, bold, rev)
+
+
+# DEC mode applied to decoded text (a UTF-8 file can still shift into DEC graphics).
+_DEC_STR = {k: v for k, v in charmaps.DEC_TO_ASCII.items()}
+
+
+# ---- geometry ------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Geometry:
+    """What a part file needs its terminal to be: size it addresses and text encoding."""
+
+    cols: int
+    rows: int
+    encoding: str  # "utf-8" or "cp437"
+    addressed_cols: int = 0
+    addressed_rows: int = 0
+
+
+def scan_geometry(path, version: int | None = None, max_record_bytes: int = MAX_RECORD_BYTES,
+                  text_extent: bool | None = None) -> Geometry:
+    """One streaming pass over a file: the terminal size it needs and whether its output is UTF-8.
+
+    Size: the largest row and column that cursor positioning and scroll regions address, and with
+    ``text_extent`` (default: for v1 files) the column where text written from a known column
+    ends; never below 80x24, at most MAX_COLS x MAX_ROWS. Public-server players had wide
+    terminals and NetHack fits its text to the real width, so where its text ends is evidence of
+    that width; NLE's recorder (v2/v3) writes to a fixed 80x24 terminal that wraps long lines, so
+    only addressing counts there.
+
+    Encoding: output that is not valid UTF-8 is CP437 (IBMgraphics). Raises TtyrecError like the
+    decoder does.
+    """
+    max_r = max_c = 0
+    dec = codecs.getincrementaldecoder("utf-8")()
+    utf8 = True
+    tail = b""
+    pending: list[bytes] = []
+    size = 0
+    info: list = []
+    extent = text_extent
+
+    def scan(blob: bytes, tail: bytes) -> None:
+        nonlocal max_r, max_c, utf8
+        if utf8:
+            try:
+                dec.decode(blob)
+            except UnicodeDecodeError:
+                utf8 = False
+        # An addressing sequence cut where two blobs meet is found again in tail + blob
+        # (a maximum does not mind being counted twice).
+        for a, b, f, cr, run in _ADDR.findall(tail + blob):
+            if cr:
+                col = 1
+            elif f == b"H" or f == b"f":
+                max_r = max(max_r, int(a or 1))
+                col = int(b or 1)
+            elif f == b"d":
+                max_r = max(max_r, int(a or 1))
+                continue
+            elif f == b"r":
+                if b:
+                    max_r = max(max_r, int(b))
+                continue
+            else:  # G `
+                col = int(a or 1)
+            if extent and run and col + len(run) - 1 > max_c:
+                col += _run_width(run) - 1
+            max_c = max(max_c, col)
+
+    for sec, usec, ch, data in _iter_tuples(path, version, max_record_bytes, info):
+        if extent is None:
+            extent = info[0].version == 1
+        if ch == CH_OUTPUT and data:
+            pending.append(data)
+            size += len(data)
+            if size > (1 << 20):
+                blob = b"".join(pending)
+                scan(blob, tail)
+                tail = blob[-256:]
+                pending, size = [], 0
+    if pending:
+        scan(b"".join(pending), tail)
+    if utf8:
+        try:
+            dec.decode(b"", final=True)
+        except UnicodeDecodeError:
+            pass  # a character cut by the end of the file does not make it CP437
+    rows = min(max(ROWS, max_r), MAX_ROWS)
+    cols = min(max(COLS, max_c), MAX_COLS)
+    return Geometry(cols, rows, "utf-8" if utf8 else "cp437", max_c, max_r)
+
+
+# ---- batches -------------------------------------------------------------------------------------
+
+KEY_DTYPE = np.dtype([("frame", np.int64), ("key", np.uint8), ("timestamp", np.float64)])
+SCORE_DTYPE = np.dtype([("frame", np.int64), ("score", np.int32), ("timestamp", np.float64)])
+
+
+@dataclass
+class FrameBatch:
+    """Up to ``batch_size`` consecutive frames of one game, starting at global frame ``start``.
+
+    Per-frame arrays (length n): ``tty_chars [n,24,80] uint8``, ``tty_colors [n,24,80] int8``,
+    ``tty_cursor [n,2] uint8``, ``timestamp [n] float64``, ``action [n] int16`` (-1: no key),
+    ``score [n] int32`` (-1: unknown), ``part [n] int16``, ``tty_background [n,24,80] int8`` or
+    None. Events: ``keys`` (KEY_DTYPE: global frame index, key byte, time; frame -1 = pressed
+    before the first frame) and ``scores`` (SCORE_DTYPE), those belonging to frames of this batch
+    (keys before the first frame come with the first batch).
+    """
+
+    start: int
+    tty_chars: np.ndarray
+    tty_colors: np.ndarray
+    tty_cursor: np.ndarray
+    timestamp: np.ndarray
+    action: np.ndarray
+    score: np.ndarray
+    part: np.ndarray
+    keys: np.ndarray
+    scores: np.ndarray
+    tty_background: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.timestamp)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The per-frame arrays by name (what a writer appends as steps)."""
+        d = {"tty_chars": self.tty_chars, "tty_colors": self.tty_colors,
+             "tty_cursor": self.tty_cursor, "timestamp": self.timestamp,
+             "action": self.action, "score": self.score, "part": self.part}
+        if self.tty_background is not None:
+            d["tty_background"] = self.tty_background
+        return d
+
+
+class _Batcher:
+    def __init__(self, batch_size: int, background: bool):
+        self.B, self.background = int(batch_size), background
+        self.start = 0
+        self._new()
+
+    def _new(self):
+        B = self.B
+        self.chars = np.empty((B, ROWS, COLS), np.uint8)
+        self.colors = np.empty((B, ROWS, COLS), np.int8)
+        self.bg = np.empty((B, ROWS, COLS), np.int8) if self.background else None
+        self.cursor = np.empty((B, 2), np.uint8)
+        self.ts = np.empty(B, np.float64)
+        self.action = np.full(B, -1, np.int16)
+        self.score = np.full(B, -1, np.int32)
+        self.part = np.empty(B, np.int16)
+        self.keys: list[tuple] = []
+        self.scores: list[tuple] = []
+        self.n = 0
+
+    def flush(self) -> FrameBatch:
+        n = self.n
+        b = FrameBatch(self.start, self.chars[:n], self.colors[:n], self.cursor[:n], self.ts[:n],
+                       self.action[:n], self.score[:n], self.part[:n],
+                       np.array(self.keys, KEY_DTYPE), np.array(self.scores, SCORE_DTYPE),
+                       None if self.bg is None else self.bg[:n])
+        self.start += n
+        self._new()
+        return b
+
+
+def decode(paths, batch_size: int = 1024, background: bool = False, version: int | None = None,
+           max_record_bytes: int = MAX_RECORD_BYTES,
+           geometry: Geometry | Sequence[Geometry] | None = None,
+           sgr: str = "xterm") -> Iterator[FrameBatch]:
+    """Decode one game (a file, or its ordered part files) into batches of at most
+    ``batch_size`` frames. See the module docstring for what the arrays mean.
+
+    ``geometry`` (one per part) skips the scan pass when the caller already knows it.
+    ``sgr="nle"`` reproduces NLE's reading of extended colour codes (see :class:`Terminal`).
+    Raises TtyrecError (after yielding every frame decoded before the damage).
+    """
+    if isinstance(paths, (str, bytes, os.PathLike)):
+        paths = [paths]
+    paths = list(paths)
+    if geometry is not None and isinstance(geometry, Geometry):
+        geometry = [geometry] * len(paths)
+
+    def parts():
+        for i, p in enumerate(paths):
+            geo = geometry[i] if geometry is not None else scan_geometry(p, version, max_record_bytes)
+            yield i, geo, _iter_tuples(p, version, max_record_bytes)
+
+    return decode_records(parts(), batch_size, background, sgr)
+
+
+def decode_records(parts: Iterable[tuple[int, Geometry, Iterable[tuple]]], batch_size: int = 1024,
+                   background: bool = False, sgr: str = "xterm") -> Iterator[FrameBatch]:
+    """The decoder behind :func:`decode`, on already-opened record streams:
+    ``parts`` yields ``(part index, Geometry, iterable of (sec, usec, channel, data))``."""
+    if batch_size < 1:
+        raise ValueError("batch_size must be >= 1")
+    bt = _Batcher(batch_size, background)
+    term: Terminal | None = None
+    frames = 0
+    last_score = -1
+    try:
+        for part, geo, records in parts:
+            if term is None:
+                term = Terminal(geo.cols, geo.rows, geo.encoding, sgr)
+            else:
+                term.resize(geo.cols, geo.rows)
+                term.utf8 = geo.encoding == "utf-8"
+            feed = term.feed
+            for sec, usec, ch, data in records:
+                if ch == CH_OUTPUT:
+                    if not data:
+                        continue
+                    feed(data)
+                    if bt.n == bt.B:
+                        yield bt.flush()
+                    i = bt.n
+                    bt.chars[i] = term.chars[:ROWS, :COLS]
+                    bt.colors[i] = term.colors[:ROWS, :COLS]
+                    if bt.bg is not None:
+                        bt.bg[i] = term.background[:ROWS, :COLS]
+                    bt.cursor[i] = term.cursor()
+                    bt.ts[i] = sec + usec * 1e-6
+                    bt.score[i] = last_score
+                    bt.part[i] = part
+                    bt.n = i + 1
+                    frames += 1
+                elif ch == CH_KEY:
+                    f = frames - 1
+                    bt.keys.append((f, data[0], sec + usec * 1e-6))
+                    if f >= 0 and bt.action[bt.n - 1] < 0:
+                        bt.action[bt.n - 1] = data[0]
+                elif ch == CH_SCORE:
+                    last_score = int.from_bytes(data, "little", signed=True)
+                    f = frames - 1
+                    bt.scores.append((f, last_score, sec + usec * 1e-6))
+                    if f >= 0:
+                        bt.score[bt.n - 1] = last_score
+    except TtyrecError as e:
+        e.frames = frames
+        if bt.n or bt.keys:
+            yield bt.flush()
+        raise
+    if bt.n or bt.keys or bt.scores:
+        yield bt.flush()
