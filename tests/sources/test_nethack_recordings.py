@@ -108,3 +108,19 @@ def test_two_workers_give_the_same_dataset(recorded, tmp_path):
         x, y = a.episode(pa[path]), b.episode(pb[path])
         np.testing.assert_array_equal(x["tty_chars"], y["tty_chars"])
         assert x["message"] == y["message"] and x["action_source"] == y["action_source"]
+
+
+def test_ray_engine_with_two_cpus(recorded, tmp_path):
+    pytest.importorskip("ray", reason="ray is an optional extra (pip install 'ldd[ray]')")
+    files = bad_files(tmp_path / "bad")
+    r = ingest_ttyrec([recorded, files["good"], files["huge"]], tmp_path / "ray", workers=2, engine="ray",
+                      progress=False)
+    s = r["summary"]
+    assert (s["ok"], s["failed"]) == (5, 1), r["sources"]
+    local = ingest_ttyrec([recorded, files["good"]], tmp_path / "local", progress=False)
+    a, b = ldd_data.open(tmp_path / "local"), ldd_data.open(tmp_path / "ray")
+    assert validate(tmp_path / "ray").ok and not (tmp_path / "ray" / "_workers").exists()
+    assert a.num_steps == b.num_steps == local["summary"]["frames"]
+    sa = sorted(a.episode_info(e)["source_sha256"] for e in a.episode_ids())
+    sb = sorted(b.episode_info(e)["source_sha256"] for e in b.episode_ids())
+    assert sa == sb

@@ -66,20 +66,25 @@ __all__ = ["Terminal", "Geometry", "FrameBatch", "scan_geometry", "decode", "dec
 
 ROWS, COLS = 24, 80
 MAX_COLS, MAX_ROWS = 1024, 512  # a file addressing further than this is emulated at this size
-_CARRY_LIMIT = 4096  # an unterminated string sequence longer than this is dropped
+_CARRY_LIMIT = 4096  # a pending CSI longer than this (absurd parameters) is cut
 
 # Tokens of terminal output. findall() hands back one tuple per token:
 #  1 text run | 2,3,4 CSI params, intermediates, final | 5,6 ESC intermediates, final |
-#  7 string sequence (OSC/DCS/APC/PM/SOS) | 8 incomplete sequence at the end | 9 one control byte
+#  7 string sequence (OSC/DCS/APC/PM/SOS), ended by BEL, ST or the next ESC |
+#  8 incomplete sequence at the end of the chunk (carried to the next) |
+#  9 abandoned sequence (interrupted by a byte that cannot continue it) | 10 one control byte.
+# An interrupting byte is then read on its own, as a real terminal's parser does.
 _TOKEN = re.compile(
     rb"([^\x00-\x1f\x7f]+)"
     rb"|\x1b\[([0-?]*)([ -/]*)([@-~])"
     rb"|\x1b([ -/]*)([0-OQ-WYZ\\`-~])"
-    rb"|(\x1b[\]P_^X][^\x07\x1b]*(?:\x07|\x1b\\))"
+    rb"|(\x1b[\]P_^X][^\x07\x1b]*(?:\x07|\x1b\\|(?=\x1b[^\\])))"
     rb"|(\x1b(?:\[[0-?]*[ -/]*|[\]P_^X][^\x07\x1b]*\x1b?|[ -/]*))\Z"
+    rb"|(\x1b\[[0-?]*[ -/]*|\x1b[ -/]+)"
     rb"|([\x00-\x1f\x7f])",
     re.S,
 )
+_STRING_BODY = re.compile(rb"(\x1b[\]P_^X])[^\x07\x1b]*(\x1b?)\Z", re.S)
 
 # Geometry scan: sequences that address a row or column; after an absolute column (a cursor
 # move or a carriage return), the plain text that follows, with the colour / erase / cursor-forward
@@ -258,7 +263,7 @@ class Terminal:
                 data = data[:-k]
         W = self.W
         ch, fg, bg = self._ch, self._fg, self._bg
-        for text, params, inter, final, einter, efinal, string, pending, ctl in _TOKEN.findall(data):
+        for text, params, inter, final, einter, efinal, string, pending, _, ctl in _TOKEN.findall(data):
             if text:
                 if self.utf8:
                     if text.isascii():
@@ -309,8 +314,10 @@ class Terminal:
                 self._esc(einter, efinal)
                 ch, fg, bg = self._ch, self._fg, self._bg
             elif pending:
-                if len(pending) <= _CARRY_LIMIT:
-                    self._carry = pending + self._carry
+                m = _STRING_BODY.match(pending)
+                if m:  # the body of a string sequence is ignored: carry only its opening
+                    pending = m.group(1) + m.group(2)
+                self._carry = pending[:_CARRY_LIMIT] + self._carry
             # string sequences (titles, DCS): ignored
 
     def _print_slow(self, b: bytes) -> None:
