@@ -1,23 +1,34 @@
 #!/usr/bin/env bash
-# The demo on an embedded default: play a few NetHack games with NLE (random policy), write them
-# through the TrajectoryWriter, check the dataset, show one frame, print its statistics, and export
-# it as a Hub-ready folder that `datasets` loads. Re-running resumes (written games are skipped).
+# The demo on an embedded default, no network: record a few NetHack games with NLE (ttyrec3 +
+# xlogfile, like a server would), ingest them with `ldd-data ingest ttyrec`, check the dataset,
+# show one frame, print its statistics, and export it as a Hub-ready folder that `datasets` loads.
+# Re-running resumes: games already in are skipped.
 set -euo pipefail
 OUT=${OUT:-demo-out}
-EPISODES=${EPISODES:-8}
-DS="$OUT/nethack-walk"
+GAMES=${GAMES:-6}
+REC="$OUT/recordings"
+DS="$OUT/nethack"
 
-echo "== 1. record $EPISODES NetHack episodes (NLE, human monk, walking policy) into $DS"
-ldd-data ingest rollouts --env nethack --policy walk --episodes "$EPISODES" --max-steps 300 --out "$DS"
-echo "== 2. validate"
+if [ ! -f "$REC/.done" ]; then
+  echo "== 1. record $GAMES NetHack games (NLE, human monk, walking policy) into $REC"
+  rm -rf "$REC"
+  ldd-data record nethack --episodes "$GAMES" --max-steps 800 --out "$REC"
+  touch "$REC/.done"
+else
+  echo "== 1. recordings already in $REC"
+fi
+echo "== 2. ingest them (plus the public-server samples that ship with nle)"
+NLE_TESTS=$(python -c 'import nle, pathlib; print(pathlib.Path(nle.__file__).parent / "tests")')
+ldd-data ingest ttyrec "$REC" "$NLE_TESTS"/2017-07-28.18_44_17.ttyrec.bz2 "$NLE_TESTS"/2020-10-03.17_27_10.ttyrec.bz2 --out "$DS"
+echo "== 3. validate"
 ldd-data validate "$DS"
-echo "== 3. one frame"
-ldd-data show "$DS" --episode 0 --step 20 | head -n 30
-echo "== 4. stats"
+echo "== 4. one frame"
+ldd-data show "$DS" --episode 0 --step 300 | head -n 26
+echo "== 5. stats"
 ldd-data stats "$DS"
-echo "== 5. export for the Hub and load it back with datasets"
-ldd-data export-hf "$DS" "$OUT/nethack-walk-hf"
-python - "$DS" "$OUT/nethack-walk-hf" <<'PY'
+echo "== 6. export for the Hub and load it back with datasets"
+ldd-data export-hf "$DS" "$OUT/nethack-hf"
+python - "$DS" "$OUT/nethack-hf" <<'PY'
 import sys, datasets, ldd_data
 ds = ldd_data.open(sys.argv[1])
 hf = datasets.load_dataset(sys.argv[2], split="train")

@@ -123,16 +123,21 @@ def _update_from_histogram(d: dict, hist: dict[int, int], nulls: int) -> None:
 def _update_text(d: dict, arr: pa.Array) -> None:
     d["count"] += len(arr)
     d["nulls"] += arr.null_count
-    # Tokenise each distinct string once: screens repeat the same message for many frames.
+    # Tokenise each distinct string once (screens repeat a message for many frames), and all the
+    # strings seen equally often in one regex pass.
     vc = pc.value_counts(arr.drop_null())
-    counts: dict = d["token_counts"]
-    for item in vc:
-        s, n = item["values"].as_py(), item["counts"].as_py()
-        if s:
+    values, counts = vc.field("values").to_pylist(), vc.field("counts").to_pylist()
+    by_count: dict[int, list[str]] = {}
+    for v, n in zip(values, counts):
+        if v:
             d["nonempty"] += n
-            for tok, k in Counter(tokenize(s)).items():
-                counts[tok] = counts.get(tok, 0) + k * n
-                d["tokens"] += k * n
+            by_count.setdefault(n, []).append(v)
+    tc: dict = d["token_counts"]
+    for n, strings in by_count.items():
+        toks = Counter(TOKEN_RE.findall("\n".join(strings).lower()))
+        for tok, k in toks.items():
+            tc[tok] = tc.get(tok, 0) + k * n
+            d["tokens"] += k * n
 
 
 def update_field_stats(d: dict, spec: FieldSpec, values) -> None:

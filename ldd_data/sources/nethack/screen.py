@@ -50,6 +50,7 @@ _STATES = {w: ("hunger" if w in HUNGER else "encumbrance") for w in HUNGER + ENC
 _STATE_RE = re.compile(r"\b(" + "|".join(HUNGER + ENCUMBRANCE) + r")\b")
 # The last line of a NetHack tty menu or text window.
 _WINDOW_END_RE = re.compile(rb"\((?:end|\d+ of \d+)\)|--More--")
+_MARKERS = (b"(end)", b"--More--", b" of ")
 
 
 def _row_text(row: np.ndarray) -> str:
@@ -164,7 +165,13 @@ def language_fields(chars: np.ndarray) -> dict[str, list]:
     overlay: list = [None] * n
     buf = np.ascontiguousarray(chars).tobytes()
     frame = ROWS * COLS
-    candidates = {m.start() // frame for m in _WINDOW_END_RE.finditer(buf) if m.start() % frame >= COLS}
+    candidates = set()
+    for marker in _MARKERS:  # bytes.find is far faster than a regex scan over the whole batch
+        i = buf.find(marker)
+        while i >= 0:
+            if i % frame >= COLS:
+                candidates.add(i // frame)
+            i = buf.find(marker, (i // frame + 1) * frame if i // frame in candidates else i + 1)
     for i in candidates:
         overlay[i] = overlay_text(chars[i])
     out["overlay"] = overlay

@@ -839,17 +839,99 @@ class FrameBatch:
         return d
 
 
-class _Batcher:
-    def __init__(self, batch_size: int, background: bool):
-        self.B, self.background = int(batch_size), background
-        self.start = 0
-        self._new()
+class _PyEngine:
+    """The reference engine: the pure-Python Terminal."""
 
-    def _new(self):
-        B = self.B
+    name = "python"
+
+    def __init__(self, geo: Geometry, sgr: str):
+        self.term = Terminal(geo.cols, geo.rows, geo.encoding, sgr)
+
+    def resize(self, geo: Geometry) -> None:
+        self.term.resize(geo.cols, geo.rows)
+        self.term.utf8 = geo.encoding == "utf-8"
+
+    def run(self, datas: list[bytes], chars, colors, bg, cursor, k0: int) -> None:
+        term = self.term
+        feed = term.feed
+        for j, data in enumerate(datas):
+            feed(data)
+            k = k0 + j
+            chars[k] = term.chars[:ROWS, :COLS]
+            colors[k] = term.colors[:ROWS, :COLS]
+            if bg is not None:
+                bg[k] = term.background[:ROWS, :COLS]
+            cursor[k] = term.cursor()
+
+
+class _NumbaEngine:
+    """The compiled engine (``_kernel``): same semantics, one call per batch of records."""
+
+    name = "numba"
+
+    def __init__(self, geo: Geometry, sgr: str):
+        from . import _kernel
+        self.k = _kernel
+        self.nle_sgr = sgr == "nle"
+        self.state = _kernel.new_state(geo.cols, geo.rows, geo.encoding == "utf-8", self.nle_sgr)
+        self._dummy_bg = np.empty((0, ROWS, COLS), np.uint8)
+
+    def resize(self, geo: Geometry) -> None:
+        k = self.k
+        ch, fg, bg, tabs, st, par = self.state
+        H, W = ch.shape[1], ch.shape[2]
+        st[k.UTF8] = 1 if geo.encoding == "utf-8" else 0
+        if (geo.cols, geo.rows) == (W, H):
+            return
+        nch, nfg, nbg, ntabs, _, _ = k.new_state(geo.cols, geo.rows, True, self.nle_sgr)
+        h, w = min(H, geo.rows), min(W, geo.cols)
+        nch[:, :h, :w] = ch[:, :h, :w]
+        nfg[:, :h, :w] = fg[:, :h, :w]
+        nbg[:, :h, :w] = bg[:, :h, :w]
+        st[k.X] = min(st[k.X], geo.cols - 1)
+        st[k.Y] = min(st[k.Y], geo.rows - 1)
+        st[k.WP] = 0
+        st[k.TOP], st[k.BOT] = 0, geo.rows - 1
+        self.state = (nch, nfg, nbg, ntabs, st, par)
+
+    def run(self, datas: list[bytes], chars, colors, bg, cursor, k0: int) -> None:
+        k = self.k
+        data = np.frombuffer(b"".join(datas), np.uint8)
+        offsets = np.zeros(len(datas) + 1, np.int64)
+        np.cumsum([len(d) for d in datas], out=offsets[1:])
+        want_bg = bg is not None
+        k.run(*self.state, data, offsets, k.DEC_T, k.CP_T, k.DECCP_T, k.UNI_T,
+              chars, colors.view(np.uint8), bg.view(np.uint8) if want_bg else self._dummy_bg,
+              cursor, k0, want_bg)
+
+
+def _numba_available() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+ENGINES = ("auto", "numba", "python")
+
+
+def _engine_class(engine: str):
+    if engine not in ENGINES:
+        raise ValueError(f"engine {engine!r}: choose one of {ENGINES}")
+    if engine == "python" or (engine == "auto" and not _numba_available()):
+        return _PyEngine
+    return _NumbaEngine
+
+
+class _Batch:
+    """The frames of the batch being filled; records are decoded lazily, in one engine call."""
+
+    def __init__(self, start: int, B: int, background: bool):
+        self.start, self.B = start, B
         self.chars = np.empty((B, ROWS, COLS), np.uint8)
         self.colors = np.empty((B, ROWS, COLS), np.int8)
-        self.bg = np.empty((B, ROWS, COLS), np.int8) if self.background else None
+        self.bg = np.empty((B, ROWS, COLS), np.int8) if background else None
         self.cursor = np.empty((B, 2), np.uint8)
         self.ts = np.empty(B, np.float64)
         self.action = np.full(B, -1, np.int16)
@@ -857,28 +939,35 @@ class _Batcher:
         self.part = np.empty(B, np.int16)
         self.keys: list[tuple] = []
         self.scores: list[tuple] = []
-        self.n = 0
+        self.n = 0          # frames in the batch
+        self.done = 0       # frames already decoded
+        self.pending: list[bytes] = []
 
-    def flush(self) -> FrameBatch:
+    def decode(self, engine) -> None:
+        if self.pending:
+            engine.run(self.pending, self.chars, self.colors, self.bg, self.cursor, self.done)
+            self.done += len(self.pending)
+            self.pending = []
+
+    def result(self) -> FrameBatch:
         n = self.n
-        b = FrameBatch(self.start, self.chars[:n], self.colors[:n], self.cursor[:n], self.ts[:n],
-                       self.action[:n], self.score[:n], self.part[:n],
-                       np.array(self.keys, KEY_DTYPE), np.array(self.scores, SCORE_DTYPE),
-                       None if self.bg is None else self.bg[:n])
-        self.start += n
-        self._new()
-        return b
+        return FrameBatch(self.start, self.chars[:n], self.colors[:n], self.cursor[:n],
+                          self.ts[:n], self.action[:n], self.score[:n], self.part[:n],
+                          np.array(self.keys, KEY_DTYPE), np.array(self.scores, SCORE_DTYPE),
+                          None if self.bg is None else self.bg[:n])
 
 
 def decode(paths, batch_size: int = 1024, background: bool = False, version: int | None = None,
            max_record_bytes: int = MAX_RECORD_BYTES,
            geometry: Geometry | Sequence[Geometry] | None = None,
-           sgr: str = "xterm") -> Iterator[FrameBatch]:
+           sgr: str = "xterm", engine: str = "auto") -> Iterator[FrameBatch]:
     """Decode one game (a file, or its ordered part files) into batches of at most
     ``batch_size`` frames. See the module docstring for what the arrays mean.
 
     ``geometry`` (one per part) skips the scan pass when the caller already knows it.
     ``sgr="nle"`` reproduces NLE's reading of extended colour codes (see :class:`Terminal`).
+    ``engine``: "numba" (compiled, the fast path), "python" (the reference), or "auto"
+    (numba when it is installed). Both give identical frames.
     Raises TtyrecError (after yielding every frame decoded before the damage).
     """
     if isinstance(paths, (str, bytes, os.PathLike)):
@@ -886,66 +975,71 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
     paths = list(paths)
     if geometry is not None and isinstance(geometry, Geometry):
         geometry = [geometry] * len(paths)
+    if geometry is not None and len(geometry) != len(paths):
+        raise ValueError(f"{len(geometry)} geometries for {len(paths)} parts")
 
     def parts():
         for i, p in enumerate(paths):
             geo = geometry[i] if geometry is not None else scan_geometry(p, version, max_record_bytes)
             yield i, geo, _iter_tuples(p, version, max_record_bytes)
 
-    return decode_records(parts(), batch_size, background, sgr)
+    return decode_records(parts(), batch_size, background, sgr, engine)
 
 
 def decode_records(parts: Iterable[tuple[int, Geometry, Iterable[tuple]]], batch_size: int = 1024,
-                   background: bool = False, sgr: str = "xterm") -> Iterator[FrameBatch]:
+                   background: bool = False, sgr: str = "xterm",
+                   engine: str = "auto") -> Iterator[FrameBatch]:
     """The decoder behind :func:`decode`, on already-opened record streams:
     ``parts`` yields ``(part index, Geometry, iterable of (sec, usec, channel, data))``."""
     if batch_size < 1:
         raise ValueError("batch_size must be >= 1")
-    bt = _Batcher(batch_size, background)
-    term: Terminal | None = None
+    if sgr not in ("xterm", "nle"):
+        raise ValueError(f"sgr {sgr!r}: use 'xterm' or 'nle'")
+    make = _engine_class(engine)
+    B = int(batch_size)
+    bt = _Batch(0, B, background)
+    eng = None
     frames = 0
     last_score = -1
     try:
         for part, geo, records in parts:
-            if term is None:
-                term = Terminal(geo.cols, geo.rows, geo.encoding, sgr)
+            if eng is None:
+                eng = make(geo, sgr)
             else:
-                term.resize(geo.cols, geo.rows)
-                term.utf8 = geo.encoding == "utf-8"
-            feed = term.feed
+                bt.decode(eng)  # the frames so far belong to the previous geometry
+                eng.resize(geo)
             for sec, usec, ch, data in records:
                 if ch == CH_OUTPUT:
                     if not data:
                         continue
-                    feed(data)
-                    if bt.n == bt.B:
-                        yield bt.flush()
+                    if bt.n == B:
+                        bt.decode(eng)
+                        yield bt.result()
+                        bt = _Batch(frames, B, background)
                     i = bt.n
-                    bt.chars[i] = term.chars[:ROWS, :COLS]
-                    bt.colors[i] = term.colors[:ROWS, :COLS]
-                    if bt.bg is not None:
-                        bt.bg[i] = term.background[:ROWS, :COLS]
-                    bt.cursor[i] = term.cursor()
+                    bt.pending.append(data)
                     bt.ts[i] = sec + usec * 1e-6
                     bt.score[i] = last_score
                     bt.part[i] = part
                     bt.n = i + 1
                     frames += 1
                 elif ch == CH_KEY:
-                    f = frames - 1
-                    bt.keys.append((f, data[0], sec + usec * 1e-6))
-                    if f >= 0 and bt.action[bt.n - 1] < 0:
+                    bt.keys.append((frames - 1, data[0], sec + usec * 1e-6))
+                    if bt.n and bt.action[bt.n - 1] < 0:
                         bt.action[bt.n - 1] = data[0]
                 elif ch == CH_SCORE:
                     last_score = int.from_bytes(data, "little", signed=True)
-                    f = frames - 1
-                    bt.scores.append((f, last_score, sec + usec * 1e-6))
-                    if f >= 0:
+                    bt.scores.append((frames - 1, last_score, sec + usec * 1e-6))
+                    if bt.n:
                         bt.score[bt.n - 1] = last_score
     except TtyrecError as e:
         e.frames = frames
-        if bt.n or bt.keys:
-            yield bt.flush()
+        if eng is not None:
+            bt.decode(eng)
+        if bt.n or bt.keys or bt.scores:
+            yield bt.result()
         raise
+    if eng is not None:
+        bt.decode(eng)
     if bt.n or bt.keys or bt.scores:
-        yield bt.flush()
+        yield bt.result()

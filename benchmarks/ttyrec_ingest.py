@@ -1,0 +1,108 @@
+"""End-to-end ttyrec ingest speed against NLE's converter, on the same files in the same run.
+
+    python benchmarks/ttyrec_ingest.py [--games 24] [--max-steps 3000] [--out bench-out/ttyrec_ingest]
+
+Corpus: games recorded here with NLE (`ldd-data record nethack`, walking policy) plus the public-server
+recordings that ship in the nle wheel (read in place). Figures, frames per second on this machine:
+  nle_decode          nle.dataset.Converter, decode only (no language, no writing), one process
+  ours_decode         our decoder alone (ldd_data.sources.ttyrec.decode), one process
+  ingest_1_worker     `ldd-data ingest ttyrec` end to end: hashing, decoding, language fields, writing, commit
+  ingest_2_workers    the same with --workers 2 (includes the merge)
+Target: ingest_1_worker / nle_decode >= 1.0. The last line is one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+NLE_TESTS = Path(__import__("nle").__file__).parent / "tests"
+PUBLIC = sorted(NLE_TESTS.glob("20*.ttyrec.bz2"))
+
+
+def nle_decode(files: list[tuple[Path, int]], seq: int = 4096) -> int:
+    from nle.dataset import Converter
+    chars = np.zeros((seq, 24, 80), np.uint8)
+    colors = np.zeros((seq, 24, 80), np.int8)
+    cursors = np.zeros((seq, 2), np.int16)
+    timestamps = np.zeros(seq, np.int64)
+    actions = np.zeros(seq, np.uint8)
+    scores = np.zeros(seq, np.int32)
+    frames = 0
+    for path, version in files:
+        conv = Converter(24, 80, version)
+        conv.load_ttyrec(str(path))
+        while True:
+            remaining = conv.convert(chars, colors, cursors, timestamps, actions, scores)
+            frames += seq - remaining
+            if remaining:
+                break
+    return frames
+
+
+def ours_decode(files: list[Path]) -> int:
+    from ldd_data.sources.ttyrec import decode
+    return sum(len(b) for f in files for b in decode([f], batch_size=1024))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--games", type=int, default=24)
+    ap.add_argument("--max-steps", type=int, default=3000)
+    ap.add_argument("--out", default="bench-out/ttyrec_ingest")
+    args = ap.parse_args()
+    from ldd_data.sources.nethack.record import record
+    from ldd_data.sources.nethack.recordings import ingest_ttyrec
+    from ldd_data.sources.ttyrec import detect
+
+    out = Path(args.out)
+    corpus = out / "corpus"
+    if not corpus.is_dir() or len(list(corpus.glob("*.ttyrec3.bz2"))) != args.games:
+        shutil.rmtree(corpus, ignore_errors=True)
+        print(f"recording {args.games} games ...", flush=True)
+        record(corpus, args.games, "walk", 0, args.max_steps, progress=False)
+    nle_files = sorted(corpus.glob("*.ttyrec3.bz2"))
+    files = nle_files + PUBLIC
+    versions = [(f, detect(f).version) for f in files]
+    mb = sum(f.stat().st_size for f in files) / 1e6
+    print(f"corpus: {len(nle_files)} NLE games + {len(PUBLIC)} public-server files, {mb:.1f} MB compressed", flush=True)
+
+    def timed(fn):
+        t = time.perf_counter()
+        r = fn()
+        return time.perf_counter() - t, r
+
+    nle_decode(versions[:1])  # warm up imports
+    t_nle, n_nle = timed(lambda: nle_decode(versions))
+    t_dec, n_dec = timed(lambda: ours_decode(files))
+    runs = {}
+    for workers in (1, 2):
+        d = out / f"ds-{workers}"
+        shutil.rmtree(d, ignore_errors=True)
+        r = ingest_ttyrec([corpus] + PUBLIC, d, workers=workers, progress=False)
+        s = r["summary"]
+        assert s["failed"] == 0, [e for e in r["sources"] if e["status"] == "failed"]
+        runs[workers] = s
+    res = {
+        "files": len(files), "frames_nle": n_nle, "frames_ours": n_dec,
+        "nle_decode_fps": n_nle / t_nle, "ours_decode_fps": n_dec / t_dec,
+        "ingest_1_worker_fps": runs[1]["frames"] / runs[1]["seconds"],
+        "ingest_2_workers_fps": runs[2]["frames"] / runs[2]["seconds"],
+    }
+    res["ratio_ingest_1_vs_nle_decode"] = res["ingest_1_worker_fps"] / res["nle_decode_fps"]
+    res["ratio_ingest_2_vs_nle_decode"] = res["ingest_2_workers_fps"] / res["nle_decode_fps"]
+    res["ratio_decode_vs_nle_decode"] = res["ours_decode_fps"] / res["nle_decode_fps"]
+    print(f"frames: NLE {n_nle} (it drops each file's last record), ours {n_dec}")
+    for k in ("nle_decode_fps", "ours_decode_fps", "ingest_1_worker_fps", "ingest_2_workers_fps"):
+        print(f"{k:<24}{res[k]:>12,.0f} frames/s")
+    print(f"ratios vs NLE decode-only: ingest 1 worker {res['ratio_ingest_1_vs_nle_decode']:.2f}, "
+          f"2 workers {res['ratio_ingest_2_vs_nle_decode']:.2f}, our decoder alone {res['ratio_decode_vs_nle_decode']:.2f}")
+    print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in res.items()}))
+
+
+if __name__ == "__main__":
+    main()
