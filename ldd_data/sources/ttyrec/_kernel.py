@@ -1,14 +1,19 @@
 """The compiled engine: the emulator of ``terminal.Terminal`` as a byte-level state machine in Numba.
 
-Why: the pure-Python emulator spends its time per escape sequence (a NetHack frame has 30 or
-more), which keeps it below NLE's C converter. The same semantics compiled by Numba run a whole
-batch of records per call, so Python only pays per batch. ``terminal.Terminal`` stays the
-reference: the tests require both engines to produce identical frames.
+Why: the pure-Python emulator pays per escape sequence (a NetHack frame has 30 or more), which
+keeps it below NLE's C converter. The same semantics compiled by Numba run a whole batch of
+records per call, so Python only pays per batch. ``terminal.Terminal`` stays the reference: the
+tests require both engines to produce identical frames.
 
-Parser states follow the classic DEC/xterm model, with the conventions of the reference
-tokenizer: a byte that cannot continue a sequence abandons it and is then read on its own; string
-sequences (OSC, DCS, APC, PM, SOS) are skipped up to BEL, ST or the next ESC; malformed UTF-8
-becomes one U+FFFD per maximal invalid subpart (Python's ``errors="replace"``).
+Layout (chosen for speed: Numba reference-counts every array passed to a call, so the state is
+two arrays): ``scr`` uint8 ``[2 screens, 3 planes (char, colour, background), rows, cols]`` and
+``st`` int64 holding the scalar state, then the CSI parameters, then the tab stops. Printable
+ASCII runs take a call-free fast path.
+
+Parser: the classic DEC/xterm state machine, with the conventions of the reference tokenizer: a
+byte that cannot continue a sequence abandons it and is then read on its own; string sequences
+(OSC, DCS, APC, PM, SOS) are skipped up to BEL, ST or the next ESC; malformed UTF-8 becomes one
+U+FFFD per maximal invalid subpart (Python's ``errors="replace"``).
 """
 from __future__ import annotations
 
@@ -24,109 +29,123 @@ ALTSAVED = 28        # same layout
 PSTATE, NPAR, PRIV, INTER0, NINTER, PBAD, PANY, PCUR = 40, 41, 42, 43, 44, 45, 46, 47
 UNEED, UCP, ULO, UHI = 48, 49, 50, 51
 UTF8, NLESGR = 52, 53
-NST = 56
+PAR = 56             # MAXPAR CSI parameters
 MAXPAR = 32
+TAB = PAR + MAXPAR   # one entry per column: 1 = tab stop
 
 GROUND, ESC, ESC_INTER, CSI, STRING, STRING_ESC = 0, 1, 2, 3, 4, 5
 SAT = 1 << 30  # numeric parameters saturate here (the reference clamps them anyway)
 SUB = charmaps.SUBSTITUTE
+T_DEC, T_CP, T_DECCP, T_UNI = 0, 256, 512, 768  # offsets in the table array
 
 
-def _tables():
-    uni = np.full(65536, charmaps.SUBSTITUTE, np.uint8)
+def tables() -> np.ndarray:
+    """DEC, CP437, DEC-in-CP437 byte tables and the 64K Unicode fold table, in one array."""
+    uni = np.full(65536, SUB, np.uint8)
     uni[:256] = np.arange(256, dtype=np.uint8)
     for cp, b in charmaps.UNICODE_TO_ASCII.items():
         if cp < 65536:
             uni[cp] = b
-    deffg = np.array([0 if b == 0x20 else 7 for b in range(256)], np.uint8)
-    return (np.frombuffer(charmaps.DEC_TABLE, np.uint8).copy(),
-            np.frombuffer(charmaps.CP437_TABLE, np.uint8).copy(),
-            np.frombuffer(charmaps.DEC_CP437_TABLE, np.uint8).copy(), uni, deffg)
+    return np.concatenate([np.frombuffer(charmaps.DEC_TABLE, np.uint8),
+                           np.frombuffer(charmaps.CP437_TABLE, np.uint8),
+                           np.frombuffer(charmaps.DEC_CP437_TABLE, np.uint8), uni])
 
 
-DEC_T, CP_T, DECCP_T, UNI_T, DEFFG_T = _tables()
+TABLES = tables()
 
 
 def new_state(cols: int, rows: int, utf8: bool, nle_sgr: bool):
-    ch = np.full((2, rows, cols), 0x20, np.uint8)
-    fg = np.zeros((2, rows, cols), np.uint8)
-    bg = np.full((2, rows, cols), 0xFF, np.uint8)
-    tabs = np.zeros(cols, np.uint8)
-    tabs[8::8] = 1
-    st = np.zeros(NST, np.int64)
+    scr = np.zeros((2, 3, rows, cols), np.uint8)
+    scr[:, 0] = 0x20
+    scr[:, 2] = 0xFF
+    st = np.zeros(TAB + cols, np.int64)
+    st[TAB + 8:TAB + cols:8] = 1
     st[BOT] = rows - 1
     st[AUTOWRAP] = 1
     st[PFG] = st[PBG] = -1
     st[UTF8] = 1 if utf8 else 0
     st[NLESGR] = 1 if nle_sgr else 0
-    par = np.zeros(MAXPAR, np.int64)
-    return ch, fg, bg, tabs, st, par
+    return scr, st
+
+
+def resized(scr: np.ndarray, st: np.ndarray, cols: int, rows: int):
+    """The state for a new size: content kept top-left, cursor clamped, margins and tabs reset."""
+    H, W = scr.shape[2], scr.shape[3]
+    nscr, nst = new_state(cols, rows, True, False)
+    h, w = min(H, rows), min(W, cols)
+    nscr[:, :, :h, :w] = scr[:, :, :h, :w]
+    nst[:TAB] = st[:TAB]
+    nst[X] = min(st[X], cols - 1)
+    nst[Y] = min(st[Y], rows - 1)
+    nst[WP] = 0
+    nst[TOP], nst[BOT] = 0, rows - 1
+    return nscr, nst
 
 
 # ---- primitives ----------------------------------------------------------------------------------
 
-@njit(cache=True, inline="always")
-def _fill(ch, fg, bg, s, y, x0, x1, pbg):
+@njit(inline="always")
+def _fill(scr, s, y, x0, x1, pbg):
     for x in range(x0, x1):
-        ch[s, y, x] = 0x20
-        fg[s, y, x] = 0
-        bg[s, y, x] = pbg
+        scr[s, 0, y, x] = 0x20
+        scr[s, 1, y, x] = 0
+        scr[s, 2, y, x] = pbg
 
 
-@njit(cache=True)
-def _fill_rows(ch, fg, bg, s, y0, y1, pbg):
-    W = ch.shape[2]
+@njit
+def _fill_rows(scr, s, y0, y1, pbg):
+    W = scr.shape[3]
     for y in range(y0, y1):
-        _fill(ch, fg, bg, s, y, 0, W, pbg)
+        _fill(scr, s, y, 0, W, pbg)
 
 
-@njit(cache=True)
-def _scroll_up(ch, fg, bg, s, top, bot, n, pbg):
+@njit
+def _scroll_up(scr, s, top, bot, n, pbg):
     n = min(n, bot - top + 1)
     if n <= 0:
         return
-    for y in range(top, bot + 1 - n):
-        ch[s, y, :] = ch[s, y + n, :]
-        fg[s, y, :] = fg[s, y + n, :]
-        bg[s, y, :] = bg[s, y + n, :]
-    _fill_rows(ch, fg, bg, s, bot + 1 - n, bot + 1, pbg)
+    W = scr.shape[3]
+    for p in range(3):
+        for y in range(top, bot + 1 - n):
+            for x in range(W):
+                scr[s, p, y, x] = scr[s, p, y + n, x]
+    _fill_rows(scr, s, bot + 1 - n, bot + 1, pbg)
 
 
-@njit(cache=True)
-def _scroll_down(ch, fg, bg, s, top, bot, n, pbg):
+@njit
+def _scroll_down(scr, s, top, bot, n, pbg):
     n = min(n, bot - top + 1)
     if n <= 0:
         return
-    for y in range(bot, top + n - 1, -1):
-        ch[s, y, :] = ch[s, y - n, :]
-        fg[s, y, :] = fg[s, y - n, :]
-        bg[s, y, :] = bg[s, y - n, :]
-    _fill_rows(ch, fg, bg, s, top, top + n, pbg)
+    W = scr.shape[3]
+    for p in range(3):
+        for y in range(bot, top + n - 1, -1):
+            for x in range(W):
+                scr[s, p, y, x] = scr[s, p, y - n, x]
+    _fill_rows(scr, s, top, top + n, pbg)
 
 
-@njit(cache=True)
-def _linefeed(ch, fg, bg, st):
+@njit
+def _linefeed(scr, st):
     st[WP] = 0
-    H = ch.shape[1]
     if st[Y] == st[BOT]:
-        _scroll_up(ch, fg, bg, st[SCR], st[TOP], st[BOT], 1, st[PBG] & 0xFF)
-    elif st[Y] < H - 1:
+        _scroll_up(scr, st[SCR], st[TOP], st[BOT], 1, st[PBG] & 0xFF)
+    elif st[Y] < scr.shape[2] - 1:
         st[Y] += 1
 
 
-@njit(cache=True)
-def _shift_right(ch, fg, bg, st, y, x, n):
-    W = ch.shape[2]
+@njit
+def _shift_right(scr, st, y, x, n):
+    W = scr.shape[3]
     s = st[SCR]
     n = min(n, W - x)
-    for i in range(W - 1, x + n - 1, -1):
-        ch[s, y, i] = ch[s, y, i - n]
-        fg[s, y, i] = fg[s, y, i - n]
-        bg[s, y, i] = bg[s, y, i - n]
-    _fill(ch, fg, bg, s, y, x, x + n, st[PBG] & 0xFF)
+    for p in range(3):
+        for i in range(W - 1, x + n - 1, -1):
+            scr[s, p, y, i] = scr[s, p, y, i - n]
+    _fill(scr, s, y, x, x + n, st[PBG] & 0xFF)
 
 
-@njit(cache=True)
+@njit
 def _goto(st, H, W, row, col):
     if st[ORIGIN]:
         row = min(max(row + st[TOP], st[TOP]), st[BOT])
@@ -135,28 +154,29 @@ def _goto(st, H, W, row, col):
     st[WP] = 0
 
 
-@njit(cache=True, inline="always")
-def _put(ch, fg, bg, st, c):
-    """Print one stored byte at the cursor."""
-    W = ch.shape[2]
+@njit
+def _put(scr, st, c):
+    """Print one stored byte at the cursor (the general path: wrap, insert mode)."""
+    W = scr.shape[3]
     if st[WP]:
         st[WP] = 0
         if st[AUTOWRAP]:
             st[X] = 0
-            _linefeed(ch, fg, bg, st)
+            _linefeed(scr, st)
     x, y, s = st[X], st[Y], st[SCR]
     if st[INSERT]:
-        _shift_right(ch, fg, bg, st, y, x, 1)
-    ch[s, y, x] = c
+        _shift_right(scr, st, y, x, 1)
+    scr[s, 0, y, x] = c
+    rev = 16 if st[REV] else 0
     if st[PFG] < 0:
-        col = (0 if c == 0x20 else 7) + (16 if st[REV] else 0)
+        col = (0 if c == 0x20 else 7) + rev
     else:
         f = st[PFG]
         if st[BOLD] and f < 8:
             f = f | 8
-        col = f + (16 if st[REV] else 0)
-    fg[s, y, x] = col
-    bg[s, y, x] = st[PBG] & 0xFF
+        col = f + rev
+    scr[s, 1, y, x] = col
+    scr[s, 2, y, x] = st[PBG] & 0xFF
     if x + 1 >= W:
         st[X] = W - 1
         st[WP] = st[AUTOWRAP]
@@ -164,19 +184,18 @@ def _put(ch, fg, bg, st, c):
         st[X] = x + 1
 
 
-@njit(cache=True)
-def _emit_cp(ch, fg, bg, st, cp, uni_t, dec_t):
-    dec = st[G0 + st[GL]]
-    if cp < 128 and dec:
-        b = dec_t[cp]
+@njit
+def _emit_cp(scr, st, cp, tb):
+    if cp < 128 and st[G0 + st[GL]]:
+        b = tb[T_DEC + cp]
     elif cp < 65536:
-        b = uni_t[cp]
+        b = tb[T_UNI + cp]
     else:
         b = SUB
-    _put(ch, fg, bg, st, b)
+    _put(scr, st, b)
 
 
-@njit(cache=True)
+@njit
 def _save(st, base):
     st[base] = 1
     st[base + 1] = st[X]
@@ -192,7 +211,7 @@ def _save(st, base):
     st[base + 11] = st[WP]
 
 
-@njit(cache=True)
+@njit
 def _restore(st, base, H, W):
     if st[base] == 0:
         st[X] = 0
@@ -217,18 +236,20 @@ def _restore(st, base, H, W):
     st[WP] = st[base + 11]
 
 
-@njit(cache=True)
-def _clear_screen(ch, fg, bg, s):
-    ch[s, :, :] = 0x20
-    fg[s, :, :] = 0
-    bg[s, :, :] = 0xFF
+@njit
+def _clear_screen(scr, s):
+    for y in range(scr.shape[2]):
+        for x in range(scr.shape[3]):
+            scr[s, 0, y, x] = 0x20
+            scr[s, 1, y, x] = 0
+            scr[s, 2, y, x] = 0xFF
 
 
-@njit(cache=True)
-def _reset(ch, fg, bg, tabs, st):
-    H, W = ch.shape[1], ch.shape[2]
+@njit
+def _reset(scr, st):
+    H, W = scr.shape[2], scr.shape[3]
     st[SCR] = 0
-    _clear_screen(ch, fg, bg, 0)
+    _clear_screen(scr, 0)
     st[X] = 0
     st[Y] = 0
     st[WP] = 0
@@ -240,9 +261,8 @@ def _reset(ch, fg, bg, tabs, st):
     st[G0] = 0
     st[G1] = 0
     st[GL] = 0
-    tabs[:] = 0
-    for i in range(8, W, 8):
-        tabs[i] = 1
+    for i in range(W):
+        st[TAB + i] = 1 if (i % 8 == 0 and i > 0) else 0
     st[SAVED] = 0
     st[ALTSAVED] = 0
     st[PFG] = -1
@@ -251,7 +271,17 @@ def _reset(ch, fg, bg, tabs, st):
     st[REV] = 0
 
 
-@njit(cache=True)
+@njit
+def _rgb16(r, g, b):
+    hi = max(r, max(g, b))
+    if hi < 64:
+        return 0
+    h = hi // 2
+    base = (1 if r > h else 0) | (2 if g > h else 0) | (4 if b > h else 0)
+    return base + (8 if hi > 191 else 0)
+
+
+@njit
 def _xterm256(n):
     if n < 16:
         return n
@@ -272,25 +302,15 @@ def _xterm256(n):
     return _rgb16(r, g, b)
 
 
-@njit(cache=True)
-def _rgb16(r, g, b):
-    hi = max(r, max(g, b))
-    if hi < 64:
-        return 0
-    h = hi // 2
-    base = (1 if r > h else 0) | (2 if g > h else 0) | (4 if b > h else 0)
-    return base + (8 if hi > 191 else 0)
-
-
-@njit(cache=True)
-def _sgr(st, par, n):
+@njit(inline="always")
+def _sgr(st, n):
     fgc, bgc, bold, rev = st[PFG], st[PBG], st[BOLD], st[REV]
     if n == 0:
-        par[0] = 0
+        st[PAR] = 0
         n = 1
     if st[NLESGR]:
         for i in range(n):
-            a = par[i]
+            a = st[PAR + i]
             if a == 0:
                 fgc, bgc, bold, rev = -1, -1, 0, 0
             elif a == 1 or a == 22:
@@ -310,7 +330,7 @@ def _sgr(st, par, n):
     else:
         i = 0
         while i < n:
-            a = par[i]
+            a = st[PAR + i]
             if a == 0:
                 fgc, bgc, bold, rev = -1, -1, 0, 0
             elif a == 1:
@@ -335,11 +355,11 @@ def _sgr(st, par, n):
                 bgc = a - 100 + 8
             elif a == 38 or a == 48:
                 c = -2
-                if i + 2 < n and par[i + 1] == 5:
-                    c = _xterm256(par[i + 2] & 0xFF)
+                if i + 2 < n and st[PAR + i + 1] == 5:
+                    c = _xterm256(st[PAR + i + 2] & 0xFF)
                     i += 2
-                elif i + 4 < n and par[i + 1] == 2:
-                    c = _rgb16(par[i + 2], par[i + 3], par[i + 4])
+                elif i + 4 < n and st[PAR + i + 1] == 2:
+                    c = _rgb16(st[PAR + i + 2], st[PAR + i + 3], st[PAR + i + 4])
                     i += 4
                 if c != -2:
                     if a == 38:
@@ -347,24 +367,27 @@ def _sgr(st, par, n):
                     else:
                         bgc = c
             i += 1
-    st[PFG], st[PBG], st[BOLD], st[REV] = fgc, bgc, bold, rev
+    st[PFG] = fgc
+    st[PBG] = bgc
+    st[BOLD] = bold
+    st[REV] = rev
 
 
-@njit(cache=True)
-def _use_alt(ch, fg, bg, st, on, clear):
+@njit
+def _use_alt(scr, st, on, clear):
     if on:
         st[SCR] = 1
         if clear:
-            _clear_screen(ch, fg, bg, 1)
+            _clear_screen(scr, 1)
     else:
         st[SCR] = 0
 
 
-@njit(cache=True)
-def _decmode(ch, fg, bg, st, par, n, on):
-    H, W = ch.shape[1], ch.shape[2]
+@njit
+def _decmode(scr, st, n, on):
+    H, W = scr.shape[2], scr.shape[3]
     for i in range(n):
-        m = par[i]
+        m = st[PAR + i]
         if m == 7:
             st[AUTOWRAP] = 1 if on else 0
             if not on:
@@ -375,12 +398,12 @@ def _decmode(ch, fg, bg, st, par, n, on):
         elif m == 1049:
             if on:
                 _save(st, ALTSAVED)
-                _use_alt(ch, fg, bg, st, True, True)
+                _use_alt(scr, st, True, True)
             else:
-                _use_alt(ch, fg, bg, st, False, False)
+                _use_alt(scr, st, False, False)
                 _restore(st, ALTSAVED, H, W)
         elif m == 47 or m == 1047:
-            _use_alt(ch, fg, bg, st, on, m == 1047 and on)
+            _use_alt(scr, st, on, m == 1047 and on)
         elif m == 1048:
             if on:
                 _save(st, ALTSAVED)
@@ -388,33 +411,33 @@ def _decmode(ch, fg, bg, st, par, n, on):
                 _restore(st, ALTSAVED, H, W)
 
 
-@njit(cache=True)
-def _tab(st, tabs, n, W):
+@njit
+def _tab(st, n, W):
     st[WP] = 0
     x = st[X]
     for _ in range(n):
         nx = W - 1
         for t in range(x + 1, W):
-            if tabs[t]:
+            if st[TAB + t]:
                 nx = t
                 break
         x = nx
     st[X] = min(x, W - 1)
 
 
-@njit(cache=True)
-def _csi(ch, fg, bg, tabs, st, par, final):
-    H, W = ch.shape[1], ch.shape[2]
+@njit
+def _csi(scr, st, f):
+    """A complete CSI sequence with final byte f (parameters in st)."""
+    H, W = scr.shape[2], scr.shape[3]
     s = st[SCR]
     n = st[NPAR]
     if st[PBAD]:
         return
-    f = final
-    a0 = par[0] if n > 0 else 0
+    a0 = st[PAR] if n > 0 else 0
     n1 = a0 if a0 else 1
     pbg = st[PBG] & 0xFF
     if st[NINTER]:
-        if st[NINTER] == 1 and st[INTER0] == 0x21 and f == 0x70:  # DECSTR
+        if st[NINTER] == 1 and st[INTER0] == 0x21 and f == 0x70:  # CSI ! p DECSTR
             st[INSERT] = 0
             st[ORIGIN] = 0
             st[AUTOWRAP] = 1
@@ -430,180 +453,176 @@ def _csi(ch, fg, bg, tabs, st, par, final):
         return
     if st[PRIV]:
         if f == 0x68 or f == 0x6C:
-            _decmode(ch, fg, bg, st, par, n, f == 0x68)
+            _decmode(scr, st, n, f == 0x68)
         return
-    if f == 0x6D:  # m
-        _sgr(st, par, n)
-    elif f == 0x48 or f == 0x66:  # H f
-        row = (a0 if a0 else 1) - 1
-        col = 0
-        if n > 1:
-            col = (par[1] if par[1] else 1) - 1
-        _goto(st, H, W, row, col)
-    elif f == 0x4B:  # K
+    if f == 0x4B:  # K EL
         y = st[Y]
         if a0 == 0:
-            _fill(ch, fg, bg, s, y, st[X], W, pbg)
+            _fill(scr, s, y, st[X], W, pbg)
         elif a0 == 1:
-            _fill(ch, fg, bg, s, y, 0, min(st[X] + 1, W), pbg)
+            _fill(scr, s, y, 0, min(st[X] + 1, W), pbg)
         elif a0 == 2:
-            _fill(ch, fg, bg, s, y, 0, W, pbg)
+            _fill(scr, s, y, 0, W, pbg)
         st[WP] = 0
-    elif f == 0x4A:  # J
+    elif f == 0x4A:  # J ED
         y, x = st[Y], st[X]
         if a0 == 0:
-            _fill(ch, fg, bg, s, y, x, W, pbg)
-            _fill_rows(ch, fg, bg, s, y + 1, H, pbg)
+            _fill(scr, s, y, x, W, pbg)
+            _fill_rows(scr, s, y + 1, H, pbg)
         elif a0 == 1:
-            _fill_rows(ch, fg, bg, s, 0, y, pbg)
-            _fill(ch, fg, bg, s, y, 0, min(x + 1, W), pbg)
+            _fill_rows(scr, s, 0, y, pbg)
+            _fill(scr, s, y, 0, min(x + 1, W), pbg)
         elif a0 == 2 or a0 == 3:
-            _fill_rows(ch, fg, bg, s, 0, H, pbg)
+            _fill_rows(scr, s, 0, H, pbg)
         st[WP] = 0
-    elif f == 0x41:  # A
+    elif f == 0x41:  # A CUU
         lim = st[TOP] if st[Y] >= st[TOP] else 0
         st[Y] = max(st[Y] - n1, lim)
         st[WP] = 0
-    elif f == 0x42 or f == 0x65:  # B e
+    elif f == 0x42 or f == 0x65:  # B CUD, e VPR
         lim = st[BOT] if st[Y] <= st[BOT] else H - 1
         st[Y] = min(st[Y] + n1, lim)
         st[WP] = 0
-    elif f == 0x43 or f == 0x61:  # C a
+    elif f == 0x43 or f == 0x61:  # C CUF, a HPR
         st[X] = min(st[X] + n1, W - 1)
         st[WP] = 0
-    elif f == 0x44:  # D
+    elif f == 0x44:  # D CUB
         st[X] = max(st[X] - n1, 0)
         st[WP] = 0
-    elif f == 0x45 or f == 0x46:  # E F
+    elif f == 0x45:  # E CNL
         st[X] = 0
-        if f == 0x45:
-            lim = st[BOT] if st[Y] <= st[BOT] else H - 1
-            st[Y] = min(st[Y] + n1, lim)
-        else:
-            lim = st[TOP] if st[Y] >= st[TOP] else 0
-            st[Y] = max(st[Y] - n1, lim)
+        lim = st[BOT] if st[Y] <= st[BOT] else H - 1
+        st[Y] = min(st[Y] + n1, lim)
         st[WP] = 0
-    elif f == 0x47 or f == 0x60:  # G `
+    elif f == 0x46:  # F CPL
+        st[X] = 0
+        lim = st[TOP] if st[Y] >= st[TOP] else 0
+        st[Y] = max(st[Y] - n1, lim)
+        st[WP] = 0
+    elif f == 0x47 or f == 0x60:  # G CHA, ` HPA
         st[X] = min(n1 - 1, W - 1)
         st[WP] = 0
-    elif f == 0x64:  # d
+    elif f == 0x64:  # d VPA
         _goto(st, H, W, n1 - 1, st[X])
-    elif f == 0x72:  # r
+    elif f == 0x72:  # r DECSTBM
         top = n1 - 1
-        bot = (par[1] if n > 1 and par[1] else H) - 1
+        bot = (st[PAR + 1] if n > 1 and st[PAR + 1] else H) - 1
         bot = min(bot, H - 1)
         if top < bot:
             st[TOP] = top
             st[BOT] = bot
             _goto(st, H, W, 0, 0)
-    elif f == 0x58:  # X
+    elif f == 0x58:  # X ECH
         x = st[X]
-        _fill(ch, fg, bg, s, st[Y], x, x + min(n1, W - x), pbg)
+        _fill(scr, s, st[Y], x, x + min(n1, W - x), pbg)
         st[WP] = 0
-    elif f == 0x50:  # P
+    elif f == 0x50:  # P DCH
         y, x = st[Y], st[X]
         k = min(n1, W - x)
-        for i in range(x, W - k):
-            ch[s, y, i] = ch[s, y, i + k]
-            fg[s, y, i] = fg[s, y, i + k]
-            bg[s, y, i] = bg[s, y, i + k]
-        _fill(ch, fg, bg, s, y, W - k, W, pbg)
+        for p in range(3):
+            for i in range(x, W - k):
+                scr[s, p, y, i] = scr[s, p, y, i + k]
+        _fill(scr, s, y, W - k, W, pbg)
         st[WP] = 0
-    elif f == 0x40:  # @
-        _shift_right(ch, fg, bg, st, st[Y], st[X], n1)
+    elif f == 0x40:  # @ ICH
+        _shift_right(scr, st, st[Y], st[X], n1)
         st[WP] = 0
-    elif f == 0x4C:  # L
+    elif f == 0x4C:  # L IL
         if st[TOP] <= st[Y] <= st[BOT]:
-            _scroll_down(ch, fg, bg, s, st[Y], st[BOT], n1, pbg)
+            _scroll_down(scr, s, st[Y], st[BOT], n1, pbg)
             st[X] = 0
             st[WP] = 0
-    elif f == 0x4D:  # M
+    elif f == 0x4D:  # M DL
         if st[TOP] <= st[Y] <= st[BOT]:
-            _scroll_up(ch, fg, bg, s, st[Y], st[BOT], n1, pbg)
+            _scroll_up(scr, s, st[Y], st[BOT], n1, pbg)
             st[X] = 0
             st[WP] = 0
-    elif f == 0x53:  # S
-        _scroll_up(ch, fg, bg, s, st[TOP], st[BOT], n1, pbg)
-    elif f == 0x54:  # T
+    elif f == 0x53:  # S SU
+        _scroll_up(scr, s, st[TOP], st[BOT], n1, pbg)
+    elif f == 0x54:  # T SD
         if n <= 1:
-            _scroll_down(ch, fg, bg, s, st[TOP], st[BOT], n1, pbg)
+            _scroll_down(scr, s, st[TOP], st[BOT], n1, pbg)
     elif f == 0x62:  # b REP
         if st[X] > 0 or st[WP]:
             x = st[X] if st[WP] else st[X] - 1
-            c = ch[s, st[Y], x]
+            c = scr[s, 0, st[Y], x]
             for _ in range(min(n1, W * H)):
-                _put(ch, fg, bg, st, c)
-    elif f == 0x49:  # I
-        _tab(st, tabs, n1, W)
-    elif f == 0x5A:  # Z
+                _put(scr, st, c)
+    elif f == 0x49:  # I CHT
+        _tab(st, n1, W)
+    elif f == 0x5A:  # Z CBT
         x = st[X]
         for _ in range(n1):
             nx = 0
             for t in range(x - 1, -1, -1):
-                if tabs[t]:
+                if st[TAB + t]:
                     nx = t
                     break
             x = nx
         st[X] = x
         st[WP] = 0
-    elif f == 0x67:  # g
+    elif f == 0x67:  # g TBC
         if a0 == 0:
-            tabs[st[X]] = 0
+            st[TAB + st[X]] = 0
         elif a0 == 3:
-            tabs[:] = 0
-    elif f == 0x68 or f == 0x6C:  # h l
+            for t in range(W):
+                st[TAB + t] = 0
+    elif f == 0x68 or f == 0x6C:  # h l SM RM
         for i in range(n):
-            if par[i] == 4:
+            if st[PAR + i] == 4:
                 st[INSERT] = 1 if f == 0x68 else 0
-    elif f == 0x73:  # s
+    elif f == 0x73:  # s SCOSC
         if n == 0:
             _save(st, SAVED)
-    elif f == 0x75:  # u
+    elif f == 0x75:  # u SCORC
         _restore(st, SAVED, H, W)
+    # n DSR, c DA, t XTWINOPS, z (NetHack's vt_tiledata), others: no effect on the screen
 
 
-@njit(cache=True)
-def _esc(ch, fg, bg, tabs, st, final):
-    H, W = ch.shape[1], ch.shape[2]
-    f = final
+@njit
+def _esc(scr, st, f):
+    """ESC [intermediate] final (the first intermediate, if any, in st[INTER0])."""
+    H, W = scr.shape[2], scr.shape[3]
     if st[NINTER]:
         i = st[INTER0]
-        if i == 0x28 or i == 0x29:
+        if i == 0x28 or i == 0x29:  # designate G0 / G1
             st[G0 + (i - 0x28)] = 1 if f == 0x30 else 0
-        elif i == 0x23 and f == 0x38:
+        elif i == 0x23 and f == 0x38:  # DECALN
             s = st[SCR]
-            ch[s, :, :] = 0x45
-            fg[s, :, :] = 7
-            bg[s, :, :] = 0xFF
+            for y in range(H):
+                for x in range(W):
+                    scr[s, 0, y, x] = 0x45
+                    scr[s, 1, y, x] = 7
+                    scr[s, 2, y, x] = 0xFF
         return
-    if f == 0x37:
+    if f == 0x37:  # DECSC
         _save(st, SAVED)
-    elif f == 0x38:
+    elif f == 0x38:  # DECRC
         _restore(st, SAVED, H, W)
-    elif f == 0x44:
-        _linefeed(ch, fg, bg, st)
-    elif f == 0x45:
+    elif f == 0x44:  # IND
+        _linefeed(scr, st)
+    elif f == 0x45:  # NEL
         st[X] = 0
-        _linefeed(ch, fg, bg, st)
-    elif f == 0x4D:
+        _linefeed(scr, st)
+    elif f == 0x4D:  # RI
         st[WP] = 0
         if st[Y] == st[TOP]:
-            _scroll_down(ch, fg, bg, st[SCR], st[TOP], st[BOT], 1, st[PBG] & 0xFF)
+            _scroll_down(scr, st[SCR], st[TOP], st[BOT], 1, st[PBG] & 0xFF)
         elif st[Y] > 0:
             st[Y] -= 1
-    elif f == 0x48:
-        tabs[st[X]] = 1
-    elif f == 0x63:
-        _reset(ch, fg, bg, tabs, st)
+    elif f == 0x48:  # HTS
+        st[TAB + st[X]] = 1
+    elif f == 0x63:  # RIS
+        _reset(scr, st)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _is_string_intro(b):
     return b == 0x5D or b == 0x50 or b == 0x5F or b == 0x5E or b == 0x58
 
 
-@njit(cache=True)
-def _esc_byte(ch, fg, bg, tabs, st, par, b):
+@njit
+def _esc_byte(scr, st, b):
     """A byte right after ESC. Returns True when the byte was consumed."""
     if b == 0x5B:
         st[PSTATE] = CSI
@@ -626,25 +645,46 @@ def _esc_byte(ch, fg, bg, tabs, st, par, b):
     if 0x30 <= b <= 0x7E:
         st[PSTATE] = GROUND
         st[NINTER] = 0
-        _esc(ch, fg, bg, tabs, st, b)
+        _esc(scr, st, b)
         return True
     st[PSTATE] = GROUND
     return False
 
 
 @njit(cache=True)
-def _utf8_bad(ch, fg, bg, st, uni_t, dec_t):
-    st[UNEED] = 0
-    _emit_cp(ch, fg, bg, st, 0xFFFD, uni_t, dec_t)
-
-
-@njit(cache=True)
-def feed(ch, fg, bg, tabs, st, par, data, lo, hi, dec_t, cp_t, deccp_t, uni_t):
+def feed(scr, st, data, lo, hi, tb):
     """Apply output bytes data[lo:hi] to the terminal state."""
+    H, W = scr.shape[2], scr.shape[3]
     i = lo
     while i < hi:
         b = data[i]
         ps = st[PSTATE]
+        if (ps == GROUND and 0x20 <= b < 0x7F and st[UNEED] == 0 and st[WP] == 0
+                and st[INSERT] == 0):
+            # Fast path: a run of printable ASCII on one line, state in locals, no calls.
+            s, y, x = st[SCR], st[Y], st[X]
+            dec = st[G0 + st[GL]]
+            rev = 16 if st[REV] else 0
+            pfg = st[PFG]
+            code = -1
+            if pfg >= 0:
+                code = ((pfg | 8) if (st[BOLD] and pfg < 8) else pfg) + rev
+            pbg = st[PBG] & 0xFF
+            while i < hi:
+                b = data[i]
+                if b < 0x20 or b >= 0x7F:
+                    break
+                c = tb[T_DEC + b] if dec else b
+                scr[s, 0, y, x] = c
+                scr[s, 1, y, x] = ((0 if c == 0x20 else 7) + rev) if code < 0 else code
+                scr[s, 2, y, x] = pbg
+                i += 1
+                if x + 1 >= W:
+                    st[WP] = st[AUTOWRAP]
+                    break
+                x += 1
+            st[X] = x
+            continue
         if ps == GROUND:
             if st[UNEED] > 0:
                 if st[ULO] <= b <= st[UHI]:
@@ -653,44 +693,38 @@ def feed(ch, fg, bg, tabs, st, par, data, lo, hi, dec_t, cp_t, deccp_t, uni_t):
                     st[ULO] = 0x80
                     st[UHI] = 0xBF
                     if st[UNEED] == 0:
-                        _emit_cp(ch, fg, bg, st, st[UCP], uni_t, dec_t)
+                        _emit_cp(scr, st, st[UCP], tb)
                     i += 1
                     continue
-                _utf8_bad(ch, fg, bg, st, uni_t, dec_t)
+                st[UNEED] = 0
+                _emit_cp(scr, st, 0xFFFD, tb)
                 continue  # read b again on its own
             if b >= 0x20 and b != 0x7F:
                 if b < 0x80:
-                    if st[G0 + st[GL]]:
-                        _put(ch, fg, bg, st, dec_t[b])
-                    else:
-                        _put(ch, fg, bg, st, b)
+                    _put(scr, st, tb[T_DEC + b] if st[G0 + st[GL]] else b)
                 elif not st[UTF8]:
-                    if st[G0 + st[GL]]:
-                        _put(ch, fg, bg, st, deccp_t[b])
-                    else:
-                        _put(ch, fg, bg, st, cp_t[b])
+                    _put(scr, st, tb[(T_DECCP if st[G0 + st[GL]] else T_CP) + b])
+                elif 0xC2 <= b <= 0xDF:
+                    st[UNEED] = 1
+                    st[UCP] = b & 0x1F
+                    st[ULO] = 0x80
+                    st[UHI] = 0xBF
+                elif 0xE0 <= b <= 0xEF:
+                    st[UNEED] = 2
+                    st[UCP] = b & 0x0F
+                    st[ULO] = 0xA0 if b == 0xE0 else 0x80
+                    st[UHI] = 0x9F if b == 0xED else 0xBF
+                elif 0xF0 <= b <= 0xF4:
+                    st[UNEED] = 3
+                    st[UCP] = b & 0x07
+                    st[ULO] = 0x90 if b == 0xF0 else 0x80
+                    st[UHI] = 0x8F if b == 0xF4 else 0xBF
                 else:
-                    if 0xC2 <= b <= 0xDF:
-                        st[UNEED] = 1
-                        st[UCP] = b & 0x1F
-                        st[ULO] = 0x80
-                        st[UHI] = 0xBF
-                    elif 0xE0 <= b <= 0xEF:
-                        st[UNEED] = 2
-                        st[UCP] = b & 0x0F
-                        st[ULO] = 0xA0 if b == 0xE0 else 0x80
-                        st[UHI] = 0x9F if b == 0xED else 0xBF
-                    elif 0xF0 <= b <= 0xF4:
-                        st[UNEED] = 3
-                        st[UCP] = b & 0x07
-                        st[ULO] = 0x90 if b == 0xF0 else 0x80
-                        st[UHI] = 0x8F if b == 0xF4 else 0xBF
-                    else:
-                        _emit_cp(ch, fg, bg, st, 0xFFFD, uni_t, dec_t)
+                    _emit_cp(scr, st, 0xFFFD, tb)
             elif b == 0x1B:
                 st[PSTATE] = ESC
             elif b == 0x0A or b == 0x0B or b == 0x0C:
-                _linefeed(ch, fg, bg, st)
+                _linefeed(scr, st)
             elif b == 0x0D:
                 st[X] = 0
                 st[WP] = 0
@@ -703,11 +737,8 @@ def feed(ch, fg, bg, tabs, st, par, data, lo, hi, dec_t, cp_t, deccp_t, uni_t):
             elif b == 0x0F:
                 st[GL] = 0
             elif b == 0x09:
-                _tab(st, tabs, 1, ch.shape[2])
+                _tab(st, 1, W)
             i += 1
-        elif ps == ESC:
-            if _esc_byte(ch, fg, bg, tabs, st, par, b):
-                i += 1
         elif ps == CSI:
             if 0x30 <= b <= 0x3F and st[NINTER] == 0:
                 if b <= 0x39:
@@ -716,7 +747,7 @@ def feed(ch, fg, bg, tabs, st, par, data, lo, hi, dec_t, cp_t, deccp_t, uni_t):
                     st[PANY] = 1
                 elif b == 0x3B or b == 0x3A:
                     if st[NPAR] < MAXPAR:
-                        par[st[NPAR]] = st[PCUR]
+                        st[PAR + st[NPAR]] = st[PCUR]
                         st[NPAR] += 1
                     st[PCUR] = 0
                     st[PANY] = 1
@@ -732,19 +763,39 @@ def feed(ch, fg, bg, tabs, st, par, data, lo, hi, dec_t, cp_t, deccp_t, uni_t):
                 i += 1
             elif 0x40 <= b <= 0x7E:
                 if st[PANY] and st[NPAR] < MAXPAR:
-                    par[st[NPAR]] = st[PCUR]
+                    st[PAR + st[NPAR]] = st[PCUR]
                     st[NPAR] += 1
                 st[PSTATE] = GROUND
-                _csi(ch, fg, bg, tabs, st, par, b)
                 i += 1
+                n = st[NPAR]
+                if st[PBAD] or st[NINTER] or st[PRIV]:
+                    _csi(scr, st, b)
+                elif b == 0x6D:  # SGR, inline: the most common sequence
+                    _sgr(st, n)
+                elif b == 0x48 or b == 0x66:  # CUP, inline
+                    a0 = st[PAR] if n > 0 else 0
+                    row = (a0 if a0 else 1) - 1
+                    col = 0
+                    if n > 1:
+                        col = (st[PAR + 1] if st[PAR + 1] else 1) - 1
+                    if st[ORIGIN]:
+                        row = min(max(row + st[TOP], st[TOP]), st[BOT])
+                    st[Y] = min(max(row, 0), H - 1)
+                    st[X] = min(max(col, 0), W - 1)
+                    st[WP] = 0
+                else:
+                    _csi(scr, st, b)
             else:
                 st[PSTATE] = GROUND  # abandoned; read b again
+        elif ps == ESC:
+            if _esc_byte(scr, st, b):
+                i += 1
         elif ps == ESC_INTER:
             if 0x20 <= b <= 0x2F:
                 i += 1
             elif 0x30 <= b <= 0x7E and b != 0x5B and not _is_string_intro(b):
                 st[PSTATE] = GROUND
-                _esc(ch, fg, bg, tabs, st, b)
+                _esc(scr, st, b)
                 st[NINTER] = 0
                 i += 1
             else:
@@ -762,25 +813,262 @@ def feed(ch, fg, bg, tabs, st, par, data, lo, hi, dec_t, cp_t, deccp_t, uni_t):
                 i += 1
             else:
                 st[PSTATE] = ESC
-                if _esc_byte(ch, fg, bg, tabs, st, par, b):
+                if _esc_byte(scr, st, b):
                     i += 1
 
 
 @njit(cache=True)
-def run(ch, fg, bg, tabs, st, par, data, offsets, dec_t, cp_t, deccp_t, uni_t,
-        out_ch, out_fg, out_bg, out_cur, k0, want_bg):
-    """Feed records data[offsets[j]:offsets[j+1]] and snapshot a frame after each one into the
+def run(scr, st, data, starts, ends, tb, out_ch, out_fg, out_bg, out_cur, k0, want_bg):
+    """Feed records data[starts[j]:ends[j]] and snapshot a frame after each one into the
     output arrays at k0 + j (24x80 crop; cursor as in Terminal.cursor)."""
     R = out_ch.shape[1]
     C = out_ch.shape[2]
-    for j in range(offsets.shape[0] - 1):
-        feed(ch, fg, bg, tabs, st, par, data, offsets[j], offsets[j + 1], dec_t, cp_t, deccp_t, uni_t)
+    for j in range(starts.shape[0]):
+        feed(scr, st, data, starts[j], ends[j], tb)
         s = st[SCR]
         k = k0 + j
-        out_ch[k, :, :] = ch[s, :R, :C]
-        out_fg[k, :, :] = fg[s, :R, :C]
+        for y in range(R):
+            for x in range(C):
+                out_ch[k, y, x] = scr[s, 0, y, x]
+                out_fg[k, y, x] = scr[s, 1, y, x]
         if want_bg:
-            out_bg[k, :, :] = bg[s, :R, :C]
+            for y in range(R):
+                for x in range(C):
+                    out_bg[k, y, x] = scr[s, 2, y, x]
         x = st[X] + (1 if st[WP] else 0)
         out_cur[k, 0] = min(st[Y], R)
         out_cur[k, 1] = min(x, C)
+
+
+# ---- geometry scan -------------------------------------------------------------------------------
+# The streaming twin of terminal._ADDR (see terminal.scan_geometry): the largest row and column
+# that positioning addresses, the column where text written from a known column ends, and
+# whether the bytes are valid UTF-8. State in one int64 array (SC_* indices).
+(SC_MAXR, SC_MAXC, SC_EXTENT, SC_MODE, SC_AFTERCR, SC_RUNKIND, SC_RUNCOL, SC_RUNBYTES,
+ SC_RUNWIDTH, SC_EPSTAGE, SC_EPLEN, SC_EPSEMI, SC_P0, SC_P0ANY, SC_P1, SC_P1ANY, SC_UNEED,
+ SC_ULO, SC_UHI, SC_UBAD, SC_N) = range(21)
+_SEARCH, _RUN, _ESCP = 0, 1, 2
+
+
+def new_scan(extent: bool) -> np.ndarray:
+    sc = np.zeros(SC_N, np.int64)
+    sc[SC_EXTENT] = 1 if extent else 0
+    return sc
+
+
+@njit
+def _end_run(sc):
+    if sc[SC_RUNKIND] == 1:
+        col = sc[SC_RUNCOL]
+        if sc[SC_EXTENT] and sc[SC_RUNBYTES] > 0 and col + sc[SC_RUNBYTES] - 1 > sc[SC_MAXC]:
+            col = col + sc[SC_RUNWIDTH] - 1
+        sc[SC_MAXC] = max(sc[SC_MAXC], col)
+    sc[SC_RUNKIND] = 0
+    sc[SC_RUNBYTES] = 0
+    sc[SC_RUNWIDTH] = 0
+    sc[SC_AFTERCR] = 0
+
+
+@njit
+def _start_run(sc, kind, col):
+    sc[SC_MODE] = _RUN
+    sc[SC_RUNKIND] = kind
+    sc[SC_RUNCOL] = col
+    sc[SC_RUNBYTES] = 0
+    sc[SC_RUNWIDTH] = 0
+
+
+@njit(cache=True)
+def scan_records(data, starts, ends, sc):
+    for j in range(starts.shape[0]):
+        _scan(data, starts[j], ends[j], sc)
+
+
+@njit
+def _scan(data, lo, hi, sc):
+    for i in range(lo, hi):
+        b = data[i]
+        # UTF-8 validity, independent of everything else
+        fresh = True
+        if sc[SC_UNEED] > 0:
+            if sc[SC_ULO] <= b <= sc[SC_UHI]:
+                sc[SC_UNEED] -= 1
+                sc[SC_ULO] = 0x80
+                sc[SC_UHI] = 0xBF
+                fresh = False
+            else:
+                sc[SC_UBAD] = 1
+                sc[SC_UNEED] = 0
+        if fresh and b >= 0x80:
+            if 0xC2 <= b <= 0xDF:
+                sc[SC_UNEED] = 1
+                sc[SC_ULO] = 0x80
+                sc[SC_UHI] = 0xBF
+            elif 0xE0 <= b <= 0xEF:
+                sc[SC_UNEED] = 2
+                sc[SC_ULO] = 0xA0 if b == 0xE0 else 0x80
+                sc[SC_UHI] = 0x9F if b == 0xED else 0xBF
+            elif 0xF0 <= b <= 0xF4:
+                sc[SC_UNEED] = 3
+                sc[SC_ULO] = 0x90 if b == 0xF0 else 0x80
+                sc[SC_UHI] = 0x8F if b == 0xF4 else 0xBF
+            else:
+                sc[SC_UBAD] = 1
+        # geometry tokens
+        again = True
+        while again:
+            again = False
+            mode = sc[SC_MODE]
+            if mode == _ESCP:
+                if sc[SC_EPSTAGE] == 0:
+                    if b == 0x5B:
+                        sc[SC_EPSTAGE] = 1
+                        sc[SC_EPLEN] = 2
+                        continue
+                    _abort_esc(sc)
+                    again = True
+                    continue
+                if 0x30 <= b <= 0x39:
+                    v = b - 0x30
+                    if sc[SC_EPSEMI] == 0:
+                        if sc[SC_P0] < SAT:
+                            sc[SC_P0] = sc[SC_P0] * 10 + v
+                        sc[SC_P0ANY] = 1
+                    elif sc[SC_EPSEMI] == 1:
+                        if sc[SC_P1] < SAT:
+                            sc[SC_P1] = sc[SC_P1] * 10 + v
+                        sc[SC_P1ANY] = 1
+                    sc[SC_EPLEN] += 1
+                elif b == 0x3B:
+                    sc[SC_EPSEMI] += 1
+                    sc[SC_EPLEN] += 1
+                else:
+                    _esc_final(sc, b)
+                    if not (b == 0x6D or b == 0x4B or b == 0x43 or b == 0x48 or b == 0x66
+                            or b == 0x64 or b == 0x72 or b == 0x60 or b == 0x47):
+                        again = True  # not a final we know: read b again on its own
+                continue
+            if b == 0x1B:
+                if mode == _RUN:
+                    sc[SC_MODE] = _ESCP
+                    sc[SC_EPSTAGE] = 0
+                    sc[SC_EPSEMI] = 0
+                    sc[SC_P0] = sc[SC_P0ANY] = sc[SC_P1] = sc[SC_P1ANY] = 0
+                    sc[SC_EPLEN] = 1
+                    sc[SC_RUNKIND] = sc[SC_RUNKIND] + 10  # remember the run while parsing
+                else:
+                    sc[SC_MODE] = _ESCP
+                    sc[SC_EPSTAGE] = 0
+                    sc[SC_EPSEMI] = 0
+                    sc[SC_P0] = sc[SC_P0ANY] = sc[SC_P1] = sc[SC_P1ANY] = 0
+                    sc[SC_EPLEN] = 1
+                sc[SC_AFTERCR] = 0
+                continue
+            if b == 0x0D:
+                _end_run(sc)
+                _start_run(sc, 1, 1)
+                sc[SC_AFTERCR] = 1
+                continue
+            if mode == _RUN:
+                if sc[SC_AFTERCR] and b == 0x0A:
+                    sc[SC_AFTERCR] = 0
+                    continue
+                sc[SC_AFTERCR] = 0
+                if 0x20 <= b <= 0x7E:
+                    sc[SC_RUNBYTES] += 1
+                    sc[SC_RUNWIDTH] += 1
+                else:
+                    _end_run(sc)
+                    sc[SC_MODE] = _SEARCH
+
+
+@njit
+def _abort_esc(sc):
+    """The ESC was not the start of anything we scan for: a run it interrupted ends."""
+    if sc[SC_RUNKIND] >= 10:
+        sc[SC_RUNKIND] -= 10
+        _end_run(sc)
+    sc[SC_MODE] = _SEARCH
+
+
+@njit
+def _esc_final(sc, f):
+    in_run = sc[SC_RUNKIND] >= 10
+    if in_run and (f == 0x6D or f == 0x4B or f == 0x43):
+        # colour / erase / cursor forward inside a run: the run goes on
+        sc[SC_RUNKIND] -= 10
+        sc[SC_RUNBYTES] += sc[SC_EPLEN] + 1
+        if f == 0x43:
+            sc[SC_RUNWIDTH] += sc[SC_P0] if sc[SC_P0ANY] else 1
+        sc[SC_MODE] = _RUN
+        return
+    if in_run:
+        sc[SC_RUNKIND] -= 10
+        _end_run(sc)
+    sc[SC_MODE] = _SEARCH
+    if sc[SC_EPSEMI] > 1:
+        return
+    if f == 0x48 or f == 0x66:
+        sc[SC_MAXR] = max(sc[SC_MAXR], sc[SC_P0] if sc[SC_P0ANY] else 1)
+        col = sc[SC_P1] if (sc[SC_EPSEMI] == 1 and sc[SC_P1ANY]) else 1
+        _start_run(sc, 1, col)
+    elif f == 0x64:
+        sc[SC_MAXR] = max(sc[SC_MAXR], sc[SC_P0] if sc[SC_P0ANY] else 1)
+        _start_run(sc, 2, 0)
+    elif f == 0x72:
+        if sc[SC_EPSEMI] == 1 and sc[SC_P1ANY]:
+            sc[SC_MAXR] = max(sc[SC_MAXR], sc[SC_P1])
+        _start_run(sc, 2, 0)
+    elif f == 0x47 or f == 0x60:
+        _start_run(sc, 1, sc[SC_P0] if sc[SC_P0ANY] else 1)
+
+
+@njit(cache=True)
+def scan_finish(sc):
+    if sc[SC_RUNKIND] >= 10:
+        sc[SC_RUNKIND] -= 10
+    _end_run(sc)
+    sc[SC_MODE] = _SEARCH
+
+
+# ---- container headers ---------------------------------------------------------------------------
+
+@njit(inline="always")
+def _i32(buf, p):
+    v = np.int64(buf[p]) | (np.int64(buf[p + 1]) << 8) | (np.int64(buf[p + 2]) << 16) \
+        | (np.int64(buf[p + 3]) << 24)
+    return v - (1 << 32) if v >= (1 << 31) else v
+
+
+@njit(cache=True)
+def parse_records(buf, pos, nle, max_record, cap, sec, usec, ch, start, end):
+    """The compiled twin of container._parse_py (same outputs, same problem codes)."""
+    hs = 13 if nle else 12
+    size = buf.shape[0]
+    n = 0
+    while n < cap and size - pos >= hs:
+        s = _i32(buf, pos)
+        u = _i32(buf, pos + 4)
+        ln = _i32(buf, pos + 8)
+        c = buf[pos + 12] if nle else 0
+        if ln < 0:
+            return n, pos, 1
+        if ln > max_record:
+            return n, pos, 2
+        if u < 0 or u >= 1000000:
+            return n, pos, 3
+        if c > 2:
+            return n, pos, 4
+        if (c == 1 and ln != 1) or (c == 2 and ln != 4):
+            return n, pos, 5
+        e = pos + hs + ln
+        if e > size:
+            break
+        sec[n] = s
+        usec[n] = u
+        ch[n] = c
+        start[n] = pos + hs
+        end[n] = e
+        pos = e
+        n += 1
+    return n, pos, 0

@@ -30,8 +30,8 @@ IBMgraphics / CP437 (files that are not valid UTF-8), keyed by the byte::
 UTF-8 recordings: each character takes one cell. Code points that are the CP437 images of the bytes
 above (U+2502 │, U+2500 ─, U+250C ┌, ..., U+00B7 ·, U+25A0 ■, U+2261 ≡, U+00B1 ±, U+2591 ░,
 U+2592 ▒, U+2320 ⌠, U+2248 ≈) fold like those bytes; the Unicode images of DEC glyphs that CP437
-lacks fold like DEC (U+25C6 ◆ -> }, U+23BA ⎺ / U+23BD ⎽ -> -, U+2264 ≤ -> <, U+2265 ≥ -> >,
-U+03C0 π -> #). ▒ is both CP437's lit corridor and DEC's ``a``; in UTF-8 text we read it as the
+lacks fold like DEC (U+25C6 ◆ and U+2666 ♦ -> }, U+22C5 ⋅ -> ., U+23BA ⎺ / U+23BD ⎽ -> -,
+U+2264 ≤ -> <, U+2265 ≥ -> >, U+03C0 π -> #). ▒ is both CP437's lit corridor and DEC's ``a``; in UTF-8 text we read it as the
 corridor (``#``), which is what NetHack's Enhanced symset means by it. Any other code point below
 256 is stored as its Latin-1 byte; anything else as ``0x1A`` (ASCII SUB, "character not
 representable"), never as a printable byte that NetHack uses for a symbol.
@@ -86,12 +86,17 @@ DEC_UNICODE: dict[int, str] = {
 }
 
 
+# Other code points emulators use for the same DEC glyphs (asciinema's avt, for one).
+DEC_UNICODE_ALT: dict[int, str] = {ord("`"): "\u2666", ord("~"): "\u22c5"}
+
+
 def _unicode_map() -> dict[int, int]:
     m: dict[int, int] = {}
     # DEC images first, then CP437 images override (so U+2592 reads as CP437's corridor).
-    for dec, uni in DEC_UNICODE.items():
-        if dec in DEC_TO_ASCII:
-            m[ord(uni)] = DEC_TO_ASCII[dec]
+    for table in (DEC_UNICODE, DEC_UNICODE_ALT):
+        for dec, uni in table.items():
+            if dec in DEC_TO_ASCII:
+                m[ord(uni)] = DEC_TO_ASCII[dec]
     for byte, ascii_ in CP437_TO_ASCII.items():
         m[ord(bytes([byte]).decode("cp437"))] = ascii_
     return m

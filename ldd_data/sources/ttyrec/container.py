@@ -15,10 +15,11 @@ Formats (detected from the bytes, never from the file name):
   as a little-endian int32.
 
 Memory stays bounded whatever the file size: the decompressed stream is read in 64 KiB chunks and
-records are yielded one by one; a record may not claim more than ``max_record_bytes`` (16 MiB by
-default; real records are a few KiB), so a corrupt header claiming 2 GiB is an error, never an
-allocation. Damage raises :class:`TtyrecError` at the point where it is found, after every record
-before it has been yielded.
+parsed into blocks of records (``iter_blocks``; headers are parsed by the compiled twin of
+``_parse_py`` when Numba is installed); ``iter_records`` yields them one by one. A record may not
+claim more than ``max_record_bytes`` (16 MiB by default; real records are a few KiB), so a
+corrupt header claiming 2 GiB is an error, never an allocation. Damage raises
+:class:`TtyrecError` at the point where it is found, after every record before it.
 """
 from __future__ import annotations
 
@@ -29,10 +30,13 @@ import os
 import struct
 import zlib
 from dataclasses import dataclass
+
+import numpy as np
 from typing import IO, Iterable, Iterator, NamedTuple, Sequence
 
-__all__ = ["TtyrecError", "TtyrecInfo", "Record", "detect", "iter_records", "iter_parts",
-           "open_decompressed", "MAX_RECORD_BYTES", "CH_OUTPUT", "CH_KEY", "CH_SCORE"]
+__all__ = ["TtyrecError", "TtyrecInfo", "Record", "RecordBlock", "detect", "iter_records",
+           "iter_parts", "iter_blocks", "open_decompressed", "MAX_RECORD_BYTES", "CH_OUTPUT",
+           "CH_KEY", "CH_SCORE"]
 
 CH_OUTPUT, CH_KEY, CH_SCORE = 0, 1, 2
 MAX_RECORD_BYTES = 16 << 20
@@ -137,12 +141,12 @@ class _Reader:
 
 # ---- format detection ----------------------------------------------------------------------------
 
-def _parse_prefix(buf: bytes, nle: bool, max_record: int) -> tuple[int, bool, bool]:
+def _parse_prefix(buf: bytes, nle: bool, max_record: int) -> tuple[int, bool, bool, int]:
     """Parse as many whole records of ``buf`` as possible under one header layout.
 
-    Returns (records parsed, consistent, saw a score record). Inconsistent means a header that
-    no real file has: negative or oversized length, microseconds outside [0, 1e6), an unknown
-    channel, or a keypress/score record of the wrong size.
+    Returns (records parsed, stopped at an impossible header, saw a score record, bytes used).
+    Impossible means a header no real file has: negative or oversized length, microseconds
+    outside [0, 1e6), an unknown channel, or a keypress/score record of the wrong size.
     """
     hdr = _HDR_NLE if nle else _HDR
     pos, n, scores, size = 0, 0, False, len(buf)
@@ -150,39 +154,35 @@ def _parse_prefix(buf: bytes, nle: bool, max_record: int) -> tuple[int, bool, bo
         if nle:
             sec, usec, ln, ch = hdr.unpack_from(buf, pos)
             if ch > 2 or (ch == CH_KEY and ln != 1) or (ch == CH_SCORE and ln != 4):
-                return n, False, scores
+                return n, True, scores, pos
             scores = scores or ch == CH_SCORE
         else:
             sec, usec, ln = hdr.unpack_from(buf, pos)
         if ln < 0 or ln > max_record or not 0 <= usec < 1_000_000:
-            return n, False, scores
+            return n, True, scores, pos
         end = pos + hdr.size + ln
         if end > size:
             break
         pos, n = end, n + 1
-    return n, True, scores
+    return n, False, scores, pos
 
 
 def _decide_version(buf: bytes, complete: bool, max_record: int) -> int | None:
     """v1 or NLE (2/3) for a stream starting with ``buf`` (``complete``: buf is the whole stream).
 
-    Each layout is tried on the prefix; a layout under which some header is impossible is out.
-    Of the rest, one that explains the whole (complete) stream exactly wins, then the one that
-    parses more records, then v1. A stream whose first record is already cut short is read as the
-    layout whose first header is consistent, so the reader reports the truncation itself.
+    Each layout is parsed over the prefix. The layout that explains more whole records wins
+    (a damaged file still has its good records first: the reader then reports the damage where
+    it is); then one that explains a complete stream exactly; then v1. A layout whose very first
+    header is impossible is out, so random bytes are "not a ttyrec".
     """
     cands = []
     for nle in (False, True):
-        n, ok, scores = _parse_prefix(buf, nle, max_record)
-        if not ok:
+        n, bad, scores, used = _parse_prefix(buf, nle, max_record)
+        if n == 0 and bad:
             continue
-        hdr = _HDR_NLE if nle else _HDR
-        pos = 0
-        for _ in range(n):
-            pos += hdr.size + hdr.unpack_from(buf, pos)[2]
-        exact = complete and pos == len(buf)
+        exact = complete and not bad and used == len(buf)
         version = (3 if scores else 2) if nle else 1
-        cands.append((exact, n, -version, version))
+        cands.append((n, exact, -version, version))
     if not cands:
         return None
     cands.sort(reverse=True)
@@ -223,12 +223,117 @@ def _version_or_raise(path: str, buf: bytes, complete: bool, max_record: int) ->
     return v
 
 
-# ---- records -------------------------------------------------------------------------------------
+# ---- records ------------------------------------------------------------------------------------
 
-def _iter_tuples(path, version: int | None = None, max_record_bytes: int = MAX_RECORD_BYTES,
-                 info_out: list | None = None) -> Iterator[tuple[int, int, int, bytes]]:
-    """Records of one file as plain tuples ``(sec, usec, channel, data)`` (the fast path)."""
+@dataclass
+class RecordBlock:
+    """Consecutive records of one file, parsed together (the decoder's unit of work).
+
+    ``buf`` holds the decompressed bytes; record j's payload is ``buf[start[j]:end[j]]``.
+    ``first`` is the index of the first record in its file, ``base`` the stream offset of
+    ``buf[0]``, ``part`` the part index in a multi-part game.
+    """
+
+    sec: np.ndarray      # int64
+    usec: np.ndarray     # int64
+    channel: np.ndarray  # uint8
+    start: np.ndarray    # int64
+    end: np.ndarray      # int64
+    buf: bytes
+    first: int = 0
+    base: int = 0
+    part: int = 0
+
+    def __len__(self) -> int:
+        return len(self.sec)
+
+    def data(self, j: int) -> bytes:
+        return self.buf[self.start[j]:self.end[j]]
+
+    @property
+    def payload_bytes(self) -> int:
+        return int((self.end - self.start).sum())
+
+
+# Header problems, as codes shared by the Python and the compiled parser.
+_OK, _E_NEG, _E_BIG, _E_USEC, _E_CHAN, _E_CHLEN = 0, 1, 2, 3, 4, 5
+BLOCK_RECORDS = 4096
+
+
+def _parse_py(buf: bytes, pos: int, nle: bool, max_record: int, cap: int, out) -> tuple[int, int, int]:
+    """Parse whole records from buf[pos:] into ``out`` (sec, usec, ch, start, end arrays).
+
+    Returns (records parsed, position after them, problem code of the record at that position).
+    """
+    sec_a, usec_a, ch_a, st_a, en_a = out
+    hdr = _HDR_NLE if nle else _HDR
+    hs = hdr.size
+    size = len(buf)
+    n = 0
+    while n < cap and size - pos >= hs:
+        if nle:
+            sec, usec, ln, ch = hdr.unpack_from(buf, pos)
+        else:
+            sec, usec, ln = hdr.unpack_from(buf, pos)
+            ch = 0
+        if ln < 0:
+            return n, pos, _E_NEG
+        if ln > max_record:
+            return n, pos, _E_BIG
+        if not 0 <= usec < 1_000_000:
+            return n, pos, _E_USEC
+        if ch > 2:
+            return n, pos, _E_CHAN
+        if (ch == CH_KEY and ln != 1) or (ch == CH_SCORE and ln != 4):
+            return n, pos, _E_CHLEN
+        end = pos + hs + ln
+        if end > size:
+            break
+        sec_a[n], usec_a[n], ch_a[n], st_a[n], en_a[n] = sec, usec, ch, pos + hs, end
+        pos = end
+        n += 1
+    return n, pos, _OK
+
+
+def _parser():
+    """The compiled header parser when Numba is there, else the Python one."""
+    try:
+        from ._kernel import parse_records
+    except ImportError:
+        return _parse_py
+
+    def parse(buf, pos, nle, max_record, cap, out):
+        n, pos, err = parse_records(np.frombuffer(buf, np.uint8), pos, nle, max_record, cap, *out)
+        return int(n), int(pos), int(err)
+    return parse
+
+
+def _problem(code: int, buf: bytes, pos: int, nle: bool, max_record: int, v: int) -> str:
+    hdr = _HDR_NLE if nle else _HDR
+    fields = hdr.unpack_from(buf, pos)
+    ln = fields[2]
+    if code == _E_NEG:
+        return f"negative payload length {ln}"
+    if code == _E_BIG:
+        return (f"header claims a {ln}-byte payload, more than the {max_record}-byte limit "
+                "(corrupt header?)")
+    if code == _E_USEC:
+        return f"corrupt header: microseconds {fields[1]} out of range"
+    if code == _E_CHAN:
+        return f"unknown channel {fields[3]} in a v{v} header"
+    ch = fields[3]
+    return f"channel {ch} record of {ln} bytes (expected {1 if ch == CH_KEY else 4})"
+
+
+def iter_blocks(path, version: int | None = None, max_record_bytes: int = MAX_RECORD_BYTES,
+                info_out: list | None = None, part: int = 0,
+                block_records: int = BLOCK_RECORDS) -> Iterator[RecordBlock]:
+    """Stream the records of one file as RecordBlocks (at most ``block_records`` records each).
+
+    A damaged file raises TtyrecError after the blocks of every record before the damage.
+    """
     path = os.fspath(path)
+    parse = _parser()
     f, kind = open_decompressed(path)
     with f:
         r = _Reader(f, path, kind)
@@ -237,64 +342,58 @@ def _iter_tuples(path, version: int | None = None, max_record_bytes: int = MAX_R
         if info_out is not None:
             info_out.append(TtyrecInfo(path, kind, v))
         nle = v > 1
-        hdr = _HDR_NLE if nle else _HDR
-        hsize = hdr.size
-        unpack = hdr.unpack_from
-        pos = 0        # position of the next record in buf
-        base = 0       # stream offset of buf[0]
-        index = 0
+        hs = (_HDR_NLE if nle else _HDR).size
+        pos, base, index = 0, 0, 0
+        cap = int(block_records)
         while True:
-            avail = len(buf) - pos
-            if avail < hsize:
-                more = r.read(CHUNK, base + len(buf))
-                if not more:
-                    if avail == 0:
-                        return
-                    raise TtyrecError(path, f"truncated record header: {avail} of {hsize} bytes",
-                                      base + pos, index)
-                buf = buf[pos:] + more
-                base += pos
-                pos = 0
+            room = min(cap, (len(buf) - pos) // hs + 1)  # no more records than the bytes hold
+            out = (np.empty(room, np.int64), np.empty(room, np.int64), np.empty(room, np.uint8),
+                   np.empty(room, np.int64), np.empty(room, np.int64))
+            n, npos, err = parse(buf, pos, nle, max_record_bytes, room, out)
+            if n:
+                arrays = [a[:n] if 2 * n >= room else a[:n].copy() for a in out]
+                yield RecordBlock(*arrays, buf, index, base, part)
+                index += n
+            if err:
+                raise TtyrecError(path, _problem(err, buf, npos, nle, max_record_bytes, v),
+                                  base + npos, index)
+            pos = npos
+            if n == room and room == cap:
                 continue
-            if nle:
-                sec, usec, ln, ch = unpack(buf, pos)
-                if ch > 2:
-                    raise TtyrecError(path, f"unknown channel {ch} in a v{v} header", base + pos, index)
-                if (ch == CH_KEY and ln != 1) or (ch == CH_SCORE and ln != 4):
-                    raise TtyrecError(path, f"channel {ch} record of {ln} bytes (expected "
-                                            f"{1 if ch == CH_KEY else 4})", base + pos, index)
-            else:
-                sec, usec, ln = unpack(buf, pos)
-                ch = 0
-            if ln < 0:
-                raise TtyrecError(path, f"negative payload length {ln}", base + pos, index)
-            if ln > max_record_bytes:
-                raise TtyrecError(path, f"header claims a {ln}-byte payload, more than the "
-                                        f"{max_record_bytes}-byte limit (corrupt header?)",
+            avail = len(buf) - pos
+            need = CHUNK
+            if avail >= hs:  # a whole header: read at least what its payload still lacks
+                need = max(CHUNK, hs + (_HDR_NLE if nle else _HDR).unpack_from(buf, pos)[2] - avail)
+            more = r.read(need, base + len(buf))
+            if not more:
+                if avail == 0:
+                    return
+                if avail < hs:
+                    raise TtyrecError(path, f"truncated record header: {avail} of {hs} bytes",
+                                      base + pos, index)
+                ln = (_HDR_NLE if nle else _HDR).unpack_from(buf, pos)[2]
+                raise TtyrecError(path, f"truncated payload: {avail - hs} of {ln} bytes",
                                   base + pos, index)
-            if not 0 <= usec < 1_000_000:
-                raise TtyrecError(path, f"corrupt header: microseconds {usec} out of range",
-                                  base + pos, index)
-            start = pos + hsize
-            end = start + ln
-            if end > len(buf):
-                # Payload spans chunks: read exactly what is missing (bounded by ln).
-                parts = [buf[pos:]]
-                have = len(buf) - pos
-                need = hsize + ln
-                while have < need:
-                    more = r.read(max(CHUNK, need - have), base + pos + have)
-                    if not more:
-                        raise TtyrecError(path, f"truncated payload: {have - hsize} of {ln} bytes",
-                                          base + pos, index)
-                    parts.append(more)
-                    have += len(more)
-                base += pos
-                buf = b"".join(parts)
-                pos, start, end = 0, hsize, hsize + ln
-            yield sec, usec, ch, buf[start:end]
-            pos = end
-            index += 1
+            # keep only the unparsed tail; blocks already yielded hold their own buffer
+            parts = [buf[pos:], more]
+            have = avail + len(more)
+            while have < need and len(more) > 0:
+                more = r.read(need - have, base + pos + have)
+                parts.append(more)
+                have += len(more)
+            base += pos
+            buf = b"".join(parts)
+            pos = 0
+
+
+def _iter_tuples(path, version: int | None = None, max_record_bytes: int = MAX_RECORD_BYTES,
+                 info_out: list | None = None) -> Iterator[tuple[int, int, int, bytes]]:
+    """Records of one file as plain tuples ``(sec, usec, channel, data)``."""
+    for blk in iter_blocks(path, version, max_record_bytes, info_out):
+        buf = blk.buf
+        for s, u, c, a, b in zip(blk.sec.tolist(), blk.usec.tolist(), blk.channel.tolist(),
+                                 blk.start.tolist(), blk.end.tolist()):
+            yield s, u, c, buf[a:b]
 
 
 def iter_records(path, version: int | None = None,

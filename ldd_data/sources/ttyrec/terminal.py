@@ -2,13 +2,14 @@
 
 Why our own emulator: NLE's C converter is fast but wrong in known ways (it drops the last record,
 splits UTF-8 characters into one cell per byte, lets an SGR reset end DEC line drawing, ignores
-scroll regions); the compiled emulators on PyPI get the text right but hand back colours only
-through per-cell Python objects, which is slower than NLE; pyte is right but ~30x slower. This
-module is an xterm-compatible emulator written for throughput in pure Python: the record is cut
-into tokens by one compiled regex, a run of printable text is written with a single slice
-assignment into flat ``bytearray`` screens, colours are computed at write time with
-``bytes.translate``, and a frame is two numpy copies of a ``[24, 80]`` view. See
-``benchmarks/ttyrec_engines.py`` for the measured comparison.
+scroll regions and 256-colour codes); the compiled emulators on PyPI get the text right but hand
+back colours only through per-cell Python objects (slower than NLE), and pyte is ~100x slower.
+Two engines implement one xterm-compatible semantics here: :class:`Terminal`, pure Python and
+readable (the reference, and the fallback without Numba: a compiled regex cuts a record into
+tokens, text runs are single slice writes into flat ``bytearray`` screens), and ``_kernel``, the
+same machine compiled with Numba (the fast path, used when Numba is installed). Tests require
+identical frames from both. ``benchmarks/ttyrec_engines.py`` measures them against NLE, pyavt
+and pyte.
 
 Conventions (what the arrays mean):
 
@@ -16,10 +17,12 @@ Conventions (what the arrays mean):
   IBMgraphics, their Unicode images) are folded to NetHack's plain ASCII symbols as NLE does
   (tables in ``charmaps``). UTF-8 recordings take one cell per character.
 * ``tty_colors`` int8, NLE's encoding: foreground 0-7 for SGR 30-37, +8 when bold (SGR 1) or
-  bright (SGR 90-97); a cell in the default foreground is 7, or 0 when it holds a blank; erased
-  cells are 0. **Reverse video adds 16** (so values are 0-31), exactly as NLE encodes it.
-* ``tty_background`` int8 (optional): background 0-15, -1 for the terminal default. Erased cells
-  take the current background, as xterm does.
+  bright (SGR 90-97, 256-colour indices 8-15); a cell in the default foreground is 7, or 0 when
+  it holds a blank; erased cells are 0. **Reverse video adds 16** (values 0-31), exactly as NLE
+  encodes it. ``sgr="nle"`` reads colour codes as NLE's converter does instead (it ignores
+  256-colour and bright codes); nle's expected colours were made that way.
+* ``tty_background`` int8 (optional, ``background=True``): background 0-15, -1 for the terminal
+  default. Erased cells take the current background, as xterm does.
 * ``tty_cursor`` uint8 (row, col) on the 24x80 crop. A cursor outside the crop reads as row 24 /
   col 80 (NLE's "offscreen" convention); a cursor waiting to wrap after the last column reads as
   one past that column.
@@ -31,17 +34,18 @@ sequence or UTF-8 character cut by a record boundary takes effect in the frame o
 that completes it.
 
 Terminal size: v1 files do not record it, and public-server players used wide and tall terminals
-(menus drawn at column 83, status lines under row 24). Each part file is scanned once before it is
-decoded, and emulated at the largest row and column it addresses (cursor positioning, scroll
-regions), never below 80x24; frames are the top-left 24x80 crop. A file that only addresses
-24 rows scrolls at row 24, as the real terminal did.
+(menus drawn at column 83, ``--More--`` at column 116, status lines under row 24). Each part is
+scanned before it is decoded (``scan_geometry``) and emulated at the size it needs, never below
+80x24; frames are the top-left 24x80 crop. A file that only addresses 24 rows scrolls at row 24,
+as the real terminal did.
 
 Keypresses (v2/v3 channel 1) belong to the frame that was on screen when the key was pressed: the
 last frame before the key. ``action[t]`` is the first key pressed while frame ``t`` was the newest
-(-1 if none); every key, including further keys on the same frame, is in ``FrameBatch.keys``.
-The frames that have a key, in order, are NLE's converter frames, and their keys are NLE's
-``keypresses`` (see tests). Scores (v3 channel 2) likewise: ``score[t]`` is the last score logged
-while frame ``t`` was newest, carried forward; -1 before the first.
+(-1 if none); every key, including further keys on the same frame, is in ``FrameBatch.keys``, and
+``FrameBatch.by_keypress()`` gives one row per key: exactly NLE's converter frames and
+``keypresses`` for v2/v3 files (see tests). Scores (v3 channel 2): ``score[t]`` is the last score
+logged while frame ``t`` was newest, carried forward (-1 before the first); each key carries the
+last score logged before it (NLE's ``scores``).
 
 Damage: :class:`TtyrecError` is raised where the file is damaged, *after* every frame decoded
 before the damage has been yielded (the partial batch is flushed first), so the caller chooses
@@ -50,16 +54,17 @@ whether to keep or drop a partial game. ``err.frames`` says how many frames were
 from __future__ import annotations
 
 import codecs
+import importlib.util
 import os
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
 from . import charmaps
-from .container import (CH_KEY, CH_OUTPUT, CH_SCORE, MAX_RECORD_BYTES, TtyrecError,
-                        _iter_tuples)
+from .container import (BLOCK_RECORDS, CH_KEY, CH_OUTPUT, CH_SCORE, MAX_RECORD_BYTES,
+                        RecordBlock, TtyrecError, iter_blocks)
 
 __all__ = ["Terminal", "Geometry", "FrameBatch", "scan_geometry", "decode", "decode_records",
            "ROWS", "COLS", "MAX_COLS", "MAX_ROWS"]
@@ -713,7 +718,7 @@ _DEC_STR = {k: v for k, v in charmaps.DEC_TO_ASCII.items()}
 
 @dataclass(frozen=True)
 class Geometry:
-    """What a part file needs its terminal to be: size it addresses and text encoding."""
+    """What a part file needs its terminal to be: the size it addresses and its text encoding."""
 
     cols: int
     rows: int
@@ -722,83 +727,143 @@ class Geometry:
     addressed_rows: int = 0
 
 
-def scan_geometry(path, version: int | None = None, max_record_bytes: int = MAX_RECORD_BYTES,
-                  text_extent: bool | None = None) -> Geometry:
-    """One streaming pass over a file: the terminal size it needs and whether its output is UTF-8.
+def _numba_available() -> bool:
+    return importlib.util.find_spec("numba") is not None
 
-    Size: the largest row and column that cursor positioning and scroll regions address, and with
-    ``text_extent`` (default: for v1 files) the column where text written from a known column
-    ends; never below 80x24, at most MAX_COLS x MAX_ROWS. Public-server players had wide
-    terminals and NetHack fits its text to the real width, so where its text ends is evidence of
-    that width; NLE's recorder (v2/v3) writes to a fixed 80x24 terminal that wraps long lines, so
-    only addressing counts there.
 
-    Encoding: output that is not valid UTF-8 is CP437 (IBMgraphics). Raises TtyrecError like the
-    decoder does.
-    """
-    max_r = max_c = 0
-    dec = codecs.getincrementaldecoder("utf-8")()
-    utf8 = True
-    tail = b""
-    pending: list[bytes] = []
-    size = 0
-    info: list = []
-    extent = text_extent
-
-    def scan(blob: bytes, tail: bytes) -> None:
-        nonlocal max_r, max_c, utf8
-        if utf8:
-            try:
-                dec.decode(blob)
-            except UnicodeDecodeError:
-                utf8 = False
-        # An addressing sequence cut where two blobs meet is found again in tail + blob
-        # (a maximum does not mind being counted twice).
-        for a, b, f, cr, run in _ADDR.findall(tail + blob):
-            if cr:
-                col = 1
-            elif f == b"H" or f == b"f":
-                max_r = max(max_r, int(a or 1))
-                col = int(b or 1)
-            elif f == b"d":
-                max_r = max(max_r, int(a or 1))
-                continue
-            elif f == b"r":
-                if b:
-                    max_r = max(max_r, int(b))
-                continue
-            else:  # G `
-                col = int(a or 1)
-            if extent and run and col + len(run) - 1 > max_c:
-                col += _run_width(run) - 1
-            max_c = max(max_c, col)
-
-    for sec, usec, ch, data in _iter_tuples(path, version, max_record_bytes, info):
-        if extent is None:
-            extent = info[0].version == 1
-        if ch == CH_OUTPUT and data:
-            pending.append(data)
-            size += len(data)
-            if size > (1 << 20):
-                blob = b"".join(pending)
-                scan(blob, tail)
-                tail = blob[-256:]
-                pending, size = [], 0
-    if pending:
-        scan(b"".join(pending), tail)
-    if utf8:
-        try:
-            dec.decode(b"", final=True)
-        except UnicodeDecodeError:
-            pass  # a character cut by the end of the file does not make it CP437
+def _geometry(max_r: int, max_c: int, utf8: bool) -> Geometry:
     rows = min(max(ROWS, max_r), MAX_ROWS)
     cols = min(max(COLS, max_c), MAX_COLS)
     return Geometry(cols, rows, "utf-8" if utf8 else "cp437", max_c, max_r)
 
 
+class _Scanner:
+    """Streaming geometry scan over blocks (compiled, or the regex reference)."""
+
+    def __init__(self, extent: bool, compiled: bool):
+        self.extent, self.compiled = extent, compiled
+        if compiled:
+            from . import _kernel as k
+            self.k, self.sc = k, k.new_scan(extent)
+        else:
+            self.max_r = self.max_c = 0
+            self.dec = codecs.getincrementaldecoder("utf-8")()
+            self.utf8 = True
+            self.tail = b""
+            self.pending: list[bytes] = []
+            self.size = 0
+
+    def add(self, blk: RecordBlock) -> None:
+        sel = (blk.channel == CH_OUTPUT) & (blk.end > blk.start)
+        if self.compiled:
+            self.k.scan_records(np.frombuffer(blk.buf, np.uint8), blk.start[sel], blk.end[sel],
+                                self.sc)
+            return
+        buf = blk.buf
+        for a, b in zip(blk.start[sel].tolist(), blk.end[sel].tolist()):
+            self.pending.append(buf[a:b])
+            self.size += b - a
+        if self.size > (1 << 20):
+            self._scan_pending()
+
+    def _scan_pending(self) -> None:
+        blob = b"".join(self.pending)
+        self.pending, self.size = [], 0
+        if self.utf8:
+            try:
+                self.dec.decode(blob)
+            except UnicodeDecodeError:
+                self.utf8 = False
+        # A token cut where two blobs meet is found again in tail + blob (a maximum does not
+        # mind being counted twice).
+        for a, b, f, cr, run in _ADDR.findall(self.tail + blob):
+            if cr:
+                col = 1
+            elif f == b"H" or f == b"f":
+                self.max_r = max(self.max_r, int(a or 1))
+                col = int(b or 1)
+            elif f == b"d":
+                self.max_r = max(self.max_r, int(a or 1))
+                continue
+            elif f == b"r":
+                if b:
+                    self.max_r = max(self.max_r, int(b))
+                continue
+            else:  # G `
+                col = int(a or 1)
+            if self.extent and run and col + len(run) - 1 > self.max_c:
+                col += _run_width(run) - 1
+            self.max_c = max(self.max_c, col)
+        self.tail = blob[-256:]
+
+    def result(self) -> Geometry:
+        if self.compiled:
+            k, sc = self.k, self.sc
+            k.scan_finish(sc)
+            return _geometry(int(sc[k.SC_MAXR]), int(sc[k.SC_MAXC]), not sc[k.SC_UBAD])
+        if self.pending:
+            self._scan_pending()
+        return _geometry(self.max_r, self.max_c, self.utf8)
+
+
+def scan_geometry(path, version: int | None = None, max_record_bytes: int = MAX_RECORD_BYTES,
+                  text_extent: bool | None = None, compiled: bool | None = None) -> Geometry:
+    """One streaming pass over a file: the terminal size it needs and whether its output is UTF-8.
+
+    Size: the largest row and column that cursor positioning and scroll regions address, and with
+    ``text_extent`` (default: for v1 files) the column where text written from a known column
+    (after a cursor move or a carriage return; colour, erase and cursor-forward sequences may be
+    inside it) ends; never below 80x24, at most MAX_COLS x MAX_ROWS. Public-server players had
+    wide terminals and NetHack fits its text to the real width, so where its text ends is evidence
+    of that width; NLE's recorder (v2/v3) writes to a fixed 80x24 terminal that wraps long lines,
+    so only addressing counts there.
+
+    Encoding: output that is not valid UTF-8 is CP437 (IBMgraphics).
+    Raises TtyrecError like the decoder does.
+    """
+    geo, _, err = _scan(path, version, max_record_bytes, text_extent, compiled, 0, 0)
+    if err is not None:
+        raise err
+    return geo
+
+
+def _scan(path, version, max_record_bytes, text_extent, compiled, keep_bytes, part):
+    """(Geometry, the blocks when they fit in keep_bytes else None, TtyrecError or None).
+
+    On damage the geometry is that of the records before it, so they can still be decoded."""
+    if compiled is None:
+        compiled = _numba_available()
+    info: list = []
+    scanner = None
+    kept: list | None = [] if keep_bytes > 0 else None
+    kept_bytes, last_buf = 0, None
+    err = None
+    try:
+        for blk in iter_blocks(path, version, max_record_bytes, info, part):
+            if scanner is None:
+                extent = info[0].version == 1 if text_extent is None else text_extent
+                scanner = _Scanner(extent, compiled)
+            scanner.add(blk)
+            if kept is not None:
+                kept_bytes += 33 * len(blk)  # the record arrays
+                if blk.buf is not last_buf:
+                    kept_bytes += len(blk.buf)
+                    last_buf = blk.buf
+                if kept_bytes > keep_bytes:
+                    kept = None
+                else:
+                    kept.append(blk)
+    except TtyrecError as e:
+        err = e
+        if scanner is None:  # nothing readable at all
+            raise
+    return scanner.result(), kept, err
+
+
 # ---- batches -------------------------------------------------------------------------------------
 
-KEY_DTYPE = np.dtype([("frame", np.int64), ("key", np.uint8), ("timestamp", np.float64)])
+KEY_DTYPE = np.dtype([("frame", np.int64), ("key", np.uint8), ("timestamp", np.float64),
+                      ("score", np.int32)])
 SCORE_DTYPE = np.dtype([("frame", np.int64), ("score", np.int32), ("timestamp", np.float64)])
 
 
@@ -809,9 +874,10 @@ class FrameBatch:
     Per-frame arrays (length n): ``tty_chars [n,24,80] uint8``, ``tty_colors [n,24,80] int8``,
     ``tty_cursor [n,2] uint8``, ``timestamp [n] float64``, ``action [n] int16`` (-1: no key),
     ``score [n] int32`` (-1: unknown), ``part [n] int16``, ``tty_background [n,24,80] int8`` or
-    None. Events: ``keys`` (KEY_DTYPE: global frame index, key byte, time; frame -1 = pressed
-    before the first frame) and ``scores`` (SCORE_DTYPE), those belonging to frames of this batch
-    (keys before the first frame come with the first batch).
+    None. Events: ``keys`` (KEY_DTYPE: global frame index, key byte, time, and the last score
+    logged before the key or -1; frame -1 = pressed before the first frame) and ``scores``
+    (SCORE_DTYPE), those belonging to frames of this batch (events before the first frame come
+    with the first batch).
     """
 
     start: int
@@ -838,6 +904,21 @@ class FrameBatch:
             d["tty_background"] = self.tty_background
         return d
 
+    def by_keypress(self) -> dict[str, np.ndarray]:
+        """One row per logged key (NLE's dataset view of v2/v3 files): the frame on screen when
+        the key was pressed, the key as ``action``, the key record's ``timestamp`` and the last
+        score logged before the key (NLE's ``scores``). Keys pressed before the first frame are
+        left out."""
+        k = self.keys[self.keys["frame"] >= 0]
+        i = k["frame"] - self.start
+        d = {"tty_chars": self.tty_chars[i], "tty_colors": self.tty_colors[i],
+             "tty_cursor": self.tty_cursor[i], "timestamp": k["timestamp"].copy(),
+             "action": k["key"].astype(np.int16), "score": k["score"].copy(),
+             "frame": k["frame"].copy(), "part": self.part[i]}
+        if self.tty_background is not None:
+            d["tty_background"] = self.tty_background[i]
+        return d
+
 
 class _PyEngine:
     """The reference engine: the pure-Python Terminal."""
@@ -851,11 +932,11 @@ class _PyEngine:
         self.term.resize(geo.cols, geo.rows)
         self.term.utf8 = geo.encoding == "utf-8"
 
-    def run(self, datas: list[bytes], chars, colors, bg, cursor, k0: int) -> None:
+    def run(self, buf: bytes, starts, ends, chars, colors, bg, cursor, k0: int) -> None:
         term = self.term
         feed = term.feed
-        for j, data in enumerate(datas):
-            feed(data)
+        for j, (a, b) in enumerate(zip(starts.tolist(), ends.tolist())):
+            feed(buf[a:b])
             k = k0 + j
             chars[k] = term.chars[:ROWS, :COLS]
             colors[k] = term.colors[:ROWS, :COLS]
@@ -865,52 +946,30 @@ class _PyEngine:
 
 
 class _NumbaEngine:
-    """The compiled engine (``_kernel``): same semantics, one call per batch of records."""
+    """The compiled engine (``_kernel``): same semantics, one call per block of records."""
 
     name = "numba"
 
     def __init__(self, geo: Geometry, sgr: str):
         from . import _kernel
         self.k = _kernel
-        self.nle_sgr = sgr == "nle"
-        self.state = _kernel.new_state(geo.cols, geo.rows, geo.encoding == "utf-8", self.nle_sgr)
-        self._dummy_bg = np.empty((0, ROWS, COLS), np.uint8)
+        self.scr, self.st = _kernel.new_state(geo.cols, geo.rows, geo.encoding == "utf-8",
+                                              sgr == "nle")
+        self._no_bg = np.empty((0, ROWS, COLS), np.uint8)
 
     def resize(self, geo: Geometry) -> None:
         k = self.k
-        ch, fg, bg, tabs, st, par = self.state
-        H, W = ch.shape[1], ch.shape[2]
-        st[k.UTF8] = 1 if geo.encoding == "utf-8" else 0
-        if (geo.cols, geo.rows) == (W, H):
-            return
-        nch, nfg, nbg, ntabs, _, _ = k.new_state(geo.cols, geo.rows, True, self.nle_sgr)
-        h, w = min(H, geo.rows), min(W, geo.cols)
-        nch[:, :h, :w] = ch[:, :h, :w]
-        nfg[:, :h, :w] = fg[:, :h, :w]
-        nbg[:, :h, :w] = bg[:, :h, :w]
-        st[k.X] = min(st[k.X], geo.cols - 1)
-        st[k.Y] = min(st[k.Y], geo.rows - 1)
-        st[k.WP] = 0
-        st[k.TOP], st[k.BOT] = 0, geo.rows - 1
-        self.state = (nch, nfg, nbg, ntabs, st, par)
+        H, W = self.scr.shape[2], self.scr.shape[3]
+        if (geo.cols, geo.rows) != (W, H):
+            self.scr, self.st = k.resized(self.scr, self.st, geo.cols, geo.rows)
+        self.st[k.UTF8] = 1 if geo.encoding == "utf-8" else 0
 
-    def run(self, datas: list[bytes], chars, colors, bg, cursor, k0: int) -> None:
+    def run(self, buf: bytes, starts, ends, chars, colors, bg, cursor, k0: int) -> None:
         k = self.k
-        data = np.frombuffer(b"".join(datas), np.uint8)
-        offsets = np.zeros(len(datas) + 1, np.int64)
-        np.cumsum([len(d) for d in datas], out=offsets[1:])
         want_bg = bg is not None
-        k.run(*self.state, data, offsets, k.DEC_T, k.CP_T, k.DECCP_T, k.UNI_T,
-              chars, colors.view(np.uint8), bg.view(np.uint8) if want_bg else self._dummy_bg,
-              cursor, k0, want_bg)
-
-
-def _numba_available() -> bool:
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
+        k.run(self.scr, self.st, np.frombuffer(buf, np.uint8), starts, ends, k.TABLES, chars,
+              colors.view(np.uint8), bg.view(np.uint8) if want_bg else self._no_bg, cursor, k0,
+              want_bg)
 
 
 ENGINES = ("auto", "numba", "python")
@@ -925,7 +984,7 @@ def _engine_class(engine: str):
 
 
 class _Batch:
-    """The frames of the batch being filled; records are decoded lazily, in one engine call."""
+    """The batch being filled."""
 
     def __init__(self, start: int, B: int, background: bool):
         self.start, self.B = start, B
@@ -937,34 +996,38 @@ class _Batch:
         self.action = np.full(B, -1, np.int16)
         self.score = np.full(B, -1, np.int32)
         self.part = np.empty(B, np.int16)
-        self.keys: list[tuple] = []
-        self.scores: list[tuple] = []
-        self.n = 0          # frames in the batch
-        self.done = 0       # frames already decoded
-        self.pending: list[bytes] = []
+        self.keys: list[np.ndarray] = []
+        self.scores: list[np.ndarray] = []
+        self.n = 0
 
-    def decode(self, engine) -> None:
-        if self.pending:
-            engine.run(self.pending, self.chars, self.colors, self.bg, self.cursor, self.done)
-            self.done += len(self.pending)
-            self.pending = []
+    def events(self) -> bool:
+        return bool(self.keys or self.scores)
 
     def result(self) -> FrameBatch:
         n = self.n
+        keys = np.concatenate(self.keys) if self.keys else np.zeros(0, KEY_DTYPE)
+        scores = np.concatenate(self.scores) if self.scores else np.zeros(0, SCORE_DTYPE)
         return FrameBatch(self.start, self.chars[:n], self.colors[:n], self.cursor[:n],
-                          self.ts[:n], self.action[:n], self.score[:n], self.part[:n],
-                          np.array(self.keys, KEY_DTYPE), np.array(self.scores, SCORE_DTYPE),
+                          self.ts[:n], self.action[:n], self.score[:n], self.part[:n], keys, scores,
                           None if self.bg is None else self.bg[:n])
+
+
+DEFAULT_REPLAY_BYTES = 32 << 20
 
 
 def decode(paths, batch_size: int = 1024, background: bool = False, version: int | None = None,
            max_record_bytes: int = MAX_RECORD_BYTES,
-           geometry: Geometry | Sequence[Geometry] | None = None,
-           sgr: str = "xterm", engine: str = "auto") -> Iterator[FrameBatch]:
+           geometry: Geometry | Sequence[Geometry] | None = None, sgr: str = "xterm",
+           engine: str = "auto", replay_bytes: int = DEFAULT_REPLAY_BYTES) -> Iterator[FrameBatch]:
     """Decode one game (a file, or its ordered part files) into batches of at most
     ``batch_size`` frames. See the module docstring for what the arrays mean.
 
-    ``geometry`` (one per part) skips the scan pass when the caller already knows it.
+    Each part is read twice: a scan for its geometry, then the decode. The scan keeps the
+    decompressed records for the decode when they fit in ``replay_bytes`` (32 MiB; 0 turns it
+    off), so most games are decompressed once; larger parts are read again. Memory stays
+    bounded: at most ``replay_bytes`` plus one batch and one 64 KiB-read block.
+
+    ``geometry`` (one per part) skips the scan when the caller already knows it.
     ``sgr="nle"`` reproduces NLE's reading of extended colour codes (see :class:`Terminal`).
     ``engine``: "numba" (compiled, the fast path), "python" (the reference), or "auto"
     (numba when it is installed). Both give identical frames.
@@ -973,73 +1036,164 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
     if isinstance(paths, (str, bytes, os.PathLike)):
         paths = [paths]
     paths = list(paths)
-    if geometry is not None and isinstance(geometry, Geometry):
+    if isinstance(geometry, Geometry):
         geometry = [geometry] * len(paths)
     if geometry is not None and len(geometry) != len(paths):
         raise ValueError(f"{len(geometry)} geometries for {len(paths)} parts")
-
-    def parts():
-        for i, p in enumerate(paths):
-            geo = geometry[i] if geometry is not None else scan_geometry(p, version, max_record_bytes)
-            yield i, geo, _iter_tuples(p, version, max_record_bytes)
-
-    return decode_records(parts(), batch_size, background, sgr, engine)
-
-
-def decode_records(parts: Iterable[tuple[int, Geometry, Iterable[tuple]]], batch_size: int = 1024,
-                   background: bool = False, sgr: str = "xterm",
-                   engine: str = "auto") -> Iterator[FrameBatch]:
-    """The decoder behind :func:`decode`, on already-opened record streams:
-    ``parts`` yields ``(part index, Geometry, iterable of (sec, usec, channel, data))``."""
-    if batch_size < 1:
-        raise ValueError("batch_size must be >= 1")
     if sgr not in ("xterm", "nle"):
         raise ValueError(f"sgr {sgr!r}: use 'xterm' or 'nle'")
     make = _engine_class(engine)
+    compiled = make is _NumbaEngine
+
+    def parts():
+        for i, p in enumerate(paths):
+            if geometry is not None:
+                yield geometry[i], iter_blocks(p, version, max_record_bytes, None, i)
+                continue
+            geo, kept, err = _scan(p, version, max_record_bytes, None, compiled, replay_bytes, i)
+            if kept is None:
+                yield geo, iter_blocks(p, version, max_record_bytes, None, i)
+            else:
+                yield geo, _replay(kept, err)
+
+    return _decode_parts(parts(), batch_size, background, sgr, make)
+
+
+def _replay(blocks: list, err):
+    yield from blocks
+    if err is not None:
+        raise err
+
+
+def decode_records(parts: Iterable[tuple[Geometry, Iterable[tuple]]], batch_size: int = 1024,
+                   background: bool = False, sgr: str = "xterm",
+                   engine: str = "auto") -> Iterator[FrameBatch]:
+    """Decode record streams that did not come from files: ``parts`` yields
+    ``(Geometry, iterable of (sec, usec, channel, data))``, one per part."""
+    if sgr not in ("xterm", "nle"):
+        raise ValueError(f"sgr {sgr!r}: use 'xterm' or 'nle'")
+
+    def blocks(records, part):
+        rows: list = []
+        for r in records:
+            rows.append(r)
+            if len(rows) == BLOCK_RECORDS:
+                yield _block_of(rows, part)
+                rows = []
+        if rows:
+            yield _block_of(rows, part)
+
+    gen = ((geo, blocks(recs, i)) for i, (geo, recs) in enumerate(parts))
+    return _decode_parts(gen, batch_size, background, sgr, _engine_class(engine))
+
+
+def _block_of(rows: list, part: int) -> RecordBlock:
+    lens = np.array([len(r[3]) for r in rows], np.int64)
+    end = np.cumsum(lens)
+    return RecordBlock(np.array([r[0] for r in rows], np.int64), np.array([r[1] for r in rows], np.int64),
+                       np.array([r[2] for r in rows], np.uint8), end - lens, end,
+                       b"".join(r[3] for r in rows), 0, 0, part)
+
+
+def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make) -> Iterator[FrameBatch]:
+    if batch_size < 1:
+        raise ValueError("batch_size must be >= 1")
     B = int(batch_size)
     bt = _Batch(0, B, background)
     eng = None
-    frames = 0
+    frames = 0          # frames decoded so far (global index of the next one)
     last_score = -1
     try:
-        for part, geo, records in parts:
+        for geo, blocks in parts:
             if eng is None:
                 eng = make(geo, sgr)
             else:
-                bt.decode(eng)  # the frames so far belong to the previous geometry
                 eng.resize(geo)
-            for sec, usec, ch, data in records:
-                if ch == CH_OUTPUT:
-                    if not data:
-                        continue
-                    if bt.n == B:
-                        bt.decode(eng)
+            for blk in blocks:
+                n = len(blk)
+                ch = blk.channel
+                is_frame = (ch == CH_OUTPUT) & (blk.end > blk.start)
+                recs = np.flatnonzero(is_frame)
+                nf = len(recs)
+                # global index of the newest frame at each record (the frame a key follows)
+                newest = np.cumsum(is_frame) + (frames - 1)
+                ts = blk.sec + blk.usec * 1e-6
+                prev_score = last_score
+                # scores: value in effect after each record (carried forward)
+                sidx = np.flatnonzero(ch == CH_SCORE)
+                eff = None
+                if len(sidx):
+                    buf = np.frombuffer(blk.buf, np.uint8)
+                    sb = buf[blk.start[sidx][:, None] + np.arange(4)].copy()
+                    svals = sb.view("<i4").reshape(-1)
+                    at = np.full(n, -1, np.int64)
+                    at[sidx] = np.arange(len(sidx))
+                    at = np.maximum.accumulate(at)
+                    eff = np.where(at >= 0, svals[np.maximum(at, 0)], last_score)
+                    # the frame before this block (still in this batch) takes scores logged
+                    # before the block's first frame
+                    upto = recs[0] - 1 if nf else n - 1
+                    if frames > 0 and upto >= 0 and (at[upto] >= 0) and bt.n > 0:
+                        bt.score[bt.n - 1] = eff[upto]
+                    frame_scores = eff[np.append(recs[1:] - 1, n - 1)] if nf else None
+                    last_score = int(eff[-1])
+                    sev = np.empty(len(sidx), SCORE_DTYPE)
+                    sev["frame"], sev["score"], sev["timestamp"] = newest[sidx], svals, ts[sidx]
+                else:
+                    frame_scores = None
+                    sev = None
+                kidx = np.flatnonzero(ch == CH_KEY)
+                if len(kidx):
+                    buf = np.frombuffer(blk.buf, np.uint8)
+                    kev = np.empty(len(kidx), KEY_DTYPE)
+                    kev["frame"], kev["key"], kev["timestamp"] = (newest[kidx],
+                                                                  buf[blk.start[kidx]], ts[kidx])
+                    kev["score"] = eff[kidx] if eff is not None else prev_score
+                else:
+                    kev = None
+                pos = 0
+                while True:
+                    take = min(B - bt.n, nf - pos)
+                    if take > 0:
+                        sel = recs[pos:pos + take]
+                        i0 = bt.n
+                        eng.run(blk.buf, blk.start[sel], blk.end[sel], bt.chars, bt.colors, bt.bg,
+                                bt.cursor, i0)
+                        bt.ts[i0:i0 + take] = ts[sel]
+                        bt.part[i0:i0 + take] = blk.part
+                        if frame_scores is not None:
+                            bt.score[i0:i0 + take] = frame_scores[pos:pos + take]
+                        else:
+                            bt.score[i0:i0 + take] = last_score
+                        bt.n += take
+                        pos += take
+                        frames += take
+                    lo, hi = bt.start, bt.start + bt.n  # frames of this batch
+                    if kev is not None:
+                        f = kev["frame"]
+                        m = ((f >= lo) & (f < hi)) | ((f < 0) & (lo == 0))
+                        if m.any():
+                            sub = kev[m]
+                            bt.keys.append(sub)
+                            inb = sub[sub["frame"] >= 0]
+                            uf, first = np.unique(inb["frame"], return_index=True)
+                            slot = uf - lo
+                            free = bt.action[slot] < 0
+                            bt.action[slot[free]] = inb["key"][first[free]]
+                    if sev is not None:
+                        f = sev["frame"]
+                        m = ((f >= lo) & (f < hi)) | ((f < 0) & (lo == 0))
+                        if m.any():
+                            bt.scores.append(sev[m])
+                    if pos < nf:  # more frames in this block: the batch is full
                         yield bt.result()
                         bt = _Batch(frames, B, background)
-                    i = bt.n
-                    bt.pending.append(data)
-                    bt.ts[i] = sec + usec * 1e-6
-                    bt.score[i] = last_score
-                    bt.part[i] = part
-                    bt.n = i + 1
-                    frames += 1
-                elif ch == CH_KEY:
-                    bt.keys.append((frames - 1, data[0], sec + usec * 1e-6))
-                    if bt.n and bt.action[bt.n - 1] < 0:
-                        bt.action[bt.n - 1] = data[0]
-                elif ch == CH_SCORE:
-                    last_score = int.from_bytes(data, "little", signed=True)
-                    bt.scores.append((frames - 1, last_score, sec + usec * 1e-6))
-                    if bt.n:
-                        bt.score[bt.n - 1] = last_score
+                        continue
+                    break
     except TtyrecError as e:
         e.frames = frames
-        if eng is not None:
-            bt.decode(eng)
-        if bt.n or bt.keys or bt.scores:
+        if bt.n or bt.events():
             yield bt.result()
         raise
-    if eng is not None:
-        bt.decode(eng)
-    if bt.n or bt.keys or bt.scores:
+    if bt.n or bt.events():
         yield bt.result()
