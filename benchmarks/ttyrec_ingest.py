@@ -8,7 +8,10 @@ recordings that ship in the nle wheel (read in place). Figures, frames per secon
   ours_decode         our decoder alone (ldd_data.sources.ttyrec.decode), one process
   ingest_1_worker     `ldd-data ingest ttyrec` end to end: hashing, decoding, language fields, writing, commit
   ingest_2_workers    the same with --workers 2 (includes the merge)
-Target: ingest_1_worker / nle_decode >= 1.0. The last line is one JSON object.
+Target: ingest_1_worker / nle_decode >= 1.0. Two ratios are printed because the engines count frames
+differently on NLE's own v2/v3 files (NLE: one frame per keypress; ours: one per terminal-output
+record, more of them): frames/s against frames/s, and time against time for the same files (the
+stricter). The last line is one JSON object.
 """
 from __future__ import annotations
 
@@ -93,6 +96,12 @@ def main():
         "ingest_1_worker_fps": runs[1]["frames"] / runs[1]["seconds"],
         "ingest_2_workers_fps": runs[2]["frames"] / runs[2]["seconds"],
     }
+    res["nle_decode_seconds"] = t_nle
+    res["ours_decode_seconds"] = t_dec
+    res["ingest_1_worker_seconds"] = runs[1]["seconds"]
+    res["ingest_2_workers_seconds"] = runs[2]["seconds"]
+    res["time_ratio_ingest_1_vs_nle_decode"] = t_nle / runs[1]["seconds"]
+    res["time_ratio_ingest_2_vs_nle_decode"] = t_nle / runs[2]["seconds"]
     res["ratio_ingest_1_vs_nle_decode"] = res["ingest_1_worker_fps"] / res["nle_decode_fps"]
     res["ratio_ingest_2_vs_nle_decode"] = res["ingest_2_workers_fps"] / res["nle_decode_fps"]
     res["ratio_decode_vs_nle_decode"] = res["ours_decode_fps"] / res["nle_decode_fps"]
@@ -101,6 +110,8 @@ def main():
         print(f"{k:<24}{res[k]:>12,.0f} frames/s")
     print(f"ratios vs NLE decode-only: ingest 1 worker {res['ratio_ingest_1_vs_nle_decode']:.2f}, "
           f"2 workers {res['ratio_ingest_2_vs_nle_decode']:.2f}, our decoder alone {res['ratio_decode_vs_nle_decode']:.2f}")
+    print(f"time ratios (same files): ingest 1 worker {res['time_ratio_ingest_1_vs_nle_decode']:.2f}, "
+          f"2 workers {res['time_ratio_ingest_2_vs_nle_decode']:.2f}")
     print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in res.items()}))
 
 

@@ -22,6 +22,7 @@ from typing import Any, Iterator
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from .. import __version__
@@ -403,7 +404,7 @@ class TrajectoryWriter:
         for f in self.columns:
             v = steps.get(f.name)
             try:
-                arr = pa.nulls(n, f.arrow_type) if v is None else pa.array(v, f.arrow_type)
+                arr = pa.nulls(n, f.arrow_type) if v is None else _arrow(v, f.arrow_type)
             except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError, ValueError) as e:
                 raise SchemaError(f"episode {h.episode_id}: field {f.name}: {e}") from None
             batch[f.name] = arr
@@ -412,18 +413,19 @@ class TrajectoryWriter:
         src = steps.get("action_source")
         if src is None:
             src = "none" if action.null_count == n else "logged"
-        src_arr = pa.array([src] * n if isinstance(src, str) else list(src), pa.string())
-        for s in set(src_arr.to_pylist()):
+        src_arr = (pa.array(np.full(n, src, dtype=object), pa.string()) if isinstance(src, str)
+                   else _arrow(src, pa.string()))
+        for s in pc.unique(src_arr).to_pylist():
             if s is None or not ACTION_SOURCE_RE.match(s):
                 raise SchemaError(f"episode {h.episode_id}: action_source {s!r} is not none, logged or pseudo:<id>")
-        has_action = np.asarray(action.is_valid().to_numpy(zero_copy_only=False))
-        says_none = np.asarray([s == "none" for s in src_arr.to_pylist()])
-        if np.any(has_action & says_none) or np.any(~has_action & ~says_none):
+        has_action = action.is_valid().to_numpy(zero_copy_only=False)
+        says_none = pc.equal(src_arr, "none").to_numpy(zero_copy_only=False)
+        if np.any(has_action == says_none):
             raise SchemaError(f"episode {h.episode_id}: action_source must be 'none' exactly where action is null")
         batch["action_source"] = src_arr
         for k, typ in (("reward", pa.float32()), ("timestamp", pa.float64())):
             v = steps.get(k)
-            batch[k] = pa.nulls(n, typ) if v is None else pa.array(v, typ)
+            batch[k] = pa.nulls(n, typ) if v is None else _arrow(v, typ)
         batch["episode_id"] = np.full(n, h.episode_id, np.int64)
         batch["t"] = np.arange(h.length, h.length + n, dtype=np.int64)
         batch["done"] = np.zeros(n, bool)
@@ -616,6 +618,15 @@ class TrajectoryWriter:
         self.manifest, self._stats = m, stats
         self._pending, self._done_sources = [], []
         self._last_commit = time.monotonic()
+
+
+def _arrow(v, typ: pa.DataType) -> pa.Array:
+    """Step values -> Arrow: sequences (None is null), numpy arrays, or numpy masked arrays (masked is null)."""
+    if isinstance(v, np.ma.MaskedArray):
+        return pa.array(np.ma.getdata(v), typ, mask=np.ma.getmaskarray(v))
+    if isinstance(v, pa.Array):
+        return v.cast(typ)
+    return pa.array(v, typ)
 
 
 def _merge_stats(a: dict, b: dict) -> dict:

@@ -42,3 +42,10 @@ def test_histogram_matches_numpy_unique(dtype):
 def test_tokenize():
     assert tokenize("You see here 2 Élven-mithril coats.--More--") == ["you", "see", "here", "2", "élven", "mithril",
                                                                        "coats", "more"]
+
+
+def test_byte_count_kernel_matches_numpy():
+    from ldd_data.format.statistics import _byte_counts, _byte_counts_numpy
+    b = np.random.default_rng(1).integers(0, 256, 100_003).astype(np.uint8)
+    np.testing.assert_array_equal(_byte_counts(b), np.bincount(b, minlength=256))
+    np.testing.assert_array_equal(_byte_counts_numpy(b), np.bincount(b, minlength=256))

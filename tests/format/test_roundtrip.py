@@ -252,3 +252,17 @@ def test_absorb_merges_worker_datasets(tmp_path, rng):
     with TrajectoryWriter(tmp_path / "main") as w:
         with pytest.raises(WriterError, match="fields differ"):
             w.absorb(tmp_path / "odd")
+
+
+def test_masked_arrays_and_arrow_arrays_are_accepted(tmp_path, rng):
+    e = make_episode(rng, 4, logged=False)
+    e.steps["action"] = np.ma.masked_array([5, 0, 7, 0], mask=[False, True, False, True])
+    e.steps["action_source"] = np.array(["logged", "none", "pseudo:idm", "none"], dtype=object)
+    e.steps["reward"] = np.ma.masked_invalid(np.array([1.0, np.nan, 2.0, np.nan]))
+    e.steps["hp"] = __import__("pyarrow").array([1, None, 3, None])
+    with TrajectoryWriter(tmp_path / "ds", fields=ALL_FIELDS) as w:
+        w.add_episode(e)
+    cols, _ = ldd_data.open(tmp_path / "ds").read(0, 4)
+    assert cols["action"].to_pylist() == [5, None, 7, None]
+    assert cols["action_source"].to_pylist() == ["logged", "none", "pseudo:idm", "none"]
+    assert cols["reward"].to_pylist() == [1.0, None, 2.0, None] and cols["hp"].to_pylist() == [1, None, 3, None]

@@ -57,3 +57,14 @@ def test_language_fields_batch_equals_per_frame():
     assert out["overlay"] == [None, "Pick up what?", None, None]
     assert out["hp"] == [9, 9, 9, None] and out["turn"] == [4021, 4021, 4021, None]
     assert out["status"][3] == "" and out["status"][1] == "\n" + BOTTOM[1]
+
+
+def test_window_candidates_kernel_matches_a_plain_search():
+    from ldd_data.sources.nethack.screen import _MARKERS, window_candidates
+    rng = np.random.default_rng(0)
+    frames = np.stack([screen({r: (int(rng.integers(0, 60)), str(w))})
+                       for r, w in zip(rng.integers(0, 24, 300),
+                                       rng.choice(["(end)", "--More--", "(1 of 2)", "plain", "-More-", "(en d)"], 300))])
+    # the kernel looks within rows: a marker split across two rows does not count
+    want = [any(m in row.tobytes() for row in f[1:] for m in _MARKERS) for f in frames]
+    assert window_candidates(frames).tolist() == want and 0 < sum(want) < 300

@@ -109,13 +109,12 @@ def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
                              "timestamp": batch.timestamp, **language_fields(chars)}
     if version >= 2:  # keypresses are logged: the key pressed after each frame
         act = batch.action.astype(np.int64)
-        steps["action"] = [None if a < 0 else int(a) for a in act]
-        steps["action_source"] = ["none" if a < 0 else "logged" for a in act]
+        steps["action"] = np.ma.masked_less(act, 0)
+        steps["action_source"] = np.where(act < 0, "none", "logged").astype(object)
     if version >= 3:  # in-game score: its change is the reward, as in NLE's score task
         score = batch.score.astype(np.float64)
         prev = np.concatenate([[np.nan if last_score is None else last_score], score[:-1]])
-        reward = np.where((score >= 0) & (prev >= 0), score - prev, np.nan)
-        steps["reward"] = [None if np.isnan(r) else float(r) for r in reward]
+        steps["reward"] = np.ma.masked_invalid(np.where((score >= 0) & (prev >= 0), score - prev, np.nan))
     return steps
 
 

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ..._jit import njit
 from ...format.schema import FieldSpec
 
 ROWS, COLS = 24, 80
@@ -134,6 +135,37 @@ def overlay_text(chars: np.ndarray) -> str | None:
     return None
 
 
+@njit
+def window_candidates(chars: np.ndarray) -> np.ndarray:
+    """Frames [T, 24, 80] whose rows 1.. hold '(end)', '--More--' or ' of ' (a window's last line)."""
+    n = chars.shape[0]
+    out = np.zeros(n, np.bool_)
+    for t in range(n):
+        found = False
+        for r in range(1, chars.shape[1]):
+            if found:
+                break
+            for c in range(chars.shape[2] - 3):
+                ch = chars[t, r, c]
+                if ch == 40 and c + 4 < chars.shape[2]:  # (end)
+                    if (chars[t, r, c + 1] == 101 and chars[t, r, c + 2] == 110 and chars[t, r, c + 3] == 100
+                            and chars[t, r, c + 4] == 41):
+                        found = True
+                        break
+                elif ch == 45 and c + 7 < chars.shape[2]:  # --More--
+                    if (chars[t, r, c + 1] == 45 and chars[t, r, c + 2] == 77 and chars[t, r, c + 3] == 111
+                            and chars[t, r, c + 4] == 114 and chars[t, r, c + 5] == 101
+                            and chars[t, r, c + 6] == 45 and chars[t, r, c + 7] == 45):
+                        found = True
+                        break
+                elif ch == 32:  # ' of ' as in (2 of 3)
+                    if chars[t, r, c + 1] == 111 and chars[t, r, c + 2] == 102 and chars[t, r, c + 3] == 32:
+                        found = True
+                        break
+        out[t] = found
+    return out
+
+
 def _unique_rows(block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(index of the first frame showing each distinct block, inverse) for blocks [T, ...] of bytes."""
     flat = np.ascontiguousarray(block).reshape(len(block), -1)
@@ -163,15 +195,7 @@ def language_fields(chars: np.ndarray) -> dict[str, list]:
         values = [p[k] for p in parsed]
         out[k] = [values[i] for i in inv]
     overlay: list = [None] * n
-    buf = np.ascontiguousarray(chars).tobytes()
-    frame = ROWS * COLS
-    candidates = set()
-    for marker in _MARKERS:  # bytes.find is far faster than a regex scan over the whole batch
-        i = buf.find(marker)
-        while i >= 0:
-            if i % frame >= COLS:
-                candidates.add(i // frame)
-            i = buf.find(marker, (i // frame + 1) * frame if i // frame in candidates else i + 1)
+    candidates = np.nonzero(window_candidates(np.ascontiguousarray(chars)))[0]
     for i in candidates:
         overlay[i] = overlay_text(chars[i])
     out["overlay"] = overlay
