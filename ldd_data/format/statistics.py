@@ -22,8 +22,16 @@ TOKEN_RE = re.compile(r"\w+")
 TOP_TOKENS = 20
 
 
+# ASCII text takes a faster path with the same tokens: every non-word character becomes a blank.
+_ASCII_WORD = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_")
+_TO_BLANK = str.maketrans({chr(i): " " for i in range(128) if chr(i) not in _ASCII_WORD})
+
+
 def tokenize(text: str) -> list[str]:
-    return TOKEN_RE.findall(text.lower())
+    low = text.lower()
+    if low.isascii():
+        return low.translate(_TO_BLANK).split()
+    return TOKEN_RE.findall(low)
 
 
 def _new_numeric() -> dict[str, Any]:
@@ -157,7 +165,7 @@ def _update_text(d: dict, arr: pa.Array) -> None:
             by_count.setdefault(n, []).append(v)
     tc: dict = d["token_counts"]
     for n, strings in by_count.items():
-        toks = Counter(TOKEN_RE.findall("\n".join(strings).lower()))
+        toks = Counter(tokenize("\n".join(strings)))
         for tok, k in toks.items():
             tc[tok] = tc.get(tok, 0) + k * n
             d["tokens"] += k * n

@@ -49,3 +49,12 @@ def test_byte_count_kernel_matches_numpy():
     b = np.random.default_rng(1).integers(0, 256, 100_003).astype(np.uint8)
     np.testing.assert_array_equal(_byte_counts(b), np.bincount(b, minlength=256))
     np.testing.assert_array_equal(_byte_counts_numpy(b), np.bincount(b, minlength=256))
+
+
+def test_ascii_fast_path_tokenises_like_the_regex():
+    import re
+    rng = np.random.default_rng(2)
+    alphabet = list("abcXYZ019_ -:/()$\n\t.,!'\"") + ["é", "ß", "日"]
+    for _ in range(300):
+        s = "".join(rng.choice(alphabet, int(rng.integers(0, 40))))
+        assert tokenize(s) == re.findall(r"\w+", s.lower()), s

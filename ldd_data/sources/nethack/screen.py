@@ -145,7 +145,7 @@ def window_candidates(chars: np.ndarray) -> np.ndarray:
         for r in range(1, chars.shape[1]):
             if found:
                 break
-            for c in range(chars.shape[2] - 3):
+            for c in range(chars.shape[2] - 2):
                 ch = chars[t, r, c]
                 if ch == 40 and c + 4 < chars.shape[2]:  # (end)
                     if (chars[t, r, c + 1] == 101 and chars[t, r, c + 2] == 110 and chars[t, r, c + 3] == 100
@@ -158,8 +158,8 @@ def window_candidates(chars: np.ndarray) -> np.ndarray:
                             and chars[t, r, c + 6] == 45 and chars[t, r, c + 7] == 45):
                         found = True
                         break
-                elif ch == 32:  # ' of ' as in (2 of 3)
-                    if chars[t, r, c + 1] == 111 and chars[t, r, c + 2] == 102 and chars[t, r, c + 3] == 32:
+                elif ch == 111 and c > 0:  # ' of ' as in (2 of 3); keyed on the rarer 'o', not the blank
+                    if chars[t, r, c - 1] == 32 and chars[t, r, c + 1] == 102 and chars[t, r, c + 2] == 32:
                         found = True
                         break
         out[t] = found
