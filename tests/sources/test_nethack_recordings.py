@@ -124,3 +124,57 @@ def test_ray_engine_with_two_cpus(recorded, tmp_path):
     sa = sorted(a.episode_info(e)["source_sha256"] for e in a.episode_ids())
     sb = sorted(b.episode_info(e)["source_sha256"] for e in b.episode_ids())
     assert sa == sb
+
+
+def test_public_server_layout_multipart_game_with_xlogfile(tmp_path):
+    """A game split over two files of a player, matched to its xlogfile row, becomes one episode."""
+    from ldd_data.sources.nethack.layout import altorg_time
+    from ldd_data.sources.ttyrec import decode
+    src = NLE_TESTS / "2017-07-28.18_44_17.ttyrec.bz2"
+    raw = bz2.decompress(src.read_bytes())
+    # cut the record stream in two at a record boundary
+    pos, cuts = 0, []
+    while pos < len(raw):
+        n = struct.unpack_from("<iii", raw, pos)[2]
+        pos += 12 + n
+        cuts.append(pos)
+    mid = cuts[len(cuts) // 2]
+    root = tmp_path / "server"
+    (root / "Zed").mkdir(parents=True)
+    (root / "Zed" / "2017-07-28.18:44:17.ttyrec").write_bytes(raw[:mid])
+    (root / "Zed" / "2017-07-28.19:30:00.ttyrec.gz").write_bytes(gzip.compress(raw[mid:]))
+    start = int(altorg_time("2017-07-28.18:44:17.ttyrec"))
+    (root / "xlogfile").write_text(f"version=3.6.0\tpoints=1234\tname=Zed\trole=Val\trace=Hum\tgender=Fem\talign=Neu\t"
+                                   f"death=ascended\tturns=50000\tmaxlvl=50\tstarttime={start - 60}\tendtime={start + 7200}\n")
+    r = ingest_ttyrec([root], tmp_path / "ds", progress=False)
+    assert r["summary"]["ok"] == 1, r["sources"]
+    ds = ldd_data.open(tmp_path / "ds")
+    info = ds.episode_info(0)
+    whole = sum(len(b) for b in decode([src]))
+    assert ds.num_episodes == 1 and info["length"] == whole
+    assert info["metadata"]["parts"] == ["Zed/2017-07-28.18:44:17.ttyrec", "Zed/2017-07-28.19:30:00.ttyrec.gz"]
+    assert info["won"] is True and info["score"] == 1234.0 and info["death"] == "ascended"
+    x = info["metadata"]["xlogfile"]
+    # the xlogfile name is pseudonymised; the file paths (provenance) keep the server's layout
+    assert x["role"] == "Val" and x["maxlvl"] == 50 and "Zed" not in json.dumps(x) and x["player"].startswith("player-")
+    assert set(ds.episode(0)["action_source"]) == {"none"}  # v1: action-free
+    ref = np.concatenate([b.tty_chars for b in decode([src])])
+    np.testing.assert_array_equal(ds.episode(0)["tty_chars"], ref)  # joined exactly as the whole file
+
+
+def test_interrupted_parallel_run_is_recovered(recorded, tmp_path):
+    import multiprocessing as mp
+
+    from ldd_data.sources.nethack.layout import discover
+    from ldd_data.sources.nethack.recordings import WORKERS_DIR, _worker
+    out = tmp_path / "ds"
+    games, _ = discover([recorded])
+    q = mp.get_context("fork").SimpleQueue()
+    _worker(games[:2], str(out / WORKERS_DIR / "w000"), "train", "ldd", q)  # a worker that finished, never merged
+    (out / WORKERS_DIR / "w001").mkdir(parents=True)  # one that died before its first commit
+    r = ingest_ttyrec([recorded], out, workers=2, progress=False)
+    s = r["summary"]
+    assert s["recovered_episodes"] == 2 and (s["ok"], s["skipped"]) == (2, 2)
+    ds = ldd_data.open(out)
+    assert ds.num_episodes == 4 and len({ds.episode_info(e)["source_sha256"] for e in ds.episode_ids()}) == 4
+    assert validate(out).ok and not (out / WORKERS_DIR).exists()

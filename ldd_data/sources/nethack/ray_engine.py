@@ -32,7 +32,8 @@ def _from_row(r) -> GameFiles:
                      None if game is None else Game(game["fields"], game["source"], game["line"]))
 
 
-def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: str) -> Iterator[dict[str, Any]]:
+def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: str,
+            known: frozenset[str] = frozenset()) -> Iterator[dict[str, Any]]:
     import ray
 
     from ...format.writer import TrajectoryWriter
@@ -57,7 +58,7 @@ def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: s
             with TrajectoryWriter(d, fields=NETHACK_TTY_FIELDS, name=os.path.basename(d)) as w:
                 for i in range(len(batch["root"])):
                     row = {k: batch[k][i] for k in batch}
-                    entries.append(json.dumps(convert_game(w, _from_row(row), split, salt)))
+                    entries.append(json.dumps(convert_game(w, _from_row(row), split, salt, known)))
             return {"entry": np.array(entries, dtype=object)}
 
         per_task = max(1, len(games) // (4 * workers))

@@ -60,8 +60,10 @@ def _episode_header(game: GameFiles, key: str, shas: list[str], salt: str) -> di
             "version": info.version}
 
 
-def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", salt: str = "ldd") -> dict[str, Any]:
-    """Decode one game into the writer; returns its report entry (never raises for bad input)."""
+def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", salt: str = "ldd",
+                 known: frozenset[str] = frozenset()) -> dict[str, Any]:
+    """Decode one game into the writer; returns its report entry (never raises for bad input).
+    ``known``: source keys already in the target dataset (a worker's writer cannot see them)."""
     from ..ttyrec import decode
     rel = game.rel
     entry: dict[str, Any] = {"source": rel[0] if len(rel) == 1 else rel, "layout": game.layout}
@@ -71,7 +73,7 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
     except OSError as e:
         return {**entry, "status": "failed", "error": f"{game.parts[0]}: unreadable ({e.strerror or e})", "frames": 0}
     entry["sha256"] = key
-    if w.has_source(key):
+    if key in known or w.has_source(key):
         return {**entry, "status": "skipped", "frames": 0}
     frames = 0
     try:
@@ -119,10 +121,11 @@ def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------------- running
-def _worker(games: list[GameFiles], out: str, split: str, salt: str, queue) -> None:
+def _worker(games: list[GameFiles], out: str, split: str, salt: str, queue,
+            known: frozenset[str] = frozenset()) -> None:
     with TrajectoryWriter(out, fields=NETHACK_TTY_FIELDS, name=Path(out).name) as w:
         for g in games:
-            queue.put(convert_game(w, g, split, salt))
+            queue.put(convert_game(w, g, split, salt, known))
     queue.put(None)
 
 
@@ -152,6 +155,12 @@ def _absorb_workers(out: Path) -> int:
     return n
 
 
+def _known_sources(out: Path) -> frozenset[str]:
+    from ...format.files import read_json
+    m = out / "manifest.json"
+    return frozenset(read_json(m)["sources"]) if m.exists() else frozenset()
+
+
 def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, workers: int = 1,
                   engine: str = "local", split: str = "train", salt: str = "ldd",
                   progress: bool = True) -> dict[str, Any]:
@@ -163,6 +172,7 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     games, problems = discover(list(sources))
     out.mkdir(parents=True, exist_ok=True)
     recovered = _absorb_workers(out)
+    known = _known_sources(out)
     entries: list[dict[str, Any]] = []
     bar = tqdm(total=len(games), desc="ingest ttyrec", unit="game", disable=not progress)
 
@@ -173,7 +183,7 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
 
     if engine == "ray":
         from .ray_engine import run_ray
-        for e in run_ray(games, out, max(1, workers), split, salt):
+        for e in run_ray(games, out, max(1, workers), split, salt, known):
             take(e)
     elif workers <= 1 or len(games) <= 1:
         with TrajectoryWriter(out, fields=NETHACK_TTY_FIELDS, name=out.name) as w:
@@ -185,7 +195,8 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
         queue = ctx.Queue()
         procs = []
         for i, chunk in enumerate(chunks):
-            p = ctx.Process(target=_worker, args=(chunk, str(out / WORKERS_DIR / f"w{i:03d}"), split, salt, queue))
+            p = ctx.Process(target=_worker, args=(chunk, str(out / WORKERS_DIR / f"w{i:03d}"), split, salt, queue,
+                                                  known))
             p.start()
             procs.append(p)
         done = 0
