@@ -26,6 +26,8 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/format_io.py
+	$(PY) benchmarks/ttyrec_ingest.py
+	$(PY) benchmarks/ttyrec_engines.py
 
 clean:
 	rm -rf demo-out bench-out .pytest_cache
