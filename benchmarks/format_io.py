@@ -6,7 +6,8 @@ Frames are real NetHack screens (NLE, walking policy), tiled to the requested co
 frames per second on this machine (one process; reads are the best of 3 passes, writes one pass);
 the last line is one JSON object.
   write       TrajectoryWriter end to end: validation, statistics, Parquet + Zarr, checksums, commits
-  read_seq    Dataset.steps over the whole dataset in blocks of 4096 (all fields)
+  read_seq    Dataset.steps over the whole dataset in blocks of 4096 (all fields), a new reader per
+              pass so every chunk is decompressed (the OS file cache is warm)
   read_win    random [32]-step windows (all fields), warm: the decoded-chunk cache holds the data
   read_win_cold  the same windows with no chunk cache: every window decodes its chunks from disk
   raw_copy    numpy copy of the same in-memory arrays in the same blocks (the ceiling)
@@ -84,9 +85,10 @@ def main():
     ds = ldd_data.open(out / "ds")
     assert ds.num_steps == n
 
-    def read_seq():
+    def read_seq():  # a fresh reader per pass: chunks are decoded, not served from its cache
+        fresh = ldd_data.open(out / "ds")
         for a in range(0, n, BLOCK):
-            ds.steps(a, min(n, a + BLOCK))
+            fresh.steps(a, min(n, a + BLOCK))
     t_seq, _ = timed(read_seq, 3)
     rng = np.random.default_rng(0)
     starts = rng.integers(0, n - WINDOW, N_WINDOWS)
@@ -98,7 +100,11 @@ def main():
     cold = ldd_data.LocalDataset(out / "ds", chunk_cache_bytes=0)
     t_win_cold, _ = timed(lambda: [cold.steps(int(s), int(s) + WINDOW) for s in starts], 3)
     # the same reads of the dense arrays alone (what a dynamics model consumes)
-    t_seq_dense, _ = timed(lambda: [ds.steps(a, min(n, a + BLOCK), fields=dense) for a in range(0, n, BLOCK)], 3)
+    def read_seq_dense():
+        fresh = ldd_data.open(out / "ds")
+        for a in range(0, n, BLOCK):
+            fresh.steps(a, min(n, a + BLOCK), fields=dense)
+    t_seq_dense, _ = timed(read_seq_dense, 3)
 
     def raw():
         for a in range(0, n, BLOCK):
