@@ -5,6 +5,7 @@ holds their sum, summarised. Statistics are plain JSON-able dicts so they merge 
 """
 from __future__ import annotations
 
+import heapq
 import math
 import re
 from collections import Counter
@@ -211,7 +212,7 @@ def summarise(d: dict, top: int = TOP_TOKENS) -> dict[str, Any]:
     """The manifest's view of full statistics: derived moments, vocabulary size, top tokens."""
     if d["type"] == "text":
         tc = d["token_counts"]
-        top_tokens = sorted(tc.items(), key=lambda kv: (-kv[1], kv[0]))[:top]
+        top_tokens = heapq.nsmallest(top, tc.items(), key=lambda kv: (-kv[1], kv[0]))
         return {"type": "text", "count": d["count"], "nulls": d["nulls"], "nonempty": d["nonempty"],
                 "nonempty_fraction": d["nonempty"] / d["count"] if d["count"] else 0.0,
                 "tokens": d["tokens"], "vocab_size": len(tc), "top_tokens": top_tokens}
