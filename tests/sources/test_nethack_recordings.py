@@ -64,7 +64,8 @@ def test_recorded_games_ingest_validate_and_resume(recorded, tmp_path):
     for eid in ds.episode_ids():
         info = ds.episode_info(eid)
         x = info["metadata"]["xlogfile"]
-        assert x["role"] == "Mon" and x["death"] == "stopped by recorder" and x["player"].startswith("player-")
+        # a game the recorder stopped, or (rarely, within 150 steps) one that NetHack ended itself
+        assert x["role"] == "Mon" and x["death"] and x["player"].startswith("player-")
         assert info["metadata"]["ttyrec_version"] == 3 and info["licence"] == "NetHack General Public License"
         ep = ds.episode(eid)
         assert "logged" in ep["action_source"] and (ep["action"][np.array(ep["action_source"]) == "logged"] > 0).all()
