@@ -57,16 +57,13 @@ def hf_step_features(fields: list[FieldSpec]):
 
 def _dense_to_arrow(a: np.ndarray, spec: FieldSpec) -> pa.Array:
     """[n, *shape] numpy -> the Arrow storage of the matching Hub feature."""
-    n = a.shape[0]
     values = pa.array(np.ascontiguousarray(a).reshape(-1), spec.arrow_type)
     if len(spec.shape) == 1:
         return pa.FixedSizeListArray.from_arrays(values, spec.shape[0])
     arr = values
-    inner = n
-    for d in reversed(spec.shape):  # innermost dimension first
+    for d in reversed(spec.shape):  # ArrayND storage: nested variable lists, innermost dimension first
         count = len(arr) // d
         arr = pa.ListArray.from_arrays(pa.array(np.arange(0, count * d + 1, d, dtype=np.int32)), arr)
-    assert len(arr) == n or inner == 0
     return arr
 
 

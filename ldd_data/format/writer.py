@@ -29,7 +29,7 @@ from .. import __version__
 from . import statistics as st
 from .files import (DatasetError, WriterLock, atomic_write_json, fsync_dir, read_json, sha256_bytes,
                     sha256_file, write_bytes_durable)
-from .schema import (ACTION_SOURCE_RE, EPISODE_LANGUAGE, EPISODE_PROVENANCE, FORMAT_VERSION, Episode,
+from .schema import (ACTION_SOURCE_RE, EPISODE_LANGUAGE, FORMAT_VERSION, Episode,
                      FieldSpec, Provenance, SchemaError, episode_schema, normalise_fields, step_schema)
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
 from .zarr_shard import write_array, write_group

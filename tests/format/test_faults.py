@@ -1,7 +1,6 @@
 """Killed writers, flipped bytes, missing and truncated files: errors name the file, nothing committed is lost."""
 import hashlib
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -10,7 +9,6 @@ import textwrap
 import time
 from pathlib import Path
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest

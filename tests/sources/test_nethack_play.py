@@ -1,5 +1,4 @@
 """Live NetHack rollouts through NLE, written by the writer."""
-import numpy as np
 
 import ldd_data
 from ldd_data.sources.rollouts import ingest_rollouts

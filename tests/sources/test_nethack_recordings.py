@@ -2,7 +2,6 @@
 import bz2
 import gzip
 import json
-import os
 import struct
 from pathlib import Path
 
@@ -79,7 +78,7 @@ def test_recorded_games_ingest_validate_and_resume(recorded, tmp_path):
 
 
 def test_bad_inputs_are_reported_and_nothing_else_is_lost(tmp_path):
-    files = bad_files(tmp_path / "in")
+    bad_files(tmp_path / "in")
     r = CliRunner().invoke(main, ["ingest", "ttyrec", str(tmp_path / "in"), "--out", str(tmp_path / "ds")])
     assert r.exit_code == 1, r.output
     report = json.loads((tmp_path / "ds" / REPORT).read_text())
@@ -97,7 +96,7 @@ def test_bad_inputs_are_reported_and_nothing_else_is_lost(tmp_path):
 
 
 def test_two_workers_give_the_same_dataset(recorded, tmp_path):
-    one = ingest_ttyrec([recorded], tmp_path / "one", workers=1, progress=False)
+    ingest_ttyrec([recorded], tmp_path / "one", workers=1, progress=False)
     two = ingest_ttyrec([recorded], tmp_path / "two", workers=2, progress=False)
     assert two["summary"]["ok"] == 4 and not (tmp_path / "two" / "_workers").exists()
     a, b = ldd_data.open(tmp_path / "one"), ldd_data.open(tmp_path / "two")

@@ -11,7 +11,6 @@ interrupted run's worker directories are absorbed first when the command is run 
 from __future__ import annotations
 
 import hashlib
-import json
 import multiprocessing as mp
 import os
 import shutil
