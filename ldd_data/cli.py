@@ -149,6 +149,55 @@ def ingest_ttyrec(sources, out, workers, engine, split, salt):
         sys.exit(1)
 
 
+@ingest.command("alfworld")
+@click.argument("roots", nargs=-1, required=True, type=click.Path(exists=True))
+@click.option("--out", required=True, help="Dataset directory (created, or resumed).")
+@click.option("--split", default=None, help="Override the split (default: ALFRED's folder, a trace's split, else train).")
+@click.option("--action-free", is_flag=True, help="Store no actions (the expert's commands / PDDL plan stay out of steps).")
+def ingest_alfworld(roots, out, split, action_free):
+    """ALFRED traj_data.json trees and ALFWorld .jsonl traces into a dataset (docs/alfworld.md).
+
+    Writes OUT/ingest-report.json; exits 1 when any file failed, after ingesting every good one.
+    """
+    from .sources.alfworld import REPORT, ingest_alfworld as run
+    r = run(list(roots), out, split=split, action_free=action_free, progress=True)
+    _report_and_exit(r, out, REPORT, "steps")
+
+
+@ingest.command("touchdown")
+@click.argument("paths", nargs=-1, required=True, type=click.Path(exists=True))
+@click.option("--graph", "graph_dir", required=True, type=click.Path(exists=True, file_okay=False),
+              help="Folder with nodes.txt and links.txt.")
+@click.option("--segmentation", default=None, type=click.Path(exists=True, dir_okay=False),
+              help="maj_ds_a10.npz-style maps (one 47x128 class map per panorama): adds views and captions.")
+@click.option("--split", default=None, help="Override the split (default: from each file name).")
+@click.option("--out", required=True, help="Dataset directory (created, or resumed).")
+def ingest_touchdown(paths, graph_dir, segmentation, split, out):
+    """Touchdown routes (official JSON lines) into a dataset (docs/touchdown.md).
+
+    Routes that name an unknown panorama or take an unlinked step are reported and skipped.
+    Writes OUT/ingest-report.json; exits 1 when any route failed, after ingesting every good one.
+    """
+    from .sources.touchdown import ingest_touchdown as run
+    from .sources.touchdown.ingest import REPORT
+    r = run(list(paths), graph_dir, out, segmentation=segmentation, split=split, progress=True)
+    _report_and_exit(r, out, REPORT, "steps")
+
+
+def _report_and_exit(r: dict, out: str, report_name: str, unit: str) -> None:
+    s = r["summary"]
+    for p in r.get("problems", []):
+        click.echo(f"problem: {p}", err=True)
+    for e in r["sources"]:
+        if e["status"] == "failed":
+            click.echo(f"failed: {e['error']}", err=True)
+    n = s.get(unit, 0)
+    click.echo(f"{out}: {s['ok']} ingested, {s['skipped']} already in, {s['failed']} failed; {n} {unit}; "
+               f"report: {Path(out) / report_name}")
+    if s["failed"] or r.get("problems"):
+        sys.exit(1)
+
+
 @main.group()
 def record():
     """Record games in their native format (for demos, tests and benchmarks)."""
@@ -168,6 +217,24 @@ def record_nethack(episodes, out, policy, max_steps, seed):
     ended = sum(g["ended"] for g in games)
     click.echo(f"{out}: {len(games)} games recorded ({ended} ended by the game, {len(games) - ended} stopped at "
                f"{max_steps} steps), {sum(g['steps'] for g in games)} steps")
+
+
+@record.command("alfworld")
+@click.option("--episodes", type=int, required=True)
+@click.option("--out", required=True, help="JSON-lines trace file (appended to).")
+@click.option("--data", default=None, help="ALFWorld game files (default: $ALFWORLD_DATA).")
+@click.option("--split", default="train", show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--max-steps", type=int, default=50, show_default=True)
+def record_alfworld(episodes, out, data, split, seed, max_steps):
+    """Play ALFWorld text games with the handcoded expert and write traces (needs ldd[alfworld] and the game files)."""
+    from .sources.alfworld import AlfworldUnavailable, record_alfworld as run
+    try:
+        games = run(episodes, out, data=data, split=split, seed=seed, max_steps=max_steps, progress=True)
+    except AlfworldUnavailable as e:
+        raise click.ClickException(str(e)) from None
+    won = sum(bool(g.get("won")) for g in games)
+    click.echo(f"{out}: {len(games)} games recorded ({won} won by the expert)")
 
 
 if __name__ == "__main__":

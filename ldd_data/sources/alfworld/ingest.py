@@ -1,0 +1,136 @@
+"""`ldd-data ingest alfworld`: find ALFRED files and ALFWorld traces, write them, report, resume.
+
+Each ``traj_data.json`` and each trace line is one source and one episode, keyed by the sha256 of
+its bytes, so a rerun skips what is in and a changed file is new. A source that cannot be read or
+converted is reported (path and reason) in ``ingest-report.json`` and leaves nothing behind; the
+others go on.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+from ...format.files import atomic_write_json
+from ...format.writer import TrajectoryWriter
+from . import alfred, traces
+from .fields import FIELDS
+
+REPORT = "ingest-report.json"
+TRAJ_NAME = "traj_data.json"
+TRACE_SUFFIX = ".jsonl"
+
+
+def discover(root_or_files) -> tuple[list[tuple[str, Path, str]], list[str]]:
+    """[(kind, path, path as reported)] in a stable order, and problems (paths that are not there).
+
+    Directories are searched for ``traj_data.json`` (ALFRED) and ``*.jsonl`` (traces); a file given
+    by name is a trace when it ends in ``.jsonl``, else a traj_data.json.
+    """
+    if isinstance(root_or_files, (str, os.PathLike)):
+        root_or_files = [root_or_files]
+    found: list[tuple[str, Path, str]] = []
+    problems: list[str] = []
+    seen: set[Path] = set()
+    for given in root_or_files:
+        given = Path(given)
+        if given.is_dir():
+            for p in sorted(given.rglob("*")):
+                if p.is_file() and (p.name == TRAJ_NAME or p.name.endswith(TRACE_SUFFIX)):
+                    kind = "trace" if p.name.endswith(TRACE_SUFFIX) else "alfred"
+                    rel = p.relative_to(given).as_posix()
+                    if p.resolve() not in seen:
+                        seen.add(p.resolve())
+                        found.append((kind, p, rel))
+        elif given.is_file():
+            if given.resolve() not in seen:
+                seen.add(given.resolve())
+                found.append(("trace" if given.name.endswith(TRACE_SUFFIX) else "alfred", given, str(given)))
+        else:
+            problems.append(f"{given}: no such file or directory")
+    return found, problems
+
+
+def _trace_lines(path: Path) -> Iterator[tuple[int, bytes]]:
+    with open(path, "rb") as f:
+        for n, raw in enumerate(f, 1):
+            line = raw.rstrip(b"\r\n")
+            if line.strip():
+                yield n, line
+
+
+def _write(w: TrajectoryWriter, key: str, rel: str, episode, converter: str, licence: str,
+           entry: dict[str, Any]) -> dict[str, Any]:
+    with w.source(key, path=rel, converter=converter, converter_version="1", licence=licence):
+        w.add_episode(episode)
+    n = len(episode.steps["action"])
+    return {**entry, "status": "ok", "split": episode.split, "steps": n}
+
+
+def _convert(w: TrajectoryWriter, kind: str, data: bytes, rel: str, split: str | None,
+             action_free: bool, path_parts: tuple[str, ...]) -> dict[str, Any]:
+    key = hashlib.sha256(data).hexdigest()
+    entry: dict[str, Any] = {"source": rel, "kind": kind, "sha256": key, "steps": 0}
+    if w.has_source(key):
+        return {**entry, "status": "skipped"}
+    try:
+        if kind == "alfred":
+            sp = split or alfred.split_of(path_parts)
+            entry["split_from"] = "option" if split else ("folder" if sp else "default")
+            ep = alfred.to_episode(data, sp or "train", action_free)
+            return _write(w, key, rel, ep, alfred.CONVERTER, alfred.LICENCE, entry)
+        ep = traces.to_episode(data, split, action_free)
+        return _write(w, key, rel, ep, traces.CONVERTER, traces.LICENCE, entry)
+    except (alfred.AlfredError, traces.TraceError) as e:
+        reason = str(e)
+    except Exception as e:  # a writer or schema refusal: this source only
+        reason = f"{type(e).__name__}: {e}"
+    return {**entry, "status": "failed", "error": f"{rel}: {reason}", "reason": reason}
+
+
+def ingest_alfworld(root_or_files: str | os.PathLike | Iterable[str | os.PathLike], out: str | os.PathLike,
+                    split: str | None = None, action_free: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Ingest ALFRED ``traj_data.json`` trees and ALFWorld ``.jsonl`` traces into dataset ``out``.
+
+    ``split``: override the split (default: ALFRED's split folder, a trace's ``split`` key, else
+    ``train``). ``action_free``: store no actions (the PDDL plan stays in the episode metadata).
+    Returns the report, also written to ``out/ingest-report.json``.
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    t0 = time.perf_counter()
+    files, problems = discover(root_or_files)
+    out.mkdir(parents=True, exist_ok=True)
+    entries: list[dict[str, Any]] = []
+    bar = tqdm(total=len(files), desc="ingest alfworld", unit="file", disable=not progress)
+    with TrajectoryWriter(out, fields=FIELDS, name=out.name) as w:
+        for kind, path, rel in files:
+            try:
+                if kind == "alfred":
+                    entries.append(_convert(w, kind, path.read_bytes(), rel, split, action_free,
+                                            path.resolve().parts))
+                else:
+                    for n, line in _trace_lines(path):
+                        entries.append(_convert(w, kind, line, f"{rel}:{n}", split, action_free, ()))
+            except OSError as e:
+                reason = f"unreadable ({e.strerror or e})"
+                entries.append({"source": rel, "kind": kind, "status": "failed", "steps": 0,
+                                "error": f"{rel}: {reason}", "reason": reason})
+            bar.update(1)
+            bar.set_postfix(ok=sum(e["status"] == "ok" for e in entries),
+                            failed=sum(e["status"] == "failed" for e in entries))
+    bar.close()
+    ok = [e for e in entries if e["status"] == "ok"]
+    report = {"sources": entries, "problems": problems,
+              "summary": {"files": len(files), "sources": len(entries), "ok": len(ok),
+                          "skipped": sum(e["status"] == "skipped" for e in entries),
+                          "failed": sum(e["status"] == "failed" for e in entries),
+                          "episodes": len(ok), "steps": sum(e["steps"] for e in ok),
+                          "alfred": sum(e["kind"] == "alfred" for e in ok),
+                          "traces": sum(e["kind"] == "trace" for e in ok),
+                          "action_free": bool(action_free), "seconds": round(time.perf_counter() - t0, 3)}}
+    atomic_write_json(out / REPORT, report)
+    return report

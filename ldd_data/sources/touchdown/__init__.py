@@ -1,0 +1,8 @@
+"""Touchdown sources: the street graph (distances for the reward) and the route ingester."""
+from .graph import GraphError, TouchdownGraph, haversine_m
+from .ingest import REPORT, ingest_touchdown, split_from_name, touchdown_fields
+from .views import CLASS_NAMES, WINDOW, SegmentationMaps, caption, facing_column, view_window
+
+__all__ = ["CLASS_NAMES", "GraphError", "REPORT", "SegmentationMaps", "TouchdownGraph", "WINDOW", "caption",
+           "facing_column", "haversine_m", "ingest_touchdown", "split_from_name", "touchdown_fields",
+           "view_window"]
