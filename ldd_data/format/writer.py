@@ -263,16 +263,35 @@ class TrajectoryWriter:
         self._flush()
         self._commit()
 
-    def absorb(self, other: str | os.PathLike, remove: bool = False) -> dict[str, int]:
-        """Add every committed shard of the dataset at ``other`` (same fields) in one commit.
+    def absorb(self, *others: str | os.PathLike, remove: bool = False) -> dict[str, int]:
+        """Add every committed shard of the datasets at ``others`` (same fields) in one commit.
 
         This is how parallel ingest merges: each worker writes its own dataset, then one process
-        absorbs them. Arrays are hard-linked (copied across file systems); the small Parquet tables
-        are rewritten with this dataset's episode ids and offsets. ``other`` stays valid until the
-        commit; with ``remove=True`` it is deleted afterwards.
+        absorbs them all (one manifest merge). Arrays are hard-linked (copied across file systems);
+        the small Parquet tables are rewritten with this dataset's episode ids and offsets. The
+        others stay valid until the commit (nothing is kept if one of them is unusable); with
+        ``remove=True`` they are deleted afterwards.
         """
         self.commit()
-        src = Path(other)
+        mark = self._mark()
+        total = {"episodes": 0, "steps": 0, "shards": 0, "sources": 0}
+        try:
+            for other in others:
+                m = self._absorb_one(Path(other))
+                total["episodes"] += m["counts"]["episodes"]
+                total["steps"] += m["counts"]["steps"]
+                total["shards"] += len(m["shards"])
+                total["sources"] += len(m["sources"])
+        except BaseException:
+            self._rollback(mark)
+            raise
+        self._commit()
+        if remove:
+            for other in others:
+                shutil.rmtree(other, ignore_errors=True)
+        return total
+
+    def _absorb_one(self, src: Path) -> dict[str, Any]:
         m = read_json(src / MANIFEST)
         problems = check_manifest(m)
         if problems:
@@ -281,9 +300,10 @@ class TrajectoryWriter:
             raise WriterError(f"{src}: its fields differ from {self.root}'s; cannot absorb")
         dup = [k for k in m["sources"] if self.has_source(k)]
         if dup:
-            raise WriterError(f"{src}: {len(dup)} sources are already in {self.root} (e.g. {m['sources'][dup[0]].get('path') or dup[0]})")
+            raise WriterError(f"{src}: {len(dup)} sources are already in {self.root} "
+                              f"(e.g. {m['sources'][dup[0]].get('path') or dup[0]})")
         id_base = self._next_episode_id
-        step_base = self.manifest["counts"]["steps"]
+        step_base = self.manifest["counts"]["steps"] + sum(p["steps"] for p in self._pending)
         for sh in m["shards"]:
             self._absorb_shard(src, m, sh, id_base, step_base)
         self._next_episode_id = id_base + m["next_episode_id"]
@@ -294,11 +314,7 @@ class TrajectoryWriter:
                                        "converter_version": info.pop("converter_version", None),
                                        "licence": info.pop("licence", None), "episodes": info.pop("episodes", 0),
                                        "steps": info.pop("steps", 0), "info": info})
-        self._commit()
-        if remove:
-            shutil.rmtree(src, ignore_errors=True)
-        return {"episodes": m["counts"]["episodes"], "steps": m["counts"]["steps"], "shards": len(m["shards"]),
-                "sources": len(m["sources"])}
+        return m
 
     def _absorb_shard(self, src: Path, m: dict, sh: dict, id_base: int, step_base: int) -> None:
         sid = self.manifest["next_shard"] + len(self._pending)

@@ -229,13 +229,15 @@ def test_absorb_merges_worker_datasets(tmp_path, rng):
     with TrajectoryWriter(tmp_path / "main", fields=ALL_FIELDS) as w:
         for e in main_eps:
             w.add_episode(e)
-        r1 = w.absorb(tmp_path / "w1")
-        r2 = w.absorb(tmp_path / "w2", remove=True)
+        w.commit()
+        commits = w.manifest["commit"]
+        r = w.absorb(tmp_path / "w1", tmp_path / "w2")
+        assert w.manifest["commit"] == commits + 1  # one manifest merge for both
         with pytest.raises(WriterError, match="already in"):
             w.absorb(tmp_path / "w1")
         last = w.add_episode(make_episode(rng, 2))
-    assert (r1["episodes"], r1["steps"], r2["episodes"]) == (3, 44, 1)
-    assert r1["shards"] > 1 and not (tmp_path / "w2").exists() and (tmp_path / "w1").exists()
+    assert (r["episodes"], r["steps"], r["sources"]) == (4, 56, 4) and r["shards"] > 2
+    assert (tmp_path / "w1").exists() and (tmp_path / "w2").exists()
     ds = ldd_data.open(tmp_path / "main")
     assert ds.episode_ids() == [0, 1, 2, 3, 4, 5, 6] and last == 6
     for eid, e in enumerate(main_eps + w1_eps + w2_eps):
@@ -249,9 +251,16 @@ def test_absorb_merges_worker_datasets(tmp_path, rng):
     other = [FieldSpec("x", "uint8", (2,))]
     with TrajectoryWriter(tmp_path / "odd", fields=other):
         pass
+    with TrajectoryWriter(tmp_path / "w3", fields=ALL_FIELDS) as w:
+        w.add_episode(make_episode(rng, 3))
     with TrajectoryWriter(tmp_path / "main") as w:
+        before = w.manifest["counts"]["episodes"]
         with pytest.raises(WriterError, match="fields differ"):
-            w.absorb(tmp_path / "odd")
+            w.absorb(tmp_path / "w3", tmp_path / "odd")  # the usable one is not kept either
+        assert w.manifest["counts"]["episodes"] == before
+        w.absorb(tmp_path / "w3", remove=True)
+    assert not (tmp_path / "w3").exists() and ldd_data.open(tmp_path / "main").num_episodes == 8
+    assert validate(tmp_path / "main").ok
 
 
 def test_masked_arrays_and_arrow_arrays_are_accepted(tmp_path, rng):

@@ -2,7 +2,7 @@
 
 Games are the rows of a Ray dataset; each task converts a batch of games into a dataset directory
 of its own under ``<out>/_workers/`` (shards written by the workers), and the driver absorbs them
-all into ``out`` at the end: one manifest merge per task directory. Locally, ``ray.init`` starts a
+all into ``out`` at the end: one manifest merge for all task directories. Locally, ``ray.init`` starts a
 single-node cluster with ``workers`` CPUs; on a cluster, set RAY_ADDRESS and every node must see
 ``out`` at the same path (a shared file system).
 """

@@ -5,7 +5,7 @@ its files' sha256s, so a rerun skips games already in, and a game whose file cha
 A game that fails to decode leaves nothing behind and is reported; the others go on.
 
 Parallel runs (``workers > 1`` or the Ray engine) give each worker its own dataset directory under
-``<out>/_workers/`` and absorb them into ``out`` at the end (one manifest merge per worker); an
+``<out>/_workers/`` and absorb them all into ``out`` at the end (one manifest merge); an
 interrupted run's worker directories are absorbed first when the command is run again.
 """
 from __future__ import annotations
@@ -140,16 +140,20 @@ def _split_work(games: list[GameFiles], n: int) -> list[list[GameFiles]]:
 
 
 def _absorb_workers(out: Path) -> int:
+    """Merge every worker dataset under ``out/_workers`` into ``out`` in one commit."""
     root = out / WORKERS_DIR
     n = 0
     if root.is_dir():
-        with TrajectoryWriter(out, fields=NETHACK_TTY_FIELDS, name=out.name) as w:
-            for d in sorted(root.iterdir()):
-                if (d / "manifest.json").exists():
-                    (d / ".writer.lock").unlink(missing_ok=True)  # its process is gone
-                    n += w.absorb(d, remove=True)["episodes"]
-                else:
-                    shutil.rmtree(d, ignore_errors=True)
+        ready = []
+        for d in sorted(root.iterdir()):
+            if (d / "manifest.json").exists():
+                (d / ".writer.lock").unlink(missing_ok=True)  # its process is gone
+                ready.append(d)
+            else:
+                shutil.rmtree(d, ignore_errors=True)
+        if ready:
+            with TrajectoryWriter(out, fields=NETHACK_TTY_FIELDS, name=out.name) as w:
+                n = w.absorb(*ready, remove=True)["episodes"]
         shutil.rmtree(root, ignore_errors=True)
     return n
 
