@@ -100,25 +100,33 @@ def ingest():
 
 
 @ingest.command("rollouts")
-@click.option("--env", "env", type=click.Choice(["nethack"]), required=True)
-@click.option("--policy", default="random", show_default=True,
-              help="random (uniform over keys) or walk (moves, answers prompts).")
+@click.option("--env", "env_id", required=True, help="Environment id (rtfm-*, messenger-*, nethack; see ldd_envs).")
+@click.option("--policy", default="expert", show_default=True,
+              help="expert (scripted oracle), random, or a policy the environment offers (nethack: walk).")
 @click.option("--episodes", type=int, required=True)
-@click.option("--split", default="train", show_default=True)
+@click.option("--split", default="train", show_default=True, help="Split of the environment's games / manuals.")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--max-steps", type=int, default=200, show_default=True, help="Steps per episode at most.")
-@click.option("--action-free/--with-actions", default=False, show_default=True,
-              help="Leave the policy's actions out (action_source=none).")
+@click.option("--max-steps", type=int, default=None, help="Stop an episode after this many actions.")
+@click.option("--workers", type=int, default=1, show_default=True)
+@click.option("--action-free/--with-actions", default=True, show_default=True,
+              help="Leave the policy's actions out (the paper's demonstrations are action-free).")
 @click.option("--out", required=True, help="Dataset directory (created, or resumed).")
-def ingest_rollouts(env, policy, episodes, split, seed, max_steps, action_free, out):
-    """Play a policy and write its episodes (resumable: written slots are skipped)."""
-    from .format.files import DatasetError
-    from .sources.rollouts import ingest_rollouts as run
+def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, action_free, out):
+    """Play a policy in an environment and write its episodes (resumable: written slots are skipped)."""
+    from ldd_envs.rollouts import REPORT, ingest_rollouts as run
     try:
-        r = run(env, out, episodes, policy, split, seed, max_steps, action_free, progress=True)
-    except (DatasetError, ValueError) as e:
-        raise click.ClickException(str(e)) from None
-    click.echo(f"{out}: {r['written']} episodes written ({r['steps']} steps), {r['skipped']} already there")
+        r = run(env_id, out, episodes, policy=policy, split=split, seed=seed, max_steps=max_steps,
+                action_free=action_free, workers=workers, progress=True)
+    except (KeyError, ValueError) as e:
+        raise click.ClickException(str(e.args[0] if e.args else e)) from None
+    s = r["summary"]
+    win = "-" if s["win_rate"] is None else f"{s['win_rate']:.3f}"
+    click.echo(f"{out}: {s['ok']} episodes written ({s['steps']} steps, win rate {win}), {s['skipped']} already there; "
+               f"report: {Path(out) / REPORT}")
+    if r["problems"]:
+        for p in r["problems"]:
+            click.echo(f"problem: {p}", err=True)
+        sys.exit(1)
 
 
 @ingest.command("ttyrec")

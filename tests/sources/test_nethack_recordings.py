@@ -163,14 +163,15 @@ def test_public_server_layout_multipart_game_with_xlogfile(tmp_path):
 
 
 def test_interrupted_parallel_run_is_recovered(recorded, tmp_path):
-    import multiprocessing as mp
-
+    from ldd_data.format.writer import TrajectoryWriter
     from ldd_data.sources.nethack.layout import discover
-    from ldd_data.sources.nethack.recordings import WORKERS_DIR, _worker
+    from ldd_data.sources.nethack.recordings import WORKERS_DIR, convert_game
+    from ldd_data.sources.nethack.screen import NETHACK_TTY_FIELDS
     out = tmp_path / "ds"
     games, _ = discover([recorded])
-    q = mp.get_context("fork").SimpleQueue()
-    _worker(games[:2], str(out / WORKERS_DIR / "w000"), "train", "ldd", q)  # a worker that finished, never merged
+    with TrajectoryWriter(out / WORKERS_DIR / "w000", fields=NETHACK_TTY_FIELDS) as w:  # finished, never merged
+        for g in games[:2]:
+            assert convert_game(w, g)["status"] == "ok"
     (out / WORKERS_DIR / "w001").mkdir(parents=True)  # one that died before its first commit
     r = ingest_ttyrec([recorded], out, workers=2, progress=False)
     s = r["summary"]

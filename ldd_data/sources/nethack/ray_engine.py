@@ -37,7 +37,8 @@ def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: s
     import ray
 
     from ...format.writer import TrajectoryWriter
-    from .recordings import WORKERS_DIR, _absorb_workers, convert_game
+    from ... import parallel
+    from .recordings import WORKERS_DIR, convert_game
     from .screen import NETHACK_TTY_FIELDS
 
     if not games:
@@ -69,4 +70,4 @@ def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: s
     finally:
         if started:
             ray.shutdown()
-    _absorb_workers(out)
+    parallel.recover(out, NETHACK_TTY_FIELDS)

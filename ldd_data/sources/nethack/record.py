@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .play import CHARACTER, ENV_ID, POLICIES, WALK_KEYS, choose_action
+from .policy import CHARACTER, ENV_ID, POLICIES, WALK_KEYS, choose_action
 from .xlogfile import write_line
 
 # nle's blstats indices (nle/nethack/nethack.py: BLSTATS)

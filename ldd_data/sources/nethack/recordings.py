@@ -11,9 +11,8 @@ interrupted run's worker directories are absorbed first when the command is run 
 from __future__ import annotations
 
 import hashlib
-import multiprocessing as mp
+import functools
 import os
-import shutil
 import time
 import traceback
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from ... import parallel
 from ...format.files import atomic_write_json, sha256_file
 from ...format.schema import Provenance
 from ...format.writer import TrajectoryWriter
@@ -32,7 +32,7 @@ CONVERTER = "ldd.ttyrec"
 CONVERTER_VERSION = "1"
 LICENCE = "NetHack General Public License"
 REPORT = "ingest-report.json"
-WORKERS_DIR = "_workers"
+WORKERS_DIR = parallel.WORKERS_DIR
 BATCH = 1024
 
 
@@ -119,49 +119,8 @@ def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
     return steps
 
 
-# ---------------------------------------------------------------------------------------- running
-def _worker(games: list[GameFiles], out: str, split: str, salt: str, queue,
-            known: frozenset[str] = frozenset()) -> None:
-    with TrajectoryWriter(out, fields=NETHACK_TTY_FIELDS, name=Path(out).name) as w:
-        for g in games:
-            queue.put(convert_game(w, g, split, salt, known))
-    queue.put(None)
-
-
-def _split_work(games: list[GameFiles], n: int) -> list[list[GameFiles]]:
-    """Balance workers by bytes: largest games first, each to the least loaded worker."""
-    sizes = [(sum(p.stat().st_size for p in g.parts if p.exists()), i) for i, g in enumerate(games)]
-    loads = [[0, []] for _ in range(n)]
-    for size, i in sorted(sizes, reverse=True):
-        k = min(range(n), key=lambda j: loads[j][0])
-        loads[k][0] += size
-        loads[k][1].append(i)
-    return [[games[i] for i in sorted(idx)] for _, idx in loads if idx]
-
-
-def _absorb_workers(out: Path) -> int:
-    """Merge every worker dataset under ``out/_workers`` into ``out`` in one commit."""
-    root = out / WORKERS_DIR
-    n = 0
-    if root.is_dir():
-        ready = []
-        for d in sorted(root.iterdir()):
-            if (d / "manifest.json").exists():
-                (d / ".writer.lock").unlink(missing_ok=True)  # its process is gone
-                ready.append(d)
-            else:
-                shutil.rmtree(d, ignore_errors=True)
-        if ready:
-            with TrajectoryWriter(out, fields=NETHACK_TTY_FIELDS, name=out.name) as w:
-                n = w.absorb(*ready, remove=True)["episodes"]
-        shutil.rmtree(root, ignore_errors=True)
-    return n
-
-
-def _known_sources(out: Path) -> frozenset[str]:
-    from ...format.files import read_json
-    m = out / "manifest.json"
-    return frozenset(read_json(m)["sources"]) if m.exists() else frozenset()
+def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known: frozenset[str]) -> dict[str, Any]:
+    return convert_game(w, game, split, salt, known)
 
 
 def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, workers: int = 1,
@@ -174,8 +133,8 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     t0 = time.perf_counter()
     games, problems = discover(list(sources))
     out.mkdir(parents=True, exist_ok=True)
-    recovered = _absorb_workers(out)
-    known = _known_sources(out)
+    recovered = parallel.recover(out, NETHACK_TTY_FIELDS)
+    known = parallel.known_sources(out)
     entries: list[dict[str, Any]] = []
     bar = tqdm(total=len(games), desc="ingest ttyrec", unit="game", disable=not progress)
 
@@ -188,32 +147,12 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
         from .ray_engine import run_ray
         for e in run_ray(games, out, max(1, workers), split, salt, known):
             take(e)
-    elif workers <= 1 or len(games) <= 1:
-        with TrajectoryWriter(out, fields=NETHACK_TTY_FIELDS, name=out.name) as w:
-            for g in games:
-                take(convert_game(w, g, split, salt))
     else:
-        chunks = _split_work(games, workers)
-        ctx = mp.get_context("fork")
-        queue = ctx.Queue()
-        procs = []
-        for i, chunk in enumerate(chunks):
-            p = ctx.Process(target=_worker, args=(chunk, str(out / WORKERS_DIR / f"w{i:03d}"), split, salt, queue,
-                                                  known))
-            p.start()
-            procs.append(p)
-        done = 0
-        while done < len(procs):
-            e = queue.get()
-            if e is None:
-                done += 1
-            else:
-                take(e)
-        for p in procs:
-            p.join()
-            if p.exitcode != 0:
-                problems.append(f"worker {p.pid} exited with code {p.exitcode}")
-        _absorb_workers(out)
+        sizes = [sum(p.stat().st_size for p in g.parts if p.exists()) for g in games]
+        chunks = parallel.split_by_size(games, sizes, max(1, workers))
+        convert = functools.partial(_convert, split=split, salt=salt, known=known)
+        for e in parallel.run(chunks, out, NETHACK_TTY_FIELDS, convert, problems):
+            take(e)
     bar.close()
     seconds = time.perf_counter() - t0
     report = {"sources": entries, "problems": problems,

@@ -1,0 +1,68 @@
+"""What every ldd environment offers, so rollouts, datasets and RL see them the same way.
+
+An environment is a ``gymnasium.Env`` whose observation is a dict of the same fields a dataset of
+that game has (symbol grids, step text), plus ``action_mask``; ``info`` carries ``won`` / ``lost``.
+It also declares those dataset fields (``fields``), how an observation becomes one dataset step
+(``step_values``), and the episode-level language (``episode_values``), so the rollout recorder in
+``ldd_data`` needs no knowledge of the game. Environments live in their own package (``ldd_envs``:
+numpy and gymnasium only) because both ``ldd_data`` (recording rollouts) and ``ldd_train`` (RL) use
+them, and ``ldd_data`` must not depend on ``ldd_train``.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+
+class LddEnv(gym.Env):
+    """Base class. Subclasses set ``env_id``, ``fields`` and implement the gymnasium API."""
+
+    env_id: str = ""
+    #: ldd_data.FieldSpec list: the per-step fields of a dataset recorded from this environment
+    fields: list = []
+    metadata = {"render_modes": ["ansi"]}
+
+    def step_values(self, obs: dict[str, Any]) -> dict[str, Any]:
+        """One dataset step from one observation: {field name: value} for the declared fields."""
+        return {f.name: obs[f.name] for f in self.fields if f.name in obs}
+
+    def episode_values(self) -> dict[str, Any]:
+        """Episode-level language of the current episode: any of manual, task, goal, instruction."""
+        return {}
+
+    def render(self) -> str:  # text for humans
+        raise NotImplementedError
+
+
+class Policy:
+    """Chooses actions. ``act`` gets the observation and the environment (experts read its full state)."""
+
+    name = "policy"
+
+    def reset(self, env: LddEnv, seed: int | None = None) -> None:
+        pass
+
+    def act(self, obs: dict[str, Any], env: LddEnv) -> int:
+        raise NotImplementedError
+
+
+class RandomPolicy(Policy):
+    """Uniform over the valid actions (``obs['action_mask']``), seeded."""
+
+    name = "random"
+
+    def __init__(self, seed: int | None = None):
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, env: LddEnv, seed: int | None = None) -> None:
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+
+    def act(self, obs: dict[str, Any], env: LddEnv) -> int:
+        mask = obs.get("action_mask")
+        if mask is None:
+            return int(self.rng.integers(env.action_space.n))
+        valid = np.flatnonzero(mask)
+        return int(valid[self.rng.integers(len(valid))])

@@ -1,0 +1,102 @@
+"""NetHack through NLE (``NetHackChallenge-v0``, human monk) with the observation of our datasets.
+
+The observation has exactly the per-step fields of a dataset ingested from ttyrec recordings
+(``ldd_data.sources.nethack.screen.NETHACK_TTY_FIELDS``: tty chars, colours, cursor, message,
+status, overlay, parsed stats), read off the same 24x80 screen by the same functions, so a model
+pretrained on recordings runs on the environment unchanged. The action is the index into NLE's
+action list; ``info['key']`` and the ``action`` a dataset stores are the key byte, as in recordings.
+NetHackChallenge refuses seeds, so episodes are not reproducible (NLE's choice).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ldd_data.sources.nethack.policy import CHARACTER, ENV_ID, WALK_KEYS, choose_action
+from ldd_data.sources.nethack.screen import (NETHACK_TTY_FIELDS, STAT_FIELDS, message_line, overlay_text,
+                                             parse_status, status_lines, window_candidates)
+
+from .base import LddEnv, Policy
+
+
+class NetHackEnv(LddEnv):
+    fields = NETHACK_TTY_FIELDS
+
+    def __init__(self, max_episode_steps: int = 10_000, **nle_kwargs):
+        import nle  # noqa: F401  (registers the environments)
+        self._env = gym.make(ENV_ID, character=CHARACTER, observation_keys=("tty_chars", "tty_colors", "tty_cursor"),
+                             max_episode_steps=max_episode_steps, **nle_kwargs)
+        self.keys = [int(a) for a in self._env.unwrapped.actions]
+        self.action_space = gym.spaces.Discrete(len(self.keys))
+        self.observation_space = gym.spaces.Dict({
+            "tty_chars": gym.spaces.Box(0, 255, (24, 80), np.uint8),
+            "tty_colors": gym.spaces.Box(-127, 127, (24, 80), np.int8),
+            "tty_cursor": gym.spaces.Box(0, 255, (2,), np.uint8)})
+        self._mask = np.ones(len(self.keys), bool)
+        self._status_cache: dict[str, dict] = {}
+        self._last = None
+
+    def _obs(self, o: dict[str, np.ndarray]) -> dict[str, Any]:
+        chars = o["tty_chars"].copy()  # NLE reuses its buffers
+        status = status_lines(chars)
+        stats = self._status_cache.get(status)
+        if stats is None:
+            if len(self._status_cache) > 4096:
+                self._status_cache.clear()
+            stats = self._status_cache[status] = parse_status(status)
+        obs = {"tty_chars": chars, "tty_colors": o["tty_colors"].copy(), "tty_cursor": o["tty_cursor"].copy(),
+               "message": message_line(chars), "status": status,
+               "overlay": overlay_text(chars) if window_candidates(chars[None])[0] else None,
+               **{k: stats[k] for k in STAT_FIELDS}, "action_mask": self._mask}
+        self._last = obs
+        return obs
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        o, info = self._env.reset()
+        return self._obs(o), {"won": False, "lost": False, **info}
+
+    def step(self, action: int):
+        o, r, term, trunc, info = self._env.step(int(action))
+        end = info.get("end_status")
+        lost = bool(term) and "DEATH" in str(end)
+        return self._obs(o), float(r), bool(term), bool(trunc), {
+            **info, "won": False, "lost": lost, "key": self.keys[int(action)]}
+
+    def step_values(self, obs: dict[str, Any]) -> dict[str, Any]:
+        return {f.name: obs[f.name] for f in self.fields if f.name != "action"}
+
+    def episode_values(self) -> dict[str, Any]:
+        return {"task": "play NetHack as a human monk"}
+
+    def action_value(self, action: int) -> int:
+        """What a dataset stores as the action: the key byte."""
+        return self.keys[int(action)]
+
+    def render(self) -> str:
+        if self._last is None:
+            return ""
+        return "\n".join(row.tobytes().decode("latin-1") for row in self._last["tty_chars"])
+
+    def close(self):
+        self._env.close()
+
+
+class WalkPolicy(Policy):
+    """Moves, searches and picks up; answers prompts so that games move on."""
+
+    name = "walk"
+
+    def __init__(self, seed: int | None = None):
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, env, seed=None):
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self._index = {k: i for i, k in enumerate(env.keys)}
+        self._walk = [self._index[k] for k in WALK_KEYS if k in self._index]
+
+    def act(self, obs, env) -> int:
+        return choose_action("walk", self.rng, obs["tty_chars"], env.keys, self._index, self._walk)

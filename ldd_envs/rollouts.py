@@ -1,0 +1,155 @@
+"""Rollouts of a policy in an ldd environment, written as a dataset (``ldd-data ingest rollouts``).
+
+Episode ``i`` of a run is fully named by (env id, env arguments, policy, split, seed, i): that slot's
+hash is its source key, so a rerun skips episodes already written and a longer run extends a
+shorter one. The environment is reset with a seed drawn from (seed, i) and the policy seeded the same
+way, so deterministic environments give identical trajectories for identical seeds.
+
+A trajectory of T actions is T+1 steps: step t holds the observation before action t, that action
+(``logged``, or nothing with ``action_free``) and the reward it earned; the last step holds the final
+observation and no action. Action-free is the default, as the paper's demonstrations are.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ldd_data import parallel
+from ldd_data.format.files import atomic_write_json
+from ldd_data.format.schema import Provenance, normalise_fields
+
+from . import make, make_policy
+
+REPORT = "ingest-report.json"
+CONVERTER = "ldd.rollouts"
+CONVERTER_VERSION = "1"
+
+
+def slot_key(env_id: str, env_kwargs: dict, policy: str, split: str, seed: int, index: int) -> str:
+    spec = json.dumps({"env": env_id, "kwargs": env_kwargs, "policy": policy, "split": split, "seed": seed,
+                       "index": index}, sort_keys=True)
+    return hashlib.sha256(spec.encode()).hexdigest()
+
+
+def _seeds(seed: int, index: int) -> tuple[int, int]:
+    s = np.random.SeedSequence([seed, index]).generate_state(2)
+    return int(s[0]), int(s[1])
+
+
+def play(env, policy, seed: int, index: int, max_steps: int | None = None) -> dict[str, Any]:
+    """One episode: per-step values, actions, rewards, and how it ended."""
+    env_seed, policy_seed = _seeds(seed, index)
+    obs, info = env.reset(seed=env_seed)
+    policy.reset(env, seed=policy_seed)
+    steps, actions, rewards = [env.step_values(obs)], [], []
+    end, t = "max_steps", 0
+    limit = max_steps if max_steps is not None else 10**9
+    while t < limit:
+        a = policy.act(obs, env)
+        obs, r, term, trunc, info = env.step(a)
+        actions.append(env.action_value(a) if hasattr(env, "action_value") else int(a))
+        rewards.append(float(r))
+        steps.append(env.step_values(obs))
+        t += 1
+        if term or trunc:
+            end = "terminated" if term else "truncated"
+            break
+    return {"steps": steps, "actions": actions, "rewards": rewards, "info": info, "end": end,
+            "episode": env.episode_values(), "env_seed": env_seed}
+
+
+def _convert(w, index: int, env_id: str, env_kwargs: dict, policy: str, split: str, seed: int,
+             max_steps: int | None, action_free: bool, known: frozenset[str]) -> dict[str, Any]:
+    key = slot_key(env_id, env_kwargs, policy, split, seed, index)
+    entry = {"source": f"rollout:{env_id}:{policy}/{split}/seed={seed}/{index}", "sha256": key}
+    if key in known or w.has_source(key):
+        return {**entry, "status": "skipped", "steps": 0}
+    env = _env_cache(env_id, json.dumps(env_kwargs, sort_keys=True))
+    pol = make_policy(policy, env, seed=None)
+    ep = play(env, pol, seed, index, max_steps)
+    cols: dict[str, Any] = {}
+    names = ep["steps"][0].keys()
+    for name in names:
+        vals = [s[name] for s in ep["steps"]]
+        cols[name] = np.stack(vals) if isinstance(vals[0], np.ndarray) else vals
+    n = len(ep["steps"])
+    if not action_free:
+        cols["action"] = ep["actions"] + [None]
+        cols["action_source"] = ["logged"] * (n - 1) + ["none"]
+    cols["reward"] = ep["rewards"] + [None]
+    info = ep["info"]
+    lang = ep["episode"]
+    with w.source(key, path=entry["source"], converter=CONVERTER, converter_version=CONVERTER_VERSION,
+                  licence=lang.get("licence")):
+        w.add_episode(_episode(cols, env_id, policy, split, lang, info, ep, seed, index, max_steps, key))
+    return {**entry, "status": "ok", "steps": n, "won": bool(info.get("won"))}
+
+
+def _episode(cols, env_id, policy, split, lang, info, ep, seed, index, max_steps, key):
+    from ldd_data import Episode
+    return Episode(
+        steps=cols, source=f"rollout:{env_id}:{policy}", split=split, task=lang.get("task"),
+        manual=lang.get("manual"), goal=lang.get("goal"), instruction=lang.get("instruction"),
+        won=bool(info.get("won")), score=float(sum(ep["rewards"])), death=info.get("reason") if info.get("lost") else None,
+        provenance=Provenance(None, key, CONVERTER, CONVERTER_VERSION, lang.get("licence")),
+        metadata={"env": env_id, "policy": policy, "seed": seed, "index": index, "env_seed": ep["env_seed"],
+                  "max_steps": max_steps, "end": ep["end"], "lost": bool(info.get("lost")),
+                  "reason": info.get("reason")})
+
+
+@functools.lru_cache(maxsize=4)
+def _env_cache(env_id: str, kwargs_json: str):
+    return make(env_id, **json.loads(kwargs_json))
+
+
+def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "expert", split: str = "train",
+                    seed: int = 0, max_steps: int | None = None, action_free: bool = True, workers: int = 1,
+                    env_kwargs: dict | None = None, progress: bool = True) -> dict[str, Any]:
+    """Play ``episodes`` episodes into dataset ``out``; writes ``out/ingest-report.json``."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    env_kwargs = dict(env_kwargs or {})
+    if "split" not in env_kwargs and _takes_split(env_id):
+        env_kwargs["split"] = split
+    probe = make(env_id, **env_kwargs)  # fail fast on a bad id, arguments or policy
+    fields = normalise_fields(probe.fields)
+    make_policy(policy, probe)
+    if hasattr(probe, "close"):
+        probe.close()
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    recovered = parallel.recover(out, fields)
+    known = parallel.known_sources(out)
+    convert = functools.partial(_convert, env_id=env_id, env_kwargs=env_kwargs, policy=policy, split=split, seed=seed,
+                                max_steps=max_steps, action_free=action_free, known=known)
+    idx = list(range(episodes))
+    chunks = [idx[i::max(1, workers)] for i in range(max(1, workers))]
+    entries, problems = [], []
+    bar = tqdm(total=episodes, desc=f"rollouts {env_id}:{policy}", unit="ep", disable=not progress)
+    for e in parallel.run(chunks, out, fields, convert, problems):
+        entries.append(e)
+        bar.update(1)
+        bar.set_postfix(steps=sum(x["steps"] for x in entries),
+                        won=f"{np.mean([x['won'] for x in entries if 'won' in x] or [0]):.2f}")
+    bar.close()
+    ok = [e for e in entries if e["status"] == "ok"]
+    report = {"sources": entries, "problems": problems, "summary": {
+        "episodes": episodes, "ok": len(ok), "skipped": sum(e["status"] == "skipped" for e in entries), "failed": 0,
+        "steps": sum(e["steps"] for e in entries), "win_rate": float(np.mean([e["won"] for e in ok])) if ok else None,
+        "seconds": round(time.perf_counter() - t0, 3), "recovered_episodes": recovered, "workers": workers}}
+    atomic_write_json(out / REPORT, report)
+    return report
+
+
+def _takes_split(env_id: str) -> bool:
+    import inspect
+
+    from . import env_class
+    return "split" in inspect.signature(env_class(env_id)[0]).parameters
