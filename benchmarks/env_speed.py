@@ -1,0 +1,73 @@
+"""Environment steps per second on one core (random policy), and our NetHack wrapper against raw NLE.
+
+    python benchmarks/env_speed.py [--steps 20000]
+
+Each environment is stepped by its random policy (resetting at episode ends) for --steps steps;
+NetHack is also stepped raw (``gymnasium.make("NetHackChallenge-v0")``, the same observation keys,
+random actions) in the same run, and the ratio wrapper/raw is printed. Last line: one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+
+def bench_env(env_id: str, steps: int) -> float:
+    import ldd_envs
+    env = ldd_envs.make(env_id)
+    pol = ldd_envs.make_policy("random", env, seed=0)
+    obs, _ = env.reset(seed=0)
+    pol.reset(env, seed=0)
+    t = time.perf_counter()
+    for i in range(steps):
+        obs, r, term, trunc, info = env.step(pol.act(obs, env))
+        if term or trunc:
+            obs, _ = env.reset(seed=i)
+    dt = time.perf_counter() - t
+    if hasattr(env, "close"):
+        env.close()
+    return steps / dt
+
+
+def bench_raw_nle(steps: int) -> float:
+    import gymnasium as gym
+    import nle  # noqa: F401
+    env = gym.make("NetHackChallenge-v0", character="mon-hum-neu-mal",
+                   observation_keys=("tty_chars", "tty_colors", "tty_cursor"))
+    rng = np.random.default_rng(0)
+    env.reset()
+    n = env.action_space.n
+    t = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(int(rng.integers(n)))
+        if term or trunc:
+            env.reset()
+    dt = time.perf_counter() - t
+    env.close()
+    return steps / dt
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=20000)
+    args = ap.parse_args()
+    import ldd_envs
+    res = {}
+    for env_id in ldd_envs.env_ids():
+        bench_env(env_id, min(500, args.steps))  # warm up (imports, compiled kernels)
+        res[env_id] = bench_env(env_id, args.steps)
+        print(f"{env_id:<24}{res[env_id]:>12,.0f} steps/s", flush=True)
+    bench_raw_nle(500)
+    res["nle_raw"] = bench_raw_nle(args.steps)
+    print(f"{'nle_raw':<24}{res['nle_raw']:>12,.0f} steps/s")
+    if "nethack" in res:
+        res["ratio_nethack_wrapper_vs_raw"] = res["nethack"] / res["nle_raw"]
+        print(f"NetHack wrapper / raw NLE: {res['ratio_nethack_wrapper_vs_raw']:.2f}")
+    print(json.dumps({k: round(v, 4) for k, v in res.items()}))
+
+
+if __name__ == "__main__":
+    main()
