@@ -102,7 +102,8 @@ def ingest():
 @ingest.command("rollouts")
 @click.option("--env", "env_id", required=True, help="Environment id (rtfm-*, messenger-*, nethack; see ldd_envs).")
 @click.option("--policy", default="expert", show_default=True,
-              help="expert (scripted oracle), random, or a policy the environment offers (nethack: walk).")
+              help="expert (scripted oracle), random, a policy the environment offers (nethack: walk), "
+                   "or the path of an exported policy (torch.export).")
 @click.option("--episodes", type=int, required=True)
 @click.option("--split", default="train", show_default=True, help="Split of the environment's games / manuals.")
 @click.option("--seed", type=int, default=0, show_default=True)

@@ -1,7 +1,8 @@
 """ldd_envs: the language-grounding environments (RTFM, Messenger, NetHack) with their experts.
 
 ``make(env_id, **kwargs)`` builds an environment; ``make_policy(name, env, seed)`` a policy
-(``expert``, ``random``, or a checkpoint path once the RL issue provides the loader).
+(``expert``, ``random``, a policy the game offers such as NetHack's ``walk``, or the path of an
+exported policy, see ``checkpoint.py``).
 """
 from __future__ import annotations
 
@@ -77,9 +78,12 @@ def make_policy(name: str, env: LddEnv, seed: int | None = None) -> Policy:
         if env.env_id not in EXPERTS:
             raise KeyError(f"{env.env_id} has no scripted expert")
         return _load(EXPERTS[env.env_id])(seed=seed)
+    if name.endswith((".pt", ".pt2", ".pth", ".ts")) or "/" in name:
+        from .checkpoint import CheckpointPolicy
+        return CheckpointPolicy(name, seed=seed)
     extra = sorted(POLICIES.get(env.env_id, {}))
     raise ValueError(f"policy {name!r} for {env.env_id}: use expert, random{''.join(', ' + p for p in extra)} "
-                     f"(policies from checkpoints arrive with the RL issue)")
+                     f"or the path of an exported policy (ldd_envs/checkpoint.py)")
 
 
 register("nethack", "ldd_envs.nethack:NetHackEnv", policies={"walk": "ldd_envs.nethack:WalkPolicy"})

@@ -133,11 +133,15 @@ def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "
     chunks = [idx[i::max(1, workers)] for i in range(max(1, workers))]
     entries, problems = [], []
     bar = tqdm(total=episodes, desc=f"rollouts {env_id}:{policy}", unit="ep", disable=not progress)
+    steps = wins = done = 0
     for e in parallel.run(chunks, out, fields, convert, problems):
         entries.append(e)
+        steps += e["steps"]
+        if e["status"] == "ok":
+            done += 1
+            wins += e["won"]
         bar.update(1)
-        bar.set_postfix(steps=sum(x["steps"] for x in entries),
-                        won=f"{np.mean([x['won'] for x in entries if 'won' in x] or [0]):.2f}")
+        bar.set_postfix(refresh=False, steps=steps, won=f"{wins / max(done, 1):.2f}")
     bar.close()
     ok = [e for e in entries if e["status"] == "ok"]
     report = {"sources": entries, "problems": problems, "summary": {

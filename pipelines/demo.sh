@@ -35,3 +35,7 @@ hf = datasets.load_dataset(sys.argv[2], split="train")
 print(f"datasets.load_dataset: {hf.num_rows} rows; ldd-data stats: {ds.num_steps} steps")
 assert hf.num_rows == ds.num_steps
 PY
+echo "== 7. expert demonstrations of a grid game: 500 RTFM stage-1 episodes on the test manuals (action-free)"
+ldd-data ingest rollouts --env rtfm-s1-v0 --policy expert --episodes 500 --split test --workers 2 --out "$OUT/rtfm-expert"
+ldd-data show "$OUT/rtfm-expert" --episode 0 --step 0 | head -n 20
+ldd-data stats "$OUT/rtfm-expert" | head -n 12

@@ -138,10 +138,14 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     entries: list[dict[str, Any]] = []
     bar = tqdm(total=len(games), desc="ingest ttyrec", unit="game", disable=not progress)
 
+    totals = {"frames": 0, "failed": 0}
+
     def take(e):
         entries.append(e)
+        totals["frames"] += e["frames"]
+        totals["failed"] += e["status"] == "failed"
         bar.update(1)
-        bar.set_postfix(frames=sum(x["frames"] for x in entries), failed=sum(x["status"] == "failed" for x in entries))
+        bar.set_postfix(refresh=False, **totals)
 
     if engine == "ray":
         from .ray_engine import run_ray
