@@ -19,7 +19,7 @@ from collections import deque
 import numpy as np
 
 from ..base import Policy
-from .env import H, W, MessengerEnv, _dist, _in_grid
+from .env import MessengerEnv, _dist, _in_grid
 from .vocab import DELTAS
 
 
