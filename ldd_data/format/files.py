@@ -47,8 +47,11 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     fsync_dir(path.parent)
 
 
-def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=1, ensure_ascii=False) + "\n").encode())
+def atomic_write_json(path: Path, obj: Any, compact: bool = False) -> None:
+    """``compact`` for machine-only files (shard statistics): no indentation, no spaces."""
+    text = json.dumps(obj, ensure_ascii=False, separators=(",", ":")) if compact else \
+        json.dumps(obj, indent=1, ensure_ascii=False)
+    atomic_write_bytes(path, (text + "\n").encode())
 
 
 def read_json(path: Path) -> Any:

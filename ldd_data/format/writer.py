@@ -576,7 +576,7 @@ class TrajectoryWriter:
                 st.update_field_stats(stats["steps"][f.name], f, data)
                 write_array(staging / "arrays.zarr" / f.name, data, _chunk_frames(f), self.compression_level,
                             {"kind": f.kind})
-        atomic_write_json(staging / "stats.json", stats)
+        atomic_write_json(staging / "stats.json", stats, compact=True)
 
         # Checksums of every file, then move the finished shard into place in one rename.
         checks = {}

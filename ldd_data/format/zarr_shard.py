@@ -185,7 +185,7 @@ def write_array(path: Path, data: np.ndarray, chunk_frames: int, level: int = 3,
         if block.shape[0] < c:  # a regular grid stores edge chunks whole, padded with the fill value
             pad = np.full((c - block.shape[0], *data.shape[1:]), _fill_value(dtype), le)
             block = np.concatenate([block, pad])
-        raw = zstd.encode(block.tobytes())
+        raw = zstd.encode(block)  # numcodecs reads the contiguous buffer directly
         blob = bytes(raw) + google_crc32c.value(raw).to_bytes(4, "little")
         blobs.append(blob)
         index[i] = (offset, len(blob))

@@ -68,3 +68,10 @@ def test_window_candidates_kernel_matches_a_plain_search():
     # the kernel looks within rows: a marker split across two rows does not count
     want = [any(m in row.tobytes() for row in f[1:] for m in _MARKERS) for f in frames]
     assert window_candidates(frames).tolist() == want and 0 < sum(want) < 300
+
+
+def test_language_fields_arrays_mode_matches_lists():
+    frames = np.stack([screen({23: BOTTOM}), screen({}), screen({22: TOP, 23: BOTTOM})])
+    lists, arrays = language_fields(frames), language_fields(frames, arrays=True)
+    assert arrays["hp"].tolist() == lists["hp"] == [9, None, 9]
+    assert arrays["message"] == lists["message"] and arrays["hunger"] == lists["hunger"] == ["Hungry", None, "Hungry"]

@@ -107,7 +107,7 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
 def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
     chars = batch.tty_chars
     steps: dict[str, Any] = {"tty_chars": chars, "tty_colors": batch.tty_colors, "tty_cursor": batch.tty_cursor,
-                             "timestamp": batch.timestamp, **language_fields(chars)}
+                             "timestamp": batch.timestamp, **language_fields(chars, arrays=True)}
     if version >= 2:  # keypresses are logged: the key pressed after each frame
         act = batch.action.astype(np.int64)
         steps["action"] = np.ma.masked_less(act, 0)

@@ -174,11 +174,16 @@ def _unique_rows(block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return first, inverse.ravel()
 
 
-def language_fields(chars: np.ndarray) -> dict[str, list]:
+NUMERIC_STATS = tuple(k for k in STAT_FIELDS if k not in ("hunger", "encumbrance"))
+
+
+def language_fields(chars: np.ndarray, arrays: bool = False) -> dict[str, list]:
     """All per-step language and parsed stats of a batch of screens [T, 24, 80].
 
     Vectorised: each distinct message row and status block is decoded and parsed once (numpy
-    finds them), and window markers are searched in the whole batch's bytes in one pass.
+    finds them), and window markers are searched in the whole batch in one compiled pass. With
+    ``arrays=True`` the numeric stats come as numpy masked arrays (masked = not shown), which the
+    writer takes without a per-step Python loop.
     """
     n = len(chars)
     out: dict[str, list] = {}
@@ -193,7 +198,12 @@ def language_fields(chars: np.ndarray) -> dict[str, list]:
     out["status"] = [texts[i] for i in inv]
     for k in STAT_FIELDS:
         values = [p[k] for p in parsed]
-        out[k] = [values[i] for i in inv]
+        if arrays and k in NUMERIC_STATS:
+            known = np.array([v is not None for v in values])
+            vals = np.array([0 if v is None else v for v in values], np.int64)
+            out[k] = np.ma.masked_array(vals[inv], mask=~known[inv])
+        else:
+            out[k] = [values[i] for i in inv]
     overlay: list = [None] * n
     candidates = np.nonzero(window_candidates(np.ascontiguousarray(chars)))[0]
     for i in candidates:
