@@ -60,13 +60,14 @@ def test_language_fields_batch_equals_per_frame():
 
 
 def test_window_candidates_kernel_matches_a_plain_search():
-    from ldd_data.sources.nethack.screen import _MARKERS, window_candidates
+    from ldd_data.sources.nethack.screen import window_candidates
+    markers = (b"(end)", b"--More--", b" of ")
     rng = np.random.default_rng(0)
     frames = np.stack([screen({r: (int(rng.integers(0, 60)), str(w))})
                        for r, w in zip(rng.integers(0, 24, 300),
                                        rng.choice(["(end)", "--More--", "(1 of 2)", "plain", "-More-", "(en d)"], 300))])
     # the kernel looks within rows: a marker split across two rows does not count
-    want = [any(m in row.tobytes() for row in f[1:] for m in _MARKERS) for f in frames]
+    want = [any(m in row.tobytes() for row in f[1:] for m in markers) for f in frames]
     assert window_candidates(frames).tolist() == want and 0 < sum(want) < 300
 
 

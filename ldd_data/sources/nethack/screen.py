@@ -51,7 +51,6 @@ _STATES = {w: ("hunger" if w in HUNGER else "encumbrance") for w in HUNGER + ENC
 _STATE_RE = re.compile(r"\b(" + "|".join(HUNGER + ENCUMBRANCE) + r")\b")
 # The last line of a NetHack tty menu or text window.
 _WINDOW_END_RE = re.compile(rb"\((?:end|\d+ of \d+)\)|--More--")
-_MARKERS = (b"(end)", b"--More--", b" of ")
 
 
 def _row_text(row: np.ndarray) -> str:
