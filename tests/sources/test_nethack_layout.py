@@ -87,3 +87,19 @@ def test_record_lists_every_game_in_the_xlogfile(tmp_path):
         assert g.parts[0].stat().st_size > 100
         assert g.game.fields["role"] == "Mon" and g.game.fields["turns"] >= 1
     assert "3 games recorded" in r.output
+
+
+def test_recorded_xlogfile_is_readable_by_nle_dataset(tmp_path):
+    """nle.dataset matches NLE directories by `ttyrecname=` read to the end of the line."""
+    import nle.dataset as nld
+    from nle.dataset import populate_db
+
+    from ldd_data.sources.nethack.record import record
+    rec = tmp_path / "data" / "run1"
+    record(rec, 2, "random", 0, 30, progress=False)
+    db = str(tmp_path / "ttyrecs.db")
+    nld.db.create(db)
+    populate_db.add_nledata_directory(str(tmp_path / "data"), "mine", db)
+    with nld.db.connect(db) as conn:
+        n = conn.execute("SELECT COUNT(*) FROM datasets WHERE dataset_name = 'mine'").fetchone()[0]
+    assert n == 2

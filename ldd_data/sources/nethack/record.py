@@ -62,7 +62,8 @@ def record(out: str | Path, episodes: int, policy: str = "walk", seed: int = 0, 
                     "maxhp": int(b[_HPMAX]), "deaths": 0, "role": "Mon", "race": "Hum", "gender": "Mal",
                     "align": "Neu", "name": "Agent", "death": "stopped by recorder", "turns": int(b[_TIME]),
                     "realtime": int(time.time()) - start, "starttime": start, "endtime": int(time.time()),
-                    "ttyrecname": ttyrec.name, "ldd_stopped": 1})
+                    # ttyrecname last: nle.dataset reads it as the rest of the line
+                    "ldd_stopped": 1, "ttyrecname": ttyrec.name})
             bar.set_postfix(steps=steps)
     finally:
         env.close()

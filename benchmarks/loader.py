@@ -1,0 +1,110 @@
+"""Frames/s of our ``[B, T]`` lane stream against ``nle.dataset.TtyrecDataset``, same games, same run.
+
+    python benchmarks/loader.py [--games 16] [--max-steps 1000] [--batch 8] [--seq 32] [--out bench-out/loader]
+
+Games are recorded here with NLE (walking policy), then (a) put in a TtyrecDataset sqlite db in a
+temp dir and (b) ingested with ``ldd-data ingest ttyrec``. Each side reads one full pass over all
+games as B lanes of T frames (tty_chars, tty_colors, tty_cursor, done), NLE with its threadpool of
+B threads, ours with its prefetch thread (and, in a second figure, also tokenising message and
+status). Each engine counts frames its own way (ours: one per terminal-output record, which are
+more); both the frames/s ratio and the wall-time ratio for the same games are printed, and the
+target is frames/s ratio >= 4. The last line is one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def nle_layout(games: Path, tmp: Path) -> Path:
+    """The same recordings laid out as ``add_nledata_directory`` reads them: it takes the text after
+    ``ttyrecname=`` to the end of the xlogfile line as the file name, so that field goes last (our
+    recorder writes it last too; this also serves recordings made before it did)."""
+    root = tmp / "nle_data"
+    (root / "games").mkdir(parents=True)
+    for f in games.glob("*.ttyrec*.bz2"):
+        (root / "games" / f.name).symlink_to(f.resolve())
+    for x in games.glob("*.xlogfile"):
+        lines = []
+        for line in x.read_text().splitlines():
+            parts = line.split("\t")
+            parts = [p for p in parts if not p.startswith("ttyrecname=")] + \
+                    [p for p in parts if p.startswith("ttyrecname=")]
+            lines.append("\t".join(parts))
+        (root / "games" / x.name).write_text("\n".join(lines) + "\n")
+    return root
+
+
+def nle_pass(rec_parent: Path, B: int, T: int, tmp: Path) -> tuple[int, float]:
+    import nle.dataset as nld
+    db = str(tmp / "ttyrecs.db")
+    nld.db.create(db)
+    nld.populate_db.add_nledata_directory(str(nle_layout(rec_parent / "games", tmp)), "bench", db)
+    with ThreadPoolExecutor(max_workers=B) as pool:
+        ds = nld.TtyrecDataset("bench", batch_size=B, seq_length=T, dbfilename=db, threadpool=pool,
+                               shuffle=True, loop_forever=False)
+        frames, t0 = 0, time.perf_counter()
+        for mb in ds:
+            frames += int((mb["gameids"] != 0).sum())
+        return frames, time.perf_counter() - t0
+
+
+def ours_pass(dataset: Path, B: int, T: int, text: bool) -> tuple[int, float]:
+    from ldd_train.data import WindowStream
+    fields = ["tty_chars", "tty_colors", "tty_cursor"] + (["message", "status"] if text else [])
+    s = WindowStream(dataset, B, T, mode="lanes", fields=fields, epochs=1, seed=0)
+    frames, t0 = 0, time.perf_counter()
+    for b in s:
+        frames += int(b["mask"].sum())
+    return frames, time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--games", type=int, default=16)
+    ap.add_argument("--max-steps", type=int, default=1000)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--seq", type=int, default=32)
+    ap.add_argument("--out", default="bench-out/loader")
+    a = ap.parse_args()
+    from ldd_data.sources.nethack.record import record
+    from ldd_data.sources.nethack.recordings import ingest_ttyrec
+
+    out = Path(a.out)
+    rec_parent, data = out / "recordings", out / "dataset"
+    if not (rec_parent / "games" / "done").exists():
+        shutil.rmtree(out, ignore_errors=True)
+        record(rec_parent / "games", a.games, "walk", 0, a.max_steps, progress=False)
+        (rec_parent / "games" / "done").touch()
+    if not (data / "manifest.json").exists():
+        ingest_ttyrec([rec_parent / "games"], data, progress=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        ours_pass(data, a.batch, a.seq, False)  # warm the page cache and the vocab cache
+        ours_pass(data, a.batch, a.seq, True)
+        nf, nt = nle_pass(rec_parent, a.batch, a.seq, Path(tmp))
+        of, ot = ours_pass(data, a.batch, a.seq, False)
+        tf, tt = ours_pass(data, a.batch, a.seq, True)
+    res = {"games": a.games, "B": a.batch, "T": a.seq,
+           "nle_frames": nf, "nle_s": round(nt, 3), "nle_fps": round(nf / nt),
+           "ours_frames": of, "ours_s": round(ot, 3), "ours_fps": round(of / ot),
+           "ours_text_s": round(tt, 3), "ours_text_fps": round(tf / tt),
+           "fps_ratio": round(of / ot / (nf / nt), 2), "time_ratio": round(nt / ot, 2),
+           "fps_ratio_with_text": round(tf / tt / (nf / nt), 2)}
+    print(f"TtyrecDataset      {nf:8d} frames {nt:7.3f} s {res['nle_fps']:9d} frames/s")
+    print(f"ours (lanes)       {of:8d} frames {ot:7.3f} s {res['ours_fps']:9d} frames/s")
+    print(f"ours (lanes+text)  {tf:8d} frames {tt:7.3f} s {res['ours_text_fps']:9d} frames/s")
+    print(f"ratio frames/s {res['fps_ratio']}x (with text {res['fps_ratio_with_text']}x), "
+          f"wall time for the same games {res['time_ratio']}x; target frames/s >= 4x")
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,289 @@
+"""``[B, T]`` windows from an ldd dataset: lanes of consecutive episodes or random windows.
+
+``WindowStream(path_or_dataset, batch_size=B, seq_len=T, mode="lanes" | "random", ...)`` is a
+``torch.utils.data.IterableDataset`` yielding dicts of tensors:
+
+* every selected field: dense ``[B, T, *shape]`` (stored dtype), scalars ``[B, T]``, text
+  ``[B, T, L]`` int64 token ids (0 = padding, 1 = unknown);
+* ``done`` bool ``[B, T]`` (true on the last step of an episode), ``episode_id`` and ``t`` int64
+  ``[B, T]`` (-1 on padding), ``mask`` bool ``[B, T]`` (false on padding);
+* episode-level text named in ``episode_text`` (``manual``, ``task``...) as ``[B, T, L]`` ids of the
+  episode each step belongs to.
+
+Lanes (as NLE's ``TtyrecDataset``): each of the B lanes reads episodes back to back and takes the
+next episode of its shard's (seeded, per-epoch shuffled) queue when one ends. Random: each row is a
+window starting uniformly over the valid starts of the shard's episodes (``0 .. length-T``; an
+episode shorter than T gives one window at 0, padded).
+
+Sharding: the episodes (of ``split``) are dealt to ``world_size * num_workers`` shards, rank-major,
+by a seeded permutation fixed across epochs, so shards are disjoint and together cover every
+episode. ``state_dict()`` is the cursor after the last batch handed out; a stream given it with
+``load_state_dict`` continues with exactly the batches an uninterrupted run would give (in-process
+iteration, with or without the prefetch thread; DataLoader workers each keep their own cursor and
+are not resumable from the main process).
+"""
+from __future__ import annotations
+
+import copy
+import queue
+import threading
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+import torch
+
+import ldd_data
+
+from .vocab import EPISODE_TEXT, Vocab, load_vocab, manifest_fingerprint
+
+STATE_VERSION = 1
+RESERVED = ("reward", "timestamp")
+
+
+def shard_index(rank: int = 0, world_size: int = 1, worker: int = 0, num_workers: int = 1) -> tuple[int, int]:
+    """(shard, num_shards) of a DDP rank and DataLoader worker."""
+    return rank * num_workers + worker, world_size * num_workers
+
+
+def _torch(a: np.ndarray) -> torch.Tensor:
+    if a.dtype == np.uint16 or a.dtype == np.uint32:
+        a = a.astype(np.int64)
+    return torch.from_numpy(a)
+
+
+class WindowStream(torch.utils.data.IterableDataset):
+    def __init__(self, source: Any, batch_size: int, seq_len: int, mode: str = "lanes",
+                 fields: Iterable[str] | None = None, drop: Iterable[str] = (),
+                 text_len: int = 32, episode_text: Sequence[str] = (), episode_text_len: int = 256,
+                 split: str | None = None, seed: int = 0, shuffle: bool = True,
+                 epochs: int | None = None, num_batches: int | None = None,
+                 rank: int = 0, world_size: int = 1, prefetch: int = 2, readahead: int = 512,
+                 vocab_cache_dir: str | None = None, vocabs: dict[str, Vocab] | None = None):
+        if mode not in ("lanes", "random"):
+            raise ValueError(f"mode must be 'lanes' or 'random', not {mode!r}")
+        self.ds = source if isinstance(source, ldd_data.Dataset) else ldd_data.open(source)
+        self.B, self.T, self.mode = int(batch_size), int(seq_len), mode
+        spec = {f.name: f for f in self.ds.fields}
+        drop = set(drop)
+        names = [n for n in (list(spec) if fields is None else list(fields)) if n not in drop]
+        unknown = [n for n in names if n not in spec and n not in RESERVED] + \
+                  [n for n in drop if n not in spec and n not in RESERVED and n not in EPISODE_TEXT]
+        if unknown:
+            raise KeyError(f"{self.ds.name}: no fields {unknown}; it has {list(spec)}")
+        self.fields = names
+        self.specs = spec
+        self.text_fields = [n for n in names if n in spec and spec[n].kind == "text"]
+        self.episode_text = [n for n in episode_text if n not in drop]
+        self.text_len, self.episode_text_len = int(text_len), int(episode_text_len)
+        self.split, self.seed, self.shuffle = split, int(seed), bool(shuffle)
+        self.epochs, self.num_batches = epochs, num_batches
+        self.rank, self.world_size = int(rank), int(world_size)
+        self.prefetch, self.readahead = int(prefetch), int(readahead)
+        self.vocabs = dict(vocabs or {})
+        for n in self.text_fields + self.episode_text:
+            if n not in self.vocabs:
+                self.vocabs[n] = load_vocab(self.ds, n, cache_dir=vocab_cache_dir)
+        ep = self.ds.episodes
+        rows = np.arange(ep.num_rows)
+        if split is not None:
+            rows = rows[np.asarray([s == split for s in ep["split"].to_pylist()], bool)]
+        self._rows = rows
+        self._ids = ep["episode_id"].to_numpy()
+        self._offs = ep["offset"].to_numpy()
+        self._lens = ep["length"].to_numpy()
+        self._ep_text = {n: ep[n].to_pylist() for n in self.episode_text}
+        self._state: dict | None = None
+        self._fingerprint = manifest_fingerprint(self.ds)
+
+    # -- sharding and order
+    def shard(self) -> tuple[int, int]:
+        info = torch.utils.data.get_worker_info()
+        w, nw = (info.id, info.num_workers) if info is not None else (0, 1)
+        return shard_index(self.rank, self.world_size, w, nw)
+
+    def shard_rows(self, shard: int, num_shards: int) -> np.ndarray:
+        """Episode rows (of the episodes table) of one shard, in their fixed order."""
+        perm = np.random.default_rng([self.seed, 0]).permutation(self._rows) if self.shuffle else self._rows
+        return np.sort(perm[shard::num_shards])
+
+    def shard_episode_ids(self, shard: int, num_shards: int) -> list[int]:
+        return [int(self._ids[r]) for r in self.shard_rows(shard, num_shards)]
+
+    def _order(self, rows: np.ndarray, shard: int, epoch: int) -> np.ndarray:
+        if not self.shuffle:
+            return rows
+        return np.random.default_rng([self.seed, 2, shard, epoch]).permutation(rows)
+
+    # -- cursor
+    def _config(self, shard: int, num_shards: int) -> dict:
+        return {"mode": self.mode, "B": self.B, "T": self.T, "seed": self.seed, "shuffle": self.shuffle,
+                "split": self.split, "shard": shard, "num_shards": num_shards, "dataset": self._fingerprint}
+
+    def _fresh_state(self, shard: int, num_shards: int) -> dict:
+        return {"version": STATE_VERSION, "config": self._config(shard, num_shards), "batches": 0,
+                "epoch": 0, "pos": 0, "lanes": [[-1, 0] for _ in range(self.B)]}
+
+    def state_dict(self) -> dict:
+        s = self._state if self._state is not None else self._fresh_state(*self.shard())
+        return copy.deepcopy(s)
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get("version") != STATE_VERSION:
+            raise ValueError(f"unknown stream state version {state.get('version')}")
+        want = self._config(state["config"]["shard"], state["config"]["num_shards"])
+        if state["config"] != want:
+            diff = {k: (state["config"].get(k), v) for k, v in want.items() if state["config"].get(k) != v}
+            raise ValueError(f"stream state does not match this stream: {diff}")
+        self._state = copy.deepcopy(state)
+
+    # -- producing
+    def _plan_lanes(self, st: dict, rows: np.ndarray, shard: int, orders: dict) -> list:
+        segs = []  # (b, dst, row, t, n)
+        for b in range(self.B):
+            lane = st["lanes"][b]
+            filled = 0
+            while filled < self.T:
+                if lane[0] < 0:
+                    r = self._next_episode(st, rows, shard, orders)
+                    if r < 0:
+                        break
+                    lane[0], lane[1] = r, 0
+                r, t = lane
+                n = min(self.T - filled, int(self._lens[r]) - t)
+                segs.append((b, filled, r, t, n))
+                filled += n
+                lane[1] = t + n
+                if lane[1] >= self._lens[r]:
+                    lane[0], lane[1] = -1, 0
+        return segs
+
+    def _next_episode(self, st: dict, rows: np.ndarray, shard: int, orders: dict) -> int:
+        if len(rows) == 0:
+            return -1
+        while self.epochs is None or st["epoch"] < self.epochs:
+            e = st["epoch"]
+            if e not in orders:
+                orders.clear()
+                orders[e] = self._order(rows, shard, e)
+            if st["pos"] < len(rows):
+                st["pos"] += 1
+                return int(orders[e][st["pos"] - 1])
+            st["epoch"], st["pos"] = e + 1, 0
+        return -1
+
+    def _plan_random(self, st: dict, rows: np.ndarray, shard: int, cum: np.ndarray) -> list:
+        if len(rows) == 0:
+            return []
+        rng = np.random.default_rng([self.seed, 1, shard, st["batches"]])
+        u = rng.integers(0, int(cum[-1]), self.B)
+        k = np.searchsorted(cum, u, side="right")
+        segs = []
+        for b in range(self.B):
+            r = int(rows[k[b]])
+            start = int(u[b] - (cum[k[b]] - max(1, self._lens[r] - self.T + 1)))
+            segs.append((b, 0, r, start, min(self.T, int(self._lens[r]) - start)))
+        return segs
+
+    def _alloc(self) -> dict[str, np.ndarray]:
+        B, T = self.B, self.T
+        out = {"episode_id": np.full((B, T), -1, np.int64), "t": np.full((B, T), -1, np.int64),
+               "done": np.zeros((B, T), bool), "mask": np.zeros((B, T), bool)}
+        for n in self.fields:
+            if n in RESERVED:
+                out[n] = np.zeros((B, T), np.float32 if n == "reward" else np.float64)
+            elif n in self.text_fields:
+                out[n] = np.zeros((B, T, self.text_len), np.int64)
+            else:
+                f = self.specs[n]
+                out[n] = np.zeros((B, T, *f.shape), f.np_dtype)
+        for n in self.episode_text:
+            out[n] = np.zeros((B, T, self.episode_text_len), np.int64)
+        return out
+
+    def _produce(self, st: dict):
+        shard, num_shards = st["config"]["shard"], st["config"]["num_shards"]
+        rows = self.shard_rows(shard, num_shards)
+        orders: dict = {}
+        cum = np.cumsum(np.maximum(1, self._lens[rows] - self.T + 1)) if len(rows) else None
+        read_fields = [n for n in self.fields if n not in RESERVED] or ["action"]
+        bufs: dict[int, tuple[int, int, dict]] = {}
+        ep_enc: dict[tuple[str, int], np.ndarray] = {}
+        while self.num_batches is None or st["batches"] < self.num_batches:
+            segs = (self._plan_lanes(st, rows, shard, orders) if self.mode == "lanes"
+                    else self._plan_random(st, rows, shard, cum))
+            if not segs:
+                return
+            out = self._alloc()
+            for b, dst, r, t, n in segs:
+                g = int(self._offs[r]) + t
+                buf = bufs.get(b) if self.mode == "lanes" else None
+                if buf is None or not (buf[0] <= g and g + n <= buf[1]):
+                    end = int(self._offs[r] + self._lens[r])
+                    hi = min(end, g + max(n, self.readahead)) if self.mode == "lanes" else g + n
+                    buf = (g, hi, self.ds.steps(g, hi, read_fields))
+                    bufs[b] = buf
+                lo = g - buf[0]
+                data = buf[2]
+                sl = slice(dst, dst + n)
+                for k in ("episode_id", "t", "done"):
+                    out[k][b, sl] = data[k][lo:lo + n]
+                out["mask"][b, sl] = True
+                for f in self.fields:
+                    if f in self.text_fields:
+                        out[f][b, sl] = self.vocabs[f].encode_many(data[f][lo:lo + n], self.text_len)
+                    else:
+                        out[f][b, sl] = data[f][lo:lo + n]
+                for f in self.episode_text:
+                    e = ep_enc.get((f, r))
+                    if e is None:
+                        e = ep_enc[(f, r)] = self.vocabs[f].encode(self._ep_text[f][r], self.episode_text_len)
+                    out[f][b, sl] = e
+            st["batches"] += 1
+            yield {k: _torch(v) for k, v in out.items()}, copy.deepcopy(st)
+
+    def __iter__(self):
+        shard, num_shards = self.shard()
+        st = copy.deepcopy(self._state) if self._state is not None else self._fresh_state(shard, num_shards)
+        if (st["config"]["shard"], st["config"]["num_shards"]) != (shard, num_shards):
+            raise ValueError(f"stream state is for shard {st['config']['shard']}/{st['config']['num_shards']},"
+                             f" this iterator is shard {shard}/{num_shards}")
+        gen = self._produce(st)
+        if self.prefetch <= 0:
+            for batch, s in gen:
+                self._state = s
+                yield batch
+            return
+        q: queue.Queue = queue.Queue(maxsize=self.prefetch)
+        stop = threading.Event()
+        END = object()
+
+        def work():
+            try:
+                for item in gen:
+                    while not stop.is_set():
+                        try:
+                            q.put(item, timeout=0.1)
+                            break
+                        except queue.Full:
+                            continue
+                    if stop.is_set():
+                        return
+                q.put(END)
+            except BaseException as e:  # hand the error to the consumer
+                q.put(e)
+
+        th = threading.Thread(target=work, daemon=True, name="ldd-prefetch")
+        th.start()
+        try:
+            while True:
+                item = q.get()
+                if item is END:
+                    return
+                if isinstance(item, BaseException):
+                    raise item
+                batch, s = item
+                self._state = s
+                yield batch
+        finally:
+            stop.set()
+            th.join(timeout=5)
