@@ -28,6 +28,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/format_io.py
 	$(PY) benchmarks/ttyrec_ingest.py
 	$(PY) benchmarks/ttyrec_engines.py
+	$(PY) benchmarks/env_speed.py
+	$(PY) benchmarks/loader.py
 
 clean:
 	rm -rf demo-out bench-out .pytest_cache
