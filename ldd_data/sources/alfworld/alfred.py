@@ -10,11 +10,13 @@ blank). Input that cannot give that episode raises ``AlfredError`` with a reason
 """
 from __future__ import annotations
 
+import functools
+
 import json
 from typing import Any
 
 from ...format.schema import Episode
-from .fields import jlist
+from .fields import jlist, need, string_list
 
 CONVERTER = "ldd.alfred"
 CONVERTER_VERSION = "1"
@@ -28,14 +30,8 @@ class AlfredError(ValueError):
     """A traj_data.json that does not describe an annotated, planned trajectory."""
 
 
-def _need(cond: bool, reason: str) -> None:
-    if not cond:
-        raise AlfredError(reason)
-
-
-def _strings(v, where: str) -> list[str]:
-    _need(isinstance(v, list) and all(isinstance(s, str) for s in v), f"{where} must be a list of strings")
-    return v
+_need = functools.partial(need, error=AlfredError)
+_strings = functools.partial(string_list, error=AlfredError)
 
 
 def parse(data: bytes) -> dict[str, Any]:

@@ -36,3 +36,14 @@ FIELDS = [
 def jlist(values) -> str:
     """A list as compact JSON text (unicode kept as is)."""
     return json.dumps(list(values), ensure_ascii=False, separators=(",", ":"))
+
+
+def need(cond: bool, reason: str, error: type[Exception] = ValueError) -> None:
+    """Raise ``error(reason)`` unless ``cond``: the one check both input readers are made of."""
+    if not cond:
+        raise error(reason)
+
+
+def string_list(v, where: str, error: type[Exception] = ValueError) -> list[str]:
+    need(isinstance(v, list) and all(isinstance(s, str) for s in v), f"{where} must be a list of strings", error)
+    return v

@@ -9,12 +9,14 @@ reward of command t sits on step t. With ``action_free`` every action is null.
 """
 from __future__ import annotations
 
+import functools
+
 import json
 import re
 from typing import Any
 
 from ...format.schema import Episode
-from .fields import jlist
+from .fields import jlist, need, string_list
 
 FORMAT = "ldd-alfworld-trace"
 VERSION = 1
@@ -29,14 +31,8 @@ class TraceError(ValueError):
     """A trace line that is not a well-formed ALFWorld trace."""
 
 
-def _need(cond: bool, reason: str) -> None:
-    if not cond:
-        raise TraceError(reason)
-
-
-def _commands(v, where: str) -> list[str]:
-    _need(isinstance(v, list) and all(isinstance(c, str) for c in v), f"{where} must be a list of strings")
-    return v
+_need = functools.partial(need, error=TraceError)
+_commands = functools.partial(string_list, error=TraceError)
 
 
 def goal_from_scene(scene: str) -> str | None:
