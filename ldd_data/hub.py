@@ -12,7 +12,6 @@ import json
 import os
 import re
 import shutil
-from collections import OrderedDict
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Iterable
@@ -23,7 +22,7 @@ import pyarrow.parquet as pq
 
 from . import __version__
 from .format.files import DatasetError, atomic_write_json, read_json
-from .format.reader import Dataset
+from .format.reader import LRU, Dataset
 from .format.schema import FieldSpec, episode_schema, step_schema
 
 EXPORT_MANIFEST = "ldd_manifest.json"
@@ -214,6 +213,13 @@ def resolve_repo(repo_id: str, revision: str | None = None) -> Path:
                            f"{type(e).__name__}: {e}") from None
 
 
+def _read_group(pf: pq.ParquetFile, path: Path, g: int) -> pa.Table:
+    try:
+        return pf.read_row_group(g)
+    except (OSError, pa.ArrowException) as e:
+        raise DatasetError(f"{path}: unreadable row group {g} ({e})") from None
+
+
 class HubDataset(Dataset):
     """An exported folder (local, or a Hub snapshot in the cache), read with pyarrow."""
 
@@ -221,8 +227,7 @@ class HubDataset(Dataset):
         self.root = Path(path)
         self.manifest = read_json(self.root / EXPORT_MANIFEST)
         self.fields = [FieldSpec.from_json(f) for f in self.manifest["fields"]]
-        self._groups: OrderedDict[tuple, pa.Table] = OrderedDict()
-        self._cache_groups = cache_groups
+        self._groups = LRU(cache_groups)  # (split, file, row group) -> table
 
     def __repr__(self) -> str:
         return f"HubDataset({str(self.root)!r}, episodes={self.num_episodes}, steps={self.num_steps})"
@@ -274,16 +279,7 @@ class HubDataset(Dataset):
             first, path, pf, starts = files[fi]
             g = max(0, bisect.bisect_right(starts, a) - 1)
             while g < len(starts) and a < b:
-                key = (split, fi, g)
-                t = self._groups.get(key)
-                if t is None:
-                    try:
-                        t = pf.read_row_group(g)
-                    except (OSError, pa.ArrowException) as e:
-                        raise DatasetError(f"{path}: unreadable row group {g} ({e})") from None
-                    self._groups[key] = t
-                    if len(self._groups) > self._cache_groups:
-                        self._groups.popitem(last=False)
+                t = self._groups.get((split, fi, g), lambda: _read_group(pf, path, g))
                 lo = a - starts[g]
                 hi = min(b - starts[g], t.num_rows)
                 pieces.append(t.slice(lo, hi - lo).select(names))

@@ -33,6 +33,24 @@ def column_to_numpy(col: pa.Array | pa.ChunkedArray, typ: pa.DataType):
     return np.asarray(col.to_numpy(zero_copy_only=False)).astype(typ.to_pandas_dtype(), copy=False)
 
 
+class LRU:
+    """A small least-recently-used cache of built values (decoded tables, converted columns)."""
+
+    def __init__(self, maxsize: int):
+        self.maxsize = maxsize
+        self._d: OrderedDict = OrderedDict()
+
+    def get(self, key, build):
+        v = self._d.get(key)
+        if v is None:
+            v = self._d[key] = build()
+            if len(self._d) > self.maxsize:
+                self._d.popitem(last=False)
+        else:
+            self._d.move_to_end(key)
+        return v
+
+
 class Dataset:
     """What every dataset offers, wherever it is stored (native directory, exported folder, Hub)."""
 
@@ -147,10 +165,9 @@ class LocalDataset(Dataset):
         self.fields = [FieldSpec.from_json(f) for f in self.manifest["fields"]]
         self.shards = self.manifest["shards"]
         self._starts = [s["start"] for s in self.shards]
-        self._tables: OrderedDict[int, pa.Table] = OrderedDict()
-        self._converted: OrderedDict[int, dict[str, Any]] = OrderedDict()
+        self._tables = LRU(cache_shards)      # shard -> its step table
+        self._converted = LRU(cache_shards)   # shard -> its step columns as numpy / lists
         self._arrays: dict[tuple[int, str], Any] = {}
-        self._cache_shards = cache_shards
         self._chunk_cache_bytes = chunk_cache_bytes
 
     def __repr__(self) -> str:
@@ -176,17 +193,13 @@ class LocalDataset(Dataset):
         return table
 
     def _step_table(self, k: int) -> pa.Table:
-        t = self._tables.get(k)
-        if t is None:
-            t = self._read_parquet(self.shard_path(self.shards[k]) / "steps.parquet")
-            if t.num_rows != self.shards[k]["steps"]:
-                raise DatasetError(f"{self.shard_path(self.shards[k]) / 'steps.parquet'}: "
-                                   f"{t.num_rows} rows, manifest says {self.shards[k]['steps']}")
-            self._tables[k] = t
-            if len(self._tables) > self._cache_shards:
-                self._tables.popitem(last=False)
-        else:
-            self._tables.move_to_end(k)
+        return self._tables.get(k, lambda: self._load_step_table(k))
+
+    def _load_step_table(self, k: int) -> pa.Table:
+        path = self.shard_path(self.shards[k]) / "steps.parquet"
+        t = self._read_parquet(path)
+        if t.num_rows != self.shards[k]["steps"]:
+            raise DatasetError(f"{path}: {t.num_rows} rows, manifest says {self.shards[k]['steps']}")
         return t
 
     def array(self, k: int, name: str, fast: bool = True):
@@ -211,16 +224,10 @@ class LocalDataset(Dataset):
 
     def _columns(self, k: int) -> dict[str, Any]:
         """Shard ``k``'s step columns converted to numpy / lists once (windows then just slice)."""
-        c = self._converted.get(k)
-        if c is None:
+        def build():
             t = self._step_table(k)
-            c = {n: column_to_numpy(t[n], t.schema.field(n).type) for n in t.column_names}
-            self._converted[k] = c
-            if len(self._converted) > self._cache_shards:
-                self._converted.popitem(last=False)
-        else:
-            self._converted.move_to_end(k)
-        return c
+            return {n: column_to_numpy(t[n], t.schema.field(n).type) for n in t.column_names}
+        return self._converted.get(k, build)
 
     def steps(self, start: int, stop: int, fields: Iterable[str] | None = None) -> dict[str, Any]:
         self._check_range(start, stop)
