@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import functools
 
-import json
 from typing import Any
 
 from ...format.schema import Episode
-from .fields import jlist, need, string_list
+from .fields import decode_json, jlist, need, string_list
 
 CONVERTER = "ldd.alfred"
 CONVERTER_VERSION = "1"
@@ -36,12 +35,7 @@ _strings = functools.partial(string_list, error=AlfredError)
 
 def parse(data: bytes) -> dict[str, Any]:
     """Decode and check a traj_data.json; returns the parts the episode is built from."""
-    try:
-        traj = json.loads(data.decode("utf-8"))
-    except UnicodeDecodeError as e:
-        raise AlfredError(f"not UTF-8 text ({e.reason} at byte {e.start})") from None
-    except json.JSONDecodeError as e:
-        raise AlfredError(f"not JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
+    traj = decode_json(data, AlfredError)
     _need(isinstance(traj, dict), f"not a traj_data object (top level is a JSON {type(traj).__name__})")
     missing = [k for k in ("task_type", "plan", "turk_annotations") if k not in traj]
     _need(missing != ["turk_annotations"], "no language annotations: missing required key turk_annotations")

@@ -47,3 +47,14 @@ def need(cond: bool, reason: str, error: type[Exception] = ValueError) -> None:
 def string_list(v, where: str, error: type[Exception] = ValueError) -> list[str]:
     need(isinstance(v, list) and all(isinstance(s, str) for s in v), f"{where} must be a list of strings", error)
     return v
+
+
+def decode_json(data: bytes, error: type[Exception] = ValueError, lines: bool = True):
+    """UTF-8 JSON bytes -> value; a clear ``error`` naming what is wrong and where."""
+    try:
+        return json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise error(f"not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except json.JSONDecodeError as e:
+        where = f"line {e.lineno} column {e.colno}" if lines else f"column {e.colno}"
+        raise error(f"not JSON ({e.msg} at {where})") from None

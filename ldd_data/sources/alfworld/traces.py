@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import functools
 
-import json
 import re
 from typing import Any
 
 from ...format.schema import Episode
-from .fields import jlist, need, string_list
+from .fields import decode_json, jlist, need, string_list
 
 FORMAT = "ldd-alfworld-trace"
 VERSION = 1
@@ -54,12 +53,7 @@ def task_type_from_game(game: str | None) -> str | None:
 
 def parse(line: bytes) -> dict[str, Any]:
     """Decode and check one trace line."""
-    try:
-        tr = json.loads(line.decode("utf-8"))
-    except UnicodeDecodeError as e:
-        raise TraceError(f"not UTF-8 text ({e.reason} at byte {e.start})") from None
-    except json.JSONDecodeError as e:
-        raise TraceError(f"not JSON ({e.msg} at column {e.colno})") from None
+    tr = decode_json(line, TraceError, lines=False)  # one line: the column says where
     _need(isinstance(tr, dict), f"not a trace object (a JSON {type(tr).__name__})")
     _need(tr.get("format", FORMAT) == FORMAT, f"format {tr.get('format')!r} is not {FORMAT!r}")
     _need(tr.get("version", VERSION) == VERSION, f"trace version {tr.get('version')!r} is not {VERSION}")
