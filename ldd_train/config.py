@@ -1,0 +1,124 @@
+"""Typed configs, one per command. The CLI options are generated from the dataclass fields (the
+``help`` metadata is the option's help), and the resolved config is saved in every run directory."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+import click
+
+
+def _help(text: str, **kw) -> Any:
+    return field(metadata={"help": text}, **kw)
+
+
+@dataclass
+class PretrainConfig:
+    dataset: str = _help("dataset name from the registry (pipelines/datasets.toml), a dataset directory, "
+                         "an exported Hub folder or a Hub repo id", default="")
+    out: str = _help("run directory (default runs/pretrain-<dataset name>)", default="")
+    model: str = _help("encoder: nethack | grid_text | text (default: chosen from the dataset's fields)",
+                       default="")
+    model_args: dict = _help("encoder settings, KEY=VALUE (JSON values), e.g. hidden=128", default_factory=dict)
+    head_args: dict = _help("dynamics decoder settings, KEY=VALUE (hidden, coarse, stride)", default_factory=dict)
+    target: str = _help("field to predict at the next step (default: tty_chars, else the first grid of ids, "
+                        "else 'observation')", default="")
+    drop: list = _help("fields to remove from the model's input, comma-separated (the language ablations: "
+                       "message,status for NetHack no-msg,stats; caption for Touchdown no-desc)",
+                       default_factory=list)
+    steps: int = _help("optimiser steps", default=1000)
+    batch_size: int = _help("windows per step, over all DDP processes", default=16)
+    seq_len: int = _help("transitions per window (the stream reads seq_len + 1 steps)", default=16)
+    loss_steps: int = _help("predict only the last N transitions of each window (0 = all); the core "
+                            "still reads the whole window", default=0)
+    mode: str = _help("window sampling: random (uniform windows) | lanes (episodes back to back)",
+                      default="random")
+    lr: float = _help("Adam learning rate", default=3e-4)
+    weight_decay: float = _help("AdamW weight decay", default=0.0)
+    grad_clip: float = _help("gradient norm clip (0 = off)", default=1.0)
+    seed: int = _help("seed of the model initialisation and the data order", default=0)
+    text_len: int = _help("tokens kept per step text field", default=32)
+    episode_text_len: int = _help("tokens kept per episode text field (manual, task)", default=128)
+    train_split: str = _help("split to train on (default: 'train' when the dataset has it and another split, "
+                             "else every episode minus the held-out ones)", default="")
+    eval_split: str = _help("held-out split (default: valid/validation/eval/test when there is a train split)",
+                            default="")
+    holdout: float = _help("fraction of episodes held out for evaluation when the dataset has no eval split",
+                           default=0.1)
+    eval_every: int = _help("steps between held-out evaluations (0 = only at the end)", default=200)
+    eval_batches: int = _help("batches per held-out evaluation", default=8)
+    checkpoint_every: int = _help("steps between checkpoints (0 = only at the end)", default=200)
+    keep_checkpoints: int = _help("checkpoints kept besides the last (0 = all)", default=3)
+    log_every: int = _help("steps between metric rows", default=10)
+    threads: int = _help("torch CPU threads per process (0 = torch's default)", default=0)
+    prefetch: int = _help("batches prepared ahead by the stream's background thread", default=2)
+    device: str = _help("cpu | cuda | cuda:N", default="cpu")
+    progress: bool = _help("show a progress bar", default=True)
+
+
+def _parse_kv(items: tuple[str, ...], name: str) -> dict:
+    out = {}
+    for it in items:
+        if "=" not in it:
+            raise click.BadParameter(f"{it!r} is not KEY=VALUE", param_hint=name)
+        k, v = it.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def click_options(cls, skip: tuple[str, ...] = ()):
+    """Decorator adding one ``--option`` per dataclass field (lists comma-separated, dicts as
+    repeated KEY=VALUE, bools as --x/--no-x). Options default to None so a resumed run can tell
+    what the user set from what they left."""
+    hints = typing.get_type_hints(cls)
+
+    def deco(fn):
+        for f in reversed(dataclasses.fields(cls)):
+            if f.name in skip:
+                continue
+            typ, flag, help_ = hints[f.name], "--" + f.name.replace("_", "-"), f.metadata.get("help", "")
+            if typ is bool:
+                fn = click.option(f"{flag}/--no-{f.name.replace('_', '-')}", default=None, help=help_)(fn)
+            elif typ is dict:
+                fn = click.option(flag, multiple=True, help=help_)(fn)
+            elif typ is list:
+                fn = click.option(flag, default=None, help=help_)(fn)
+            else:
+                fn = click.option(flag, type=typ, default=None, help=help_)(fn)
+        return fn
+    return deco
+
+
+def from_options(cls, options: dict, base: Any | None = None):
+    """A config from click's option values; options left unset keep ``base``'s (or the defaults)."""
+    hints = typing.get_type_hints(cls)
+    cfg = base if base is not None else cls()
+    changes = {}
+    for f in dataclasses.fields(cls):
+        v = options.get(f.name)
+        if v is None or (hints[f.name] is dict and not v):
+            continue
+        if hints[f.name] is dict:
+            v = _parse_kv(v, "--" + f.name.replace("_", "-"))
+        elif hints[f.name] is list:
+            v = [s.strip() for s in v.split(",") if s.strip()]
+        changes[f.name] = v
+    return dataclasses.replace(cfg, **changes), changes
+
+
+def to_dict(cfg) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(cls, d: dict):
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(d) - names
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} keys {sorted(unknown)}")
+    return cls(**d)

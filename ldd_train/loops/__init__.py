@@ -1,0 +1,1 @@
+"""Training loops, each one readable file: ``pretrain`` (dynamics pretraining)."""

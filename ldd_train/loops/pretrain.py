@@ -1,0 +1,351 @@
+"""Dynamics pretraining (phase 1 of LDD): learn to predict the next observation from action-free,
+language-annotated demonstrations; the trained model is the teacher of the RL phase.
+
+Reads top to bottom: resolve the dataset, split off held-out episodes, build the streams and the
+model from the data's fields, then the loop (batch -> next-step cross-entropy -> Adam), with
+metrics, held-out evaluation and checkpoints on the way, and the teacher file at the end. Runs as
+one process or under ``torchrun`` (DDP; gloo on CPU). ``resume=True`` continues from
+``checkpoints/last`` exactly: model, optimiser, RNG states, metric accumulators and data cursors.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import random
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+import ldd_data
+
+from .. import __version__
+from ..config import PretrainConfig, from_dict, to_dict
+from ..data import WindowStream
+from ..models import ENCODERS, DynamicsModel, FieldInfo, default_encoder, save_teacher
+from ..objectives import dynamics_terms, valid_transitions
+from ..registry import resolve
+from ..runs import Metrics, RunDir
+
+EVAL_SPLITS = ("valid", "validation", "eval", "test")
+EPISODE_TEXT = ("task", "instruction", "manual", "goal")
+# settings a resumed run may change; anything else must match the saved config
+RESUMABLE_CHANGES = {"steps", "eval_every", "checkpoint_every", "log_every", "progress", "threads", "prefetch",
+                     "device", "keep_checkpoints"}
+SUMS = ("loss_sum", "right", "changed_right", "copy_right", "cells", "changed", "frames", "data_s", "total_s")
+
+
+# --------------------------------------------------------------------------- setup
+def episode_sets(ds, cfg: PretrainConfig) -> tuple[dict, dict]:
+    """Stream arguments selecting the training and held-out episodes."""
+    splits = list(ds.manifest.get("splits") or [])
+    if cfg.train_split or cfg.eval_split:
+        return {"split": cfg.train_split or None}, {"split": cfg.eval_split or None}
+    held = [s for s in EVAL_SPLITS if s in splits]
+    if "train" in splits and held:
+        return {"split": "train"}, {"split": held[0]}
+    ids = np.asarray(ds.episode_ids())
+    rng = np.random.default_rng([cfg.seed, 7])
+    n_eval = int(round(len(ids) * cfg.holdout)) if len(ids) > 1 else 0
+    n_eval = min(max(n_eval, 1 if cfg.holdout > 0 and len(ids) > 1 else 0), len(ids) - 1)
+    perm = rng.permutation(ids)
+    return {"episodes": sorted(perm[n_eval:].tolist())}, {"episodes": sorted(perm[:n_eval].tolist())}
+
+
+def restrict(stream: WindowStream, episodes: list[int] | None) -> WindowStream:
+    """Keep only the given episode ids in ``stream`` (part of its resume fingerprint)."""
+    if episodes is None:
+        return stream
+    keep = np.isin(stream._ids[stream._rows], np.asarray(episodes, np.int64))
+    stream._rows = stream._rows[keep]
+    stream._fingerprint = hashlib.sha256((stream._fingerprint + json.dumps(list(map(int, episodes))))
+                                         .encode()).hexdigest()
+    return stream
+
+
+def available_fields(ds) -> dict[str, str]:
+    """name -> kind of the step fields, plus the episode text fields that hold any text."""
+    out = {f.name: f.kind for f in ds.fields}
+    ep = ds.episodes
+    for n in EPISODE_TEXT:
+        if n in ep.column_names and ep[n].null_count < ep.num_rows:
+            out[n] = "episode_text"
+    return out
+
+
+def choose_fields(ds, cfg: PretrainConfig) -> tuple[str, str, list[str], list[str]]:
+    """(encoder, target, step fields, episode text fields) the stream should read."""
+    avail = available_fields(ds)
+    drop = set(cfg.drop)
+    unknown = drop - set(avail)
+    if unknown:
+        raise KeyError(f"{ds.name}: cannot drop {sorted(unknown)}: no such fields (fields: {sorted(avail)})")
+    encoder = cfg.model or default_encoder({n: FieldInfo(k, "", ()) if k != "grid" else
+                                            FieldInfo(k, "", (), classes=1) for n, k in avail.items()})
+    if encoder not in ENCODERS:
+        raise KeyError(f"unknown model {encoder!r}; known: {sorted(ENCODERS)}")
+    target = cfg.target or ("tty_chars" if "tty_chars" in avail else
+                            next((n for n, k in avail.items() if k == "grid"), "observation"))
+    if target not in avail:
+        raise KeyError(f"{ds.name}: no target field {target!r} (fields: {sorted(avail)})")
+    if target in drop:
+        raise ValueError(f"--drop {target}: the prediction target cannot be dropped")
+    wanted = [n for n in ENCODERS[encoder].wants(avail) if n not in drop]
+    if target not in wanted:
+        wanted.insert(0, target)
+    step = [n for n in wanted if avail[n] != "episode_text"]
+    episode = [n for n in wanted if avail[n] == "episode_text"]
+    return encoder, target, step, episode
+
+
+def grid_classes(ds, name: str, dtype: str) -> int:
+    if name == "tty_chars":
+        return 256
+    st = (ds.manifest.get("stats") or {}).get("steps", {}).get(name) or {}
+    if st.get("max") is not None:
+        return int(st["max"]) + 1
+    return 256 if dtype == "uint8" else 1 << 16
+
+
+def field_infos(stream: WindowStream, episode_text: list[str]) -> dict[str, FieldInfo]:
+    infos = {}
+    for n in stream.fields:
+        spec = stream.specs[n]
+        if n in stream.text_fields:
+            infos[n] = FieldInfo("text", "int64", (stream.text_len,), vocab_size=len(stream.vocabs[n]))
+        elif spec.kind == "grid" and np.issubdtype(spec.np_dtype, np.integer):
+            infos[n] = FieldInfo("grid", spec.dtype, tuple(spec.shape), classes=grid_classes(stream.ds, n, spec.dtype))
+        else:
+            infos[n] = FieldInfo(spec.kind, spec.dtype, tuple(spec.shape))
+    for n in episode_text:
+        infos[n] = FieldInfo("episode_text", "int64", (stream.episode_text_len,), vocab_size=len(stream.vocabs[n]))
+    return infos
+
+
+def distributed() -> tuple[int, int]:
+    """(rank, world size), starting the process group when launched by torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("gloo" if not torch.cuda.is_available() else "nccl")
+    return (dist.get_rank(), dist.get_world_size()) if world > 1 else (0, 1)
+
+
+def rng_state() -> dict:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def set_rng_state(s: dict) -> None:
+    torch.set_rng_state(s["torch"])
+    np.random.set_state(s["numpy"])
+    random.setstate(s["python"])
+
+
+def resolve_config(cfg: PretrainConfig, changed: set[str], resume: bool) -> tuple[PretrainConfig, RunDir, int | None]:
+    name = Path(cfg.dataset.rstrip("/")).name or "dataset"
+    out = cfg.out or f"runs/pretrain-{name}"
+    cfg = dataclasses.replace(cfg, out=out)
+    run = RunDir(out)
+    step = run.last_step()
+    if step is not None and not resume:
+        raise FileExistsError(f"{out} already holds a run (checkpoint {step}); pass --resume to continue it "
+                              f"or choose another --out")
+    if resume and (run.path / "config.json").exists():
+        saved = from_dict(PretrainConfig, run.read_json("config.json")["config"])
+        clash = {k: (getattr(saved, k), getattr(cfg, k)) for k in changed - RESUMABLE_CHANGES
+                 if getattr(saved, k) != getattr(cfg, k) and k != "out"}
+        if clash:
+            raise ValueError(f"--resume: these settings differ from the saved run {out}: {clash}")
+        cfg = dataclasses.replace(saved, **{k: getattr(cfg, k) for k in changed & RESUMABLE_CHANGES})
+    return cfg, run, step if resume else None
+
+
+# --------------------------------------------------------------------------- evaluation
+@torch.no_grad()
+def evaluate(model: DynamicsModel, stream: WindowStream | None, target: str, inputs: tuple[str, ...],
+             loss_steps: int, ignore: int | None, device) -> dict[str, float]:
+    if stream is None:
+        return {}
+    model.eval()
+    acc = dict.fromkeys(SUMS, 0.0)
+    for batch in stream:
+        accumulate(acc, step_terms(model, batch, target, inputs, loss_steps, ignore, device))
+    model.train()
+    return summarise(acc)
+
+
+def step_terms(model, batch, target, inputs, loss_steps, ignore, device) -> dict[str, torch.Tensor]:
+    batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+    obs = {k: batch[k][:, :-1] for k in inputs}
+    valid = valid_transitions(batch["mask"], batch["done"])
+    done = batch["done"][:, :-1]
+    nxt, prev = batch[target][:, 1:], batch[target][:, :-1]
+    if loss_steps:
+        nxt, prev, valid = nxt[:, -loss_steps:], prev[:, -loss_steps:], valid[:, -loss_steps:]
+    logits, _ = model(obs, None, done, last=loss_steps)
+    return dynamics_terms(logits, nxt, prev, valid, ignore_index=ignore)
+
+
+def accumulate(acc: dict, terms: dict) -> None:
+    n, c = float(terms["cells"]), float(terms["changed"])
+    acc["loss_sum"] += float(terms["loss"].detach()) * n
+    acc["right"] += float(terms["cell_acc"]) * n
+    acc["changed_right"] += float(terms["changed_acc"]) * c
+    acc["copy_right"] += float(terms["copy_acc"]) * n
+    acc["cells"] += n
+    acc["changed"] += c
+
+
+def summarise(acc: dict) -> dict[str, float]:
+    n, c = max(acc["cells"], 1.0), max(acc["changed"], 1.0)
+    out = {"loss": acc["loss_sum"] / n, "cell_acc": acc["right"] / n, "changed_acc": acc["changed_right"] / c,
+           "copy_acc": acc["copy_right"] / n, "cells": acc["cells"], "changed": acc["changed"]}
+    if acc["total_s"]:
+        out["frames_per_s"] = acc["frames"] / acc["total_s"]
+        out["data_wait_frac"] = acc["data_s"] / acc["total_s"]
+    return out
+
+
+def reduce_sums(acc: dict, world: int) -> dict:
+    if world == 1:
+        return dict(acc)
+    t = torch.tensor([acc[k] for k in SUMS], dtype=torch.float64)
+    dist.all_reduce(t)
+    out = dict(zip(SUMS, t.tolist()))
+    out["total_s"], out["data_s"] = out["total_s"] / world, out["data_s"] / world  # wall time, not summed
+    return out
+
+
+# --------------------------------------------------------------------------- the loop
+def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None = None) -> dict[str, Any]:
+    rank, world = distributed()
+    cfg, run, start = resolve_config(cfg, set(changed or ()), resume)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = torch.device(cfg.device)
+    if cfg.batch_size % world:
+        raise ValueError(f"--batch-size {cfg.batch_size} does not divide over {world} processes")
+    source = resolve(cfg.dataset)
+    ds = ldd_data.open(source)
+    encoder, target, step_fields, episode_text = choose_fields(ds, cfg)
+    train_sel, eval_sel = episode_sets(ds, cfg)
+
+    def stream(sel: dict, **kw) -> WindowStream:
+        s = WindowStream(ds, batch_size=kw.pop("batch_size", cfg.batch_size // world), seq_len=cfg.seq_len + 1,
+                         fields=step_fields, text_len=cfg.text_len, episode_text=episode_text,
+                         episode_text_len=cfg.episode_text_len, split=sel.get("split"), **kw)
+        return restrict(s, sel.get("episodes"))
+
+    train = stream(train_sel, mode=cfg.mode, seed=cfg.seed, rank=rank, world_size=world, prefetch=cfg.prefetch)
+    if len(train._rows) == 0:
+        raise ValueError(f"{ds.name}: no training episodes (selection {train_sel})")
+
+    def eval_stream() -> WindowStream | None:
+        if eval_sel.get("episodes") == [] or cfg.eval_batches <= 0:
+            return None
+        s = stream(eval_sel, batch_size=cfg.batch_size, mode="random", seed=cfg.seed + 1, vocabs=train.vocabs,
+                   num_batches=cfg.eval_batches, prefetch=0)
+        return s if len(s._rows) else None
+
+    torch.manual_seed(cfg.seed)
+    infos = field_infos(train, episode_text)
+    model = DynamicsModel(encoder, infos, target, cfg.model_args, cfg.head_args).to(device)
+    ignore = 0 if infos[target].kind in ("text", "episode_text") else None
+    inputs = model.inputs
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+
+    step, acc = 0, dict.fromkeys(SUMS, 0.0)
+    if start is not None:
+        ck = run.load(start)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        train.load_state_dict(ck["streams"][rank])
+        set_rng_state(ck["rng"][rank])
+        step, acc = ck["step"], dict(ck["acc"][rank])
+    if rank == 0:
+        run.write_json("config.json", {
+            "config": to_dict(cfg), "model": model.spec(), "parameters": model.parameter_counts(),
+            "dataset": {"source": source, "name": ds.name, "fields": step_fields, "episode_text": episode_text,
+                        "train": {k: (len(v) if k == "episodes" else v) for k, v in train_sel.items()},
+                        "eval": {k: (len(v) if k == "episodes" else v) for k, v in eval_sel.items()}},
+            "world_size": world, "ldd_version": __version__, "torch": torch.__version__,
+            "command": " ".join(sys.argv)})
+        metrics = Metrics(run, resume_step=start if start is not None else (-1 if resume else None))
+    if start is not None and rank == 0:
+        print(f"resuming {run.path} from step {start}", file=sys.stderr)
+
+    bar = None
+    if rank == 0 and cfg.progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.steps, initial=step, desc="pretrain", unit="step", dynamic_ncols=True)
+    last_eval: dict[str, float] = {}
+    it = iter(train)
+    t_start = time.perf_counter()
+    while step < cfg.steps:
+        t0 = time.perf_counter()
+        try:
+            batch = next(it)
+        except StopIteration:  # a finite stream (epochs set) ran out
+            break
+        t1 = time.perf_counter()
+        terms = step_terms(net, batch, target, inputs, cfg.loss_steps, ignore, device)
+        opt.zero_grad(set_to_none=True)
+        terms["loss"].backward()
+        if cfg.grad_clip:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        step += 1
+        accumulate(acc, terms)
+        acc["frames"] += float(batch["mask"][:, 1:].sum())
+        acc["data_s"] += t1 - t0
+        acc["total_s"] += time.perf_counter() - t0
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            summary = summarise(reduce_sums(acc, world))
+            acc = dict.fromkeys(SUMS, 0.0)
+            if rank == 0:
+                metrics.log(step, "train", {**summary, "elapsed_s": time.perf_counter() - t_start})
+                if bar is not None:
+                    bar.set_postfix(loss=f"{summary['loss']:.3f}", acc=f"{summary['cell_acc']:.3f}",
+                                    copy=f"{summary['copy_acc']:.3f}")
+        if rank == 0 and ((cfg.eval_every and step % cfg.eval_every == 0) or step == cfg.steps):
+            last_eval = evaluate(model, eval_stream(), target, inputs, cfg.loss_steps, ignore, device)
+            if last_eval:
+                metrics.log(step, "eval", last_eval)
+        if (cfg.checkpoint_every and step % cfg.checkpoint_every == 0) or step == cfg.steps:
+            save_checkpoint(run, cfg, model, opt, train, acc, step, rank, world)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    result = {"run": str(run.path), "steps": step, "eval": last_eval, "parameters": model.parameter_counts()}
+    if rank == 0:
+        save_teacher(model, run.path / "teacher.pt", extra={"config": to_dict(cfg), "steps": step,
+                                                            "eval": last_eval, "dataset": source})
+        metrics.close()
+        run.write_json("result.json", result)
+    if world > 1:
+        dist.barrier()
+    return result
+
+
+def save_checkpoint(run: RunDir, cfg, model, opt, train: WindowStream, acc: dict, step: int, rank: int,
+                    world: int) -> None:
+    mine = {"stream": train.state_dict(), "rng": rng_state(), "acc": dict(acc)}
+    if world > 1:
+        every: list = [None] * world
+        dist.all_gather_object(every, mine)
+    else:
+        every = [mine]
+    if rank == 0:
+        run.save(step, {"version": 1, "step": step, "spec": model.spec(), "model": model.state_dict(),
+                        "optimizer": opt.state_dict(), "streams": [e["stream"] for e in every],
+                        "rng": [e["rng"] for e in every], "acc": [e["acc"] for e in every],
+                        "config": to_dict(cfg)}, keep=cfg.keep_checkpoints)
+    if world > 1:
+        dist.barrier()
