@@ -33,7 +33,7 @@ def pretrain(resume, **options):
         msg = e.args[0] if isinstance(e, KeyError) and e.args else e
         click.echo(f"ldd-train pretrain: {msg}", err=True)
         sys.exit(2)
-    if result.get("eval") is not None:
+    if result.get("rank", 0) == 0:
         click.echo(json.dumps(result, default=str))
 
 

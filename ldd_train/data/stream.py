@@ -10,6 +10,14 @@
 * episode-level text named in ``episode_text`` (``manual``, ``task``...) as ``[B, T, L]`` ids of the
   episode each step belongs to.
 
+Vocabularies are the dataset's own (``load_vocab``, cached per setting): ``vocab_min_count`` and
+``vocab_max_size`` choose them, ``vocabs`` gives them outright.
+
+Reading: on a local dataset each lane segment is copied straight from the reader's decoded-chunk
+cache into the batch (``Dataset.read_into``); other datasets are read ``readahead`` steps per lane at
+a time. Step text comes as per-distinct-string ids (``Dataset.text_codes``), each distinct string is
+tokenised once, and a batch's text is one gather from that token table.
+
 Lanes (as NLE's ``TtyrecDataset``): each of the B lanes reads episodes back to back and takes the
 next episode of its shard's (seeded, per-epoch shuffled) queue when one ends. Random: each row is a
 window starting uniformly over the valid starts of the shard's episodes (``0 .. length-T``; an
@@ -45,6 +53,11 @@ def shard_index(rank: int = 0, world_size: int = 1, worker: int = 0, num_workers
     return rank * num_workers + worker, world_size * num_workers
 
 
+def _copy_state(st: dict) -> dict:
+    """A copy of a cursor (what deepcopy gives, for its known shape, at a fraction of the cost)."""
+    return {**st, "config": dict(st["config"]), "lanes": [list(x) for x in st["lanes"]]}
+
+
 def _torch(a: np.ndarray) -> torch.Tensor:
     if a.dtype == np.uint16 or a.dtype == np.uint32:
         a = a.astype(np.int64)
@@ -58,7 +71,8 @@ class WindowStream(torch.utils.data.IterableDataset):
                  split: str | None = None, seed: int = 0, shuffle: bool = True,
                  epochs: int | None = None, num_batches: int | None = None,
                  rank: int = 0, world_size: int = 1, prefetch: int = 2, readahead: int = 512,
-                 vocab_cache_dir: str | None = None, vocabs: dict[str, Vocab] | None = None):
+                 vocab_cache_dir: str | None = None, vocabs: dict[str, Vocab] | None = None,
+                 vocab_min_count: int = 1, vocab_max_size: int | None = None):
         if mode not in ("lanes", "random"):
             raise ValueError(f"mode must be 'lanes' or 'random', not {mode!r}")
         self.ds = source if isinstance(source, ldd_data.Dataset) else ldd_data.open(source)
@@ -82,7 +96,8 @@ class WindowStream(torch.utils.data.IterableDataset):
         self.vocabs = dict(vocabs or {})
         for n in self.text_fields + self.episode_text:
             if n not in self.vocabs:
-                self.vocabs[n] = load_vocab(self.ds, n, cache_dir=vocab_cache_dir)
+                self.vocabs[n] = load_vocab(self.ds, n, min_count=vocab_min_count, max_size=vocab_max_size,
+                                            cache_dir=vocab_cache_dir)
         ep = self.ds.episodes
         rows = np.arange(ep.num_rows)
         if split is not None:
@@ -184,62 +199,89 @@ class WindowStream(torch.utils.data.IterableDataset):
             segs.append((b, 0, r, start, min(self.T, int(self._lens[r]) - start)))
         return segs
 
-    def _alloc(self) -> dict[str, np.ndarray]:
+    def _alloc(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """A batch's arrays (padding values in place), and the text-id arrays (-1: none)."""
         B, T = self.B, self.T
         out = {"episode_id": np.full((B, T), -1, np.int64), "t": np.full((B, T), -1, np.int64),
                "done": np.zeros((B, T), bool), "mask": np.zeros((B, T), bool)}
+        codes = {}
         for n in self.fields:
             if n in RESERVED:
                 out[n] = np.zeros((B, T), np.float32 if n == "reward" else np.float64)
             elif n in self.text_fields:
-                out[n] = np.zeros((B, T, self.text_len), np.int64)
+                codes[n] = np.full((B, T), -1, np.int32)
             else:
                 f = self.specs[n]
                 out[n] = np.zeros((B, T, *f.shape), f.np_dtype)
         for n in self.episode_text:
             out[n] = np.zeros((B, T, self.episode_text_len), np.int64)
-        return out
+        return out, codes
+
+    def _token_table(self, name: str, tables: dict) -> np.ndarray:
+        """Token ids of every distinct string of text field ``name`` read so far, row 0 (null) all
+        padding: row ``i + 1`` encodes ``ds.text_values(name)[i]``; grown as new strings appear."""
+        values = self.ds.text_values(name)
+        tab = tables.get(name)
+        if tab is None or len(tab) - 1 < len(values):
+            v = self.vocabs[name]
+            dt = np.uint16 if len(v) <= 1 << 16 else np.int32  # small: one row per distinct string
+            have = 0 if tab is None else len(tab) - 1
+            new = v.encode_table(values[have:], self.text_len, dt)
+            tab = tables[name] = np.concatenate([np.zeros((1, self.text_len), dt) if tab is None else tab, new])
+        return tab
 
     def _produce(self, st: dict):
         shard, num_shards = st["config"]["shard"], st["config"]["num_shards"]
         rows = self.shard_rows(shard, num_shards)
         orders: dict = {}
         cum = np.cumsum(np.maximum(1, self._lens[rows] - self.T + 1)) if len(rows) else None
-        read_fields = [n for n in self.fields if n not in RESERVED] or ["action"]
+        step_fields = ["episode_id", "t", "done"] + [n for n in self.fields if n not in self.text_fields]
+        direct = bool(getattr(self.ds, "direct_reads", False))
         bufs: dict[int, tuple[int, int, dict]] = {}
         ep_enc: dict[tuple[str, int], np.ndarray] = {}
+        tables: dict[str, np.ndarray] = {}
+        lanes = self.mode == "lanes"
+        if direct and hasattr(self.ds, "set_chunk_cache"):
+            # a lane reads at most two chunks per batch and each lane reads forward: a small cache,
+            # and the next chunk decoded in the background (random windows: no readahead)
+            self.ds.set_chunk_cache(4 * self.B + 4, readahead=1 if lanes else 0)
         while self.num_batches is None or st["batches"] < self.num_batches:
-            segs = (self._plan_lanes(st, rows, shard, orders) if self.mode == "lanes"
+            segs = (self._plan_lanes(st, rows, shard, orders) if lanes
                     else self._plan_random(st, rows, shard, cum))
             if not segs:
                 return
-            out = self._alloc()
+            out, codes = self._alloc()
             for b, dst, r, t, n in segs:
                 g = int(self._offs[r]) + t
-                buf = bufs.get(b) if self.mode == "lanes" else None
-                if buf is None or not (buf[0] <= g and g + n <= buf[1]):
-                    end = int(self._offs[r] + self._lens[r])
-                    hi = min(end, g + max(n, self.readahead)) if self.mode == "lanes" else g + n
-                    buf = (g, hi, self.ds.steps(g, hi, read_fields))
-                    bufs[b] = buf
-                lo = g - buf[0]
-                data = buf[2]
                 sl = slice(dst, dst + n)
-                for k in ("episode_id", "t", "done"):
-                    out[k][b, sl] = data[k][lo:lo + n]
+                if direct:  # straight from the reader's caches into the batch
+                    views = {k: out[k][b, sl] for k in step_fields}
+                    for k in self.text_fields:
+                        views[k] = codes[k][b, sl]
+                    self.ds.read_into(g, g + n, views)
+                else:  # a lane buffer of `readahead` steps, filled by one read
+                    buf = bufs.get(b) if lanes else None
+                    if buf is None or not (buf[0] <= g and g + n <= buf[1]):
+                        end = int(self._offs[r] + self._lens[r])
+                        hi = min(end, g + max(n, self.readahead)) if lanes else g + n
+                        arrays = {k: np.empty((hi - g, *a.shape[2:]), a.dtype)
+                                  for k, a in [*((k, out[k]) for k in step_fields), *codes.items()]}
+                        self.ds.read_into(g, hi, arrays)
+                        buf = bufs[b] = (g, hi, arrays)
+                    lo = g - buf[0]
+                    for k, a in buf[2].items():
+                        (codes[k] if k in codes else out[k])[b, sl] = a[lo:lo + n]
                 out["mask"][b, sl] = True
-                for f in self.fields:
-                    if f in self.text_fields:
-                        out[f][b, sl] = self.vocabs[f].encode_many(data[f][lo:lo + n], self.text_len)
-                    else:
-                        out[f][b, sl] = data[f][lo:lo + n]
                 for f in self.episode_text:
                     e = ep_enc.get((f, r))
                     if e is None:
                         e = ep_enc[(f, r)] = self.vocabs[f].encode(self._ep_text[f][r], self.episode_text_len)
                     out[f][b, sl] = e
+            for f, c in codes.items():  # one gather per field; -1 (no text, padding) -> row 0
+                c += 1
+                out[f] = self._token_table(f, tables)[c].astype(np.int64)
             st["batches"] += 1
-            yield {k: _torch(v) for k, v in out.items()}, copy.deepcopy(st)
+            yield {k: _torch(v) for k, v in out.items()}, _copy_state(st)
 
     def __iter__(self):
         shard, num_shards = self.shard()

@@ -1,9 +1,11 @@
 """Word vocabularies built from a dataset's own text (no downloads), versioned and cached.
 
 Tokens are lower-cased runs of word characters (``\\w+``). Id 0 is padding, id 1 unknown. A vocabulary
-is cached as ``<dataset>/cache/vocab-<field>-v1.json`` and rebuilt when the dataset's manifest
-(its fingerprint) or the tokenizer settings change; a read-only dataset uses a user cache dir
-(``$LDD_CACHE``, else ``$XDG_CACHE_HOME/ldd``, else ``~/.cache/ldd``).
+keeps the tokens seen at least ``min_count`` times, most frequent first, at most ``max_size`` ids
+(padding and unknown included). It is cached per setting as
+``<dataset>/cache/vocab-<field>-v1-min<min_count>-max<max_size|all>.json`` and rebuilt when the
+dataset's manifest (its fingerprint) or the tokenizer settings change; a read-only dataset uses a
+user cache dir (``$LDD_CACHE``, else ``$XDG_CACHE_HOME/ldd``, else ``~/.cache/ldd``).
 """
 from __future__ import annotations
 
@@ -61,24 +63,36 @@ class Vocab:
         return {"version": VOCAB_VERSION, "pattern": PATTERN, "lower": True, "pad": PAD, "unk": UNK,
                 "min_count": self.min_count, "max_size": self.max_size}
 
+    def _ids(self, text: str | None, max_len: int) -> list[int]:
+        return [self.stoi.get(w, UNK_ID) for w in tokenize(text)[:max_len]]
+
     def encode(self, text: str | None, max_len: int) -> np.ndarray:
         """Token ids, truncated to ``max_len`` and right-padded with 0."""
         key = (text, max_len)
         out = self._cache.get(key)
         if out is None:
-            ids = [self.stoi.get(w, UNK_ID) for w in tokenize(text)[:max_len]]
+            ids = self._ids(text, max_len)
             out = np.zeros(max_len, np.int64)
             out[:len(ids)] = ids
             if len(self._cache) < 1 << 16:
                 self._cache[key] = out
         return out
 
-    def encode_many(self, texts: list, max_len: int) -> np.ndarray:
-        out = np.zeros((len(texts), max_len), np.int64)
+    def encode_table(self, texts: list, max_len: int, dtype=np.int64) -> np.ndarray:
+        """``[len(texts), max_len]`` ids, one row per text (meant for distinct texts: a dictionary's
+        values; it does not fill the per-string cache)."""
+        out = np.zeros((len(texts), max_len), dtype)
         for i, s in enumerate(texts):
             if s:
-                out[i] = self.encode(s, max_len)
+                ids = self._ids(s, max_len)
+                out[i, :len(ids)] = ids
         return out
+
+    def encode_many(self, texts: list, max_len: int) -> np.ndarray:
+        # steps repeat their texts heavily: tokenise each distinct one once, then gather
+        distinct: dict = {}
+        idx = np.fromiter((distinct.setdefault(s, len(distinct)) for s in texts), np.intp, len(texts))
+        return self.encode_table(list(distinct), max_len)[idx]
 
     def decode(self, ids) -> str:
         return " ".join(self.itos[int(i)] for i in ids if int(i) != PAD_ID)
@@ -101,17 +115,32 @@ def _count(ds, field: str) -> Counter:
         for s in ds.episodes[field].to_pylist():
             counts.update(tokenize(s))
         return counts
+    # steps repeat their texts a lot: count ids of distinct strings, tokenise each string once
     chunk = 1 << 16
+    per = np.zeros(0, np.int64)
     for lo in range(0, ds.num_steps, chunk):
-        texts = ds.steps(lo, min(ds.num_steps, lo + chunk), fields=[field])[field]
-        for s, n in Counter(texts).items():  # steps repeat messages a lot
-            if s:
-                for w in tokenize(s):
-                    counts[w] += n
+        codes = ds.text_codes(lo, min(ds.num_steps, lo + chunk), field)
+        c = np.bincount(codes[codes >= 0], minlength=len(per))
+        c[:len(per)] += per
+        per = c
+    values = ds.text_values(field)
+    for i in np.flatnonzero(per):
+        for w in tokenize(values[i]):
+            counts[w] += int(per[i])
     return counts
 
 
+def _check_settings(min_count: int, max_size: int | None) -> None:
+    if int(min_count) != min_count or min_count < 1:
+        raise ValueError(f"min_count must be an integer >= 1, not {min_count!r}")
+    if max_size is not None and (int(max_size) != max_size or max_size < 2):
+        raise ValueError(f"max_size must be None or an integer >= 2 (padding and unknown), not {max_size!r}")
+
+
 def build_vocab(ds, field: str, min_count: int = 1, max_size: int | None = None) -> Vocab:
+    """The vocabulary of ``field``: tokens counted at least ``min_count`` times, most frequent first
+    (ties alphabetical), cut to ``max_size`` ids including padding and unknown."""
+    _check_settings(min_count, max_size)
     counts = _count(ds, field)
     toks = sorted((w for w, c in counts.items() if c >= min_count), key=lambda w: (-counts[w], w))
     if max_size is not None:
@@ -119,8 +148,14 @@ def build_vocab(ds, field: str, min_count: int = 1, max_size: int | None = None)
     return Vocab(toks, field, manifest_fingerprint(ds), min_count, max_size)
 
 
-def _candidates(ds, field: str, fp: str, cache_dir: str | Path | None) -> list[Path]:
-    name = f"vocab-{field}-v{VOCAB_VERSION}.json"
+def cache_name(field: str, min_count: int = 1, max_size: int | None = None) -> str:
+    """Cache file name of a vocabulary: one file per field and setting."""
+    return f"vocab-{field}-v{VOCAB_VERSION}-min{min_count}-max{'all' if max_size is None else max_size}.json"
+
+
+def _candidates(ds, field: str, fp: str, cache_dir: str | Path | None,
+                min_count: int = 1, max_size: int | None = None) -> list[Path]:
+    name = cache_name(field, min_count, max_size)
     if cache_dir is not None:
         return [Path(cache_dir) / name]
     out = []
@@ -133,11 +168,14 @@ def _candidates(ds, field: str, fp: str, cache_dir: str | Path | None) -> list[P
 
 def load_vocab(ds, field: str, min_count: int = 1, max_size: int | None = None,
                cache_dir: str | Path | None = None, rebuild: bool = False) -> Vocab:
-    """The cached vocabulary of ``field`` if it matches the dataset and settings, else a fresh
-    build, written to the first writable cache location."""
+    """The cached vocabulary of ``field`` for these settings (``min_count``, ``max_size``: see
+    ``build_vocab``) if it matches the dataset, else a fresh build, written to the first writable
+    cache location."""
+    _check_settings(min_count, max_size)
+    min_count, max_size = int(min_count), None if max_size is None else int(max_size)
     fp = manifest_fingerprint(ds)
     want = Vocab([], field, fp, min_count, max_size)
-    paths = _candidates(ds, field, fp, cache_dir)
+    paths = _candidates(ds, field, fp, cache_dir, min_count, max_size)
     if not rebuild:
         for p in paths:
             try:

@@ -323,7 +323,8 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
             bar.update(1)
     if bar is not None:
         bar.close()
-    result = {"run": str(run.path), "steps": step, "eval": last_eval, "parameters": model.parameter_counts()}
+    result = {"run": str(run.path), "steps": step, "eval": last_eval, "parameters": model.parameter_counts(),
+              "rank": rank}
     if rank == 0:
         save_teacher(model, run.path / "teacher.pt", extra={"config": to_dict(cfg), "steps": step,
                                                             "eval": last_eval, "dataset": source})

@@ -87,7 +87,7 @@ class DynamicsModel(nn.Module):
     def forward(self, obs: dict, state=None, done=None, last: int = 0):
         """Encode ``obs`` ([B, T, ...]) and predict the next observation for each step (only the last
         ``last`` steps when ``last > 0``: the core still reads the whole window). Returns logits
-        ``[B, T', classes, *target shape]`` and the :class:`EncoderOutput`."""
+        ``[B, T', *target shape, classes]`` and the :class:`EncoderOutput`."""
         out = self.encoder(obs, state, done)
         rep, cells = out.rep, out.cells
         current = self.encoder.copy_source(obs, self.target)
@@ -102,7 +102,7 @@ class DynamicsModel(nn.Module):
         logits = self.dynamics(rep.flatten(0, 1), cells.flatten(0, 1) if cells is not None else None,
                                current)
         if not self.has_depth:
-            logits = logits.squeeze(-1)
+            logits = logits.squeeze(-2)
         return logits.view(B, T, *logits.shape[1:]), out
 
     def parameter_counts(self) -> dict[str, int]:

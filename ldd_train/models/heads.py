@@ -34,7 +34,7 @@ class CellDecoder(nn.Module):
     def forward(self, rep: torch.Tensor, cells: torch.Tensor | None,
                 current: torch.Tensor | None = None) -> torch.Tensor:
         """rep [N, D], cells [N, F, *grid], current ids [N, *grid, depth] (-1 = unknown) ->
-        logits [N, classes, *grid, depth]."""
+        logits [N, *grid, depth, classes] (classes last: no transposed copy of the largest tensor)."""
         N = rep.shape[0]
         coarse = self.from_rep(rep).view(N, self.coarse, *self.coarse_shape)
         coarse = F.interpolate(coarse, size=self.grid, mode="nearest")
@@ -44,12 +44,12 @@ class CellDecoder(nn.Module):
             shape = (N, -1) + (1,) * len(self.grid)
             parts.insert(0, F.relu(cells * (1 + gamma.view(shape)) + beta.view(shape)))
         z = torch.cat(parts, 1).movedim(1, -1)                               # [N, *grid, F + coarse]
-        logits = self.mlp(z).view(N, *self.grid, self.depth, self.classes).movedim(-1, 1)
+        logits = self.mlp(z).view(N, *self.grid, self.depth, self.classes)
         if current is not None and self.copy_gain is not None:
             known = (current >= 0) & (current < self.classes)
-            idx = current.clamp(0, self.classes - 1).long()
-            bonus = self.copy_gain[idx] * known
-            logits = logits.scatter_add(1, idx.unsqueeze(1), bonus.unsqueeze(1))
+            idx = current.clamp(0, self.classes - 1).long().unsqueeze(-1)
+            bonus = self.copy_gain[idx] * known.unsqueeze(-1)
+            logits = logits.scatter_add_(-1, idx, bonus)  # in place: the logits are fresh, no copy
         return logits
 
 

@@ -130,7 +130,7 @@ def test_vocab_build_cache_rebuild(rtfm, tmp_path, monkeypatch):
     shutil.copytree(rtfm, ds_path)
     ds = ldd_data.open(ds_path)
     v = load_vocab(ds, "task")
-    assert v.path == ds_path / "cache" / "vocab-task-v1.json"
+    assert v.path == ds_path / "cache" / "vocab-task-v1-min1-maxall.json"
     words = {w for s in ds.episodes["task"].to_pylist() for w in tokenize(s)}
     assert set(v.itos[2:]) == words
     d = json.loads(v.path.read_text())

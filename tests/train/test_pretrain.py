@@ -1,0 +1,187 @@
+"""`ldd-train pretrain` end to end on datasets the tests make: overfitting, held-out accuracy against
+the copy baseline, kill + resume equality, DDP against one process, ablation flags, the registry."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+import synthetic
+from ldd_train.cli import main
+from ldd_train.config import PretrainConfig
+from ldd_train.loops.pretrain import pretrain
+from ldd_train.models import load_model
+from ldd_train.runs import read_metrics
+
+ROOT = Path(__file__).resolve().parents[2]
+EXACT = ["loss", "cell_acc", "changed_acc", "copy_acc", "cells", "changed"]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    return synthetic.make(tmp_path_factory.mktemp("syn") / "ds", 8, 12)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def small(**kw) -> PretrainConfig:
+    base = dict(batch_size=8, seq_len=4, lr=3e-3, log_every=10, eval_every=0, holdout=0.0, progress=False,
+                threads=1, model_args={"hidden": 32, "channels": 16, "text_hidden": 16},
+                head_args={"hidden": 32, "coarse": 4})
+    base.update(kw)
+    return PretrainConfig(**base)
+
+
+def test_overfits_a_tiny_dataset(tiny, tmp_path):
+    res = pretrain(small(dataset=tiny, out=str(tmp_path / "run"), steps=120))
+    rows = [r for r in read_metrics(tmp_path / "run") if r["split"] == "train"]
+    last = rows[-1]
+    assert last["step"] == 120
+    assert last["cell_acc"] >= 0.99, last
+    # it learned the moves, not just to copy (copying gets 34/36 of the cells)
+    assert last["copy_acc"] == pytest.approx(34 / 36, abs=0.01)
+    assert last["changed_acc"] >= 0.95, last
+    assert rows[0]["loss"] > 3 * last["loss"]
+    run = tmp_path / "run"
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["config"]["steps"] == 120 and cfg["model"]["encoder"] == "grid_text"
+    assert cfg["dataset"]["fields"] == ["grid", "note"] and cfg["dataset"]["episode_text"] == ["task"]
+    assert os.readlink(run / "checkpoints" / "last") == "120"
+    assert list((run / "tb").iterdir()), "no TensorBoard events"
+    teacher = load_model(run / "teacher.pt")
+    assert teacher.target == "grid" and res["steps"] == 120
+
+
+def test_language_matters_and_drop_removes_it(tmp_path):
+    """The moves depend on the task text. With one-transition windows (no motion history to read
+    the direction from) and enough episodes that positions say nothing about the direction, the
+    model learns the moves with the task and cannot without it."""
+    varied = synthetic.make(tmp_path / "ds", 240, 12, seed=1)
+    runs = {}
+    for name, drop in (("with", []), ("without", ["task", "note"])):
+        pretrain(small(dataset=varied, out=str(tmp_path / name), steps=150, seq_len=1, batch_size=16, drop=drop))
+        runs[name] = [r for r in read_metrics(tmp_path / name) if r["split"] == "train"][-1]
+    cfg = json.loads((tmp_path / "without" / "config.json").read_text())
+    assert cfg["dataset"]["fields"] == ["grid"] and cfg["dataset"]["episode_text"] == []
+    assert set(cfg["model"]["fields"]) == {"grid"}
+    assert runs["with"]["changed_acc"] >= 0.85, runs
+    # without the direction, the new position is a guess among 4 (the vacated cell is still easy)
+    assert runs["without"]["changed_acc"] < 0.65, runs
+
+
+def _proc(args, **kw):
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    return subprocess.Popen([sys.executable, "-m", "ldd_train.cli", "pretrain", *args], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _args(ds, out, steps):
+    return ["--dataset", ds, "--out", str(out), "--steps", str(steps), "--batch-size", "8", "--seq-len", "4",
+            "--lr", "3e-3", "--log-every", "5", "--checkpoint-every", "5", "--keep-checkpoints", "2",
+            "--eval-every", "20", "--eval-batches", "2", "--holdout", "0.25", "--threads", "1", "--no-progress",
+            "--model-args", "hidden=32", "--model-args", "channels=16", "--head-args", "hidden=32"]
+
+
+def test_kill_and_resume_equals_uninterrupted(tiny, tmp_path):
+    steps = 60
+    whole = _proc(_args(tiny, tmp_path / "whole", steps))
+    assert whole.wait(300) == 0, whole.stderr.read()
+    killed = _proc(_args(tiny, tmp_path / "cut", steps))
+    link = tmp_path / "cut" / "checkpoints" / "last"
+    deadline = time.time() + 120
+    while time.time() < deadline and killed.poll() is None:
+        if link.is_symlink() and int(os.readlink(link)) >= 15:
+            break
+        time.sleep(0.005)
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    cut_at = int(os.readlink(link))
+    assert cut_at < steps and not (tmp_path / "cut" / "result.json").exists(), "the run was not interrupted"
+    resumed = _proc(_args(tiny, tmp_path / "cut", steps) + ["--resume"])
+    assert resumed.wait(300) == 0, resumed.stderr.read()
+    a, b = read_metrics(tmp_path / "whole"), read_metrics(tmp_path / "cut")
+    assert [(r["step"], r["split"]) for r in a] == [(r["step"], r["split"]) for r in b]
+    for ra, rb in zip(a, b):
+        for k in EXACT:
+            assert ra[k] == pytest.approx(rb[k], rel=1e-6, abs=1e-9), (ra["step"], ra["split"], k)
+    ta, tb = load_model(tmp_path / "whole" / "teacher.pt"), load_model(tmp_path / "cut" / "teacher.pt")
+    for (k, x), (_, y) in zip(ta.state_dict().items(), tb.state_dict().items()):
+        assert torch.allclose(x, y, atol=1e-6), k
+    kept = sorted(int(p.name) for p in (tmp_path / "cut" / "checkpoints").iterdir() if p.name.isdigit())
+    assert kept == [steps - 5, steps]
+
+
+def test_ddp_two_processes_match_one(tmp_path):
+    """Episodes of exactly seq_len + 1 steps in lanes mode: one process with 8 lanes sees all 8
+    episodes per batch; two DDP processes with 4 lanes each see 4 each, the union being the same
+    batch, so averaged gradients, losses and weights must match the single process."""
+    ds = synthetic.make(tmp_path / "ds", 8, 5)
+    args = ["--dataset", ds, "--steps", "12", "--batch-size", "8", "--seq-len", "4", "--mode", "lanes",
+            "--lr", "3e-3", "--log-every", "3", "--eval-every", "0", "--holdout", "0", "--threads", "1",
+            "--no-progress", "--model-args", "hidden=32", "--model-args", "channels=16", "--head-args", "hidden=32"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    one = subprocess.run([sys.executable, "-m", "ldd_train.cli", "pretrain", *args, "--out", str(tmp_path / "one")],
+                         env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert one.returncode == 0, one.stderr
+    two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+                          "--master_port", str(29400 + os.getpid() % 500), "-m", "ldd_train.cli", "pretrain",
+                          *args, "--out", str(tmp_path / "two")],
+                         env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert two.returncode == 0, two.stderr
+    assert json.loads((tmp_path / "two" / "config.json").read_text())["world_size"] == 2
+    a, b = read_metrics(tmp_path / "one"), read_metrics(tmp_path / "two")
+    assert [r["step"] for r in a] == [r["step"] for r in b] == [3, 6, 9, 12]
+    for ra, rb in zip(a, b):
+        assert ra["cells"] == rb["cells"]
+        assert ra["loss"] == pytest.approx(rb["loss"], rel=1e-3)
+    assert a[-1]["loss"] < a[0]["loss"]
+    ta, tb = load_model(tmp_path / "one" / "teacher.pt"), load_model(tmp_path / "two" / "teacher.pt")
+    for (k, x), (_, y) in zip(ta.state_dict().items(), tb.state_dict().items()):
+        assert torch.allclose(x, y, atol=1e-4), k
+
+
+def test_cli_errors_and_registry(tiny, tmp_path, monkeypatch):
+    r = CliRunner().invoke(main, ["pretrain", "--dataset", str(tmp_path / "nope")])
+    assert r.exit_code == 2 and "neither a path nor a registered dataset" in r.output
+    r = CliRunner().invoke(main, ["pretrain", "--dataset", tiny, "--drop", "hp", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "cannot drop ['hp']" in r.output
+    r = CliRunner().invoke(main, ["pretrain", "--dataset", tiny, "--drop", "grid", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "target cannot be dropped" in r.output
+    # a registry name resolves to a local dataset under LDD_DATA_ROOT
+    reg = tmp_path / "datasets.toml"
+    reg.write_text('[toy]\npath = "toy"\nrecipe = "make toy"\n')
+    monkeypatch.setenv("LDD_DATASETS", str(reg))
+    monkeypatch.setenv("LDD_DATA_ROOT", str(tmp_path / "root"))
+    r = CliRunner().invoke(main, ["pretrain", "--dataset", "toy", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "make toy" in r.output
+    (tmp_path / "root").mkdir()
+    os.symlink(tiny, tmp_path / "root" / "toy")
+    out = tmp_path / "reg"
+    r = CliRunner().invoke(main, ["pretrain", "--dataset", "toy", "--out", str(out), "--steps", "2",
+                                  "--log-every", "1", "--no-progress", "--holdout", "0"])
+    assert r.exit_code == 0, r.output
+    assert json.loads((out / "config.json").read_text())["dataset"]["source"].endswith("toy")
+    # an existing run is not overwritten; --resume with a different setting is refused
+    r = CliRunner().invoke(main, ["pretrain", "--dataset", "toy", "--out", str(out), "--steps", "2"])
+    assert r.exit_code == 2 and "--resume" in r.output
+    r = CliRunner().invoke(main, ["pretrain", "--dataset", "toy", "--out", str(out), "--lr", "0.5", "--resume"])
+    assert r.exit_code == 2 and "lr" in r.output
+    # resuming a finished run with more steps continues it
+    r = CliRunner().invoke(main, ["pretrain", "--out", str(out), "--steps", "4", "--resume", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert [row["step"] for row in read_metrics(out) if row["split"] == "train"] == [1, 2, 3, 4]
