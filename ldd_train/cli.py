@@ -37,5 +37,25 @@ def pretrain(resume, **options):
         click.echo(json.dumps(result, default=str))
 
 
+@main.command()
+@click.option("--model", "model_path", required=True, help="teacher file (RUN_DIR/teacher.pt)")
+@click.option("--dataset", required=True, help="registry name, dataset directory or Hub repo id")
+@click.option("--batches", default=16, show_default=True, help="random windows batches to score")
+@click.option("--batch-size", default=16, show_default=True)
+@click.option("--seq-len", type=int, default=None, help="transitions per window (default: the training run's)")
+@click.option("--split", default=None, help="only this split of the dataset")
+@click.option("--seed", default=1, show_default=True)
+def evaluate(model_path, dataset, batches, batch_size, seq_len, split, seed):
+    """Next-observation accuracy of a trained model on a dataset (cell, changed-cell, and the copy
+    baseline on the same cells). Prints one JSON object."""
+    from .loops.evaluate import evaluate_teacher
+    try:
+        res = evaluate_teacher(model_path, dataset, batches, batch_size, seq_len, split=split, seed=seed)
+    except (FileNotFoundError, KeyError, ValueError) as e:
+        click.echo(f"ldd-train evaluate: {e.args[0] if isinstance(e, KeyError) and e.args else e}", err=True)
+        sys.exit(2)
+    click.echo(json.dumps(res))
+
+
 if __name__ == "__main__":
     main()

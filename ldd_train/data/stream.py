@@ -235,16 +235,17 @@ class WindowStream(torch.utils.data.IterableDataset):
         rows = self.shard_rows(shard, num_shards)
         orders: dict = {}
         cum = np.cumsum(np.maximum(1, self._lens[rows] - self.T + 1)) if len(rows) else None
-        step_fields = ["episode_id", "t", "done"] + [n for n in self.fields if n not in self.text_fields]
+        read_fields = [n for n in self.fields if n not in self.text_fields]
+        step_fields = ["episode_id", "t", "done"] + read_fields
         direct = bool(getattr(self.ds, "direct_reads", False))
         bufs: dict[int, tuple[int, int, dict]] = {}
         ep_enc: dict[tuple[str, int], np.ndarray] = {}
         tables: dict[str, np.ndarray] = {}
         lanes = self.mode == "lanes"
         if direct and hasattr(self.ds, "set_chunk_cache"):
-            # a lane reads at most two chunks per batch and each lane reads forward: a small cache,
-            # and the next chunk decoded in the background (random windows: no readahead)
-            self.ds.set_chunk_cache(4 * self.B + 4, readahead=1 if lanes else 0)
+            # a row reads at most two chunks per array and batch (lanes go on where they stopped)
+            self.ds.set_chunk_cache(4 * self.B + 4)
+        steps = np.arange(max(self._lens.max(initial=0), 1), dtype=np.int64)
         while self.num_batches is None or st["batches"] < self.num_batches:
             segs = (self._plan_lanes(st, rows, shard, orders) if lanes
                     else self._plan_random(st, rows, shard, cum))
@@ -255,10 +256,16 @@ class WindowStream(torch.utils.data.IterableDataset):
                 g = int(self._offs[r]) + t
                 sl = slice(dst, dst + n)
                 if direct:  # straight from the reader's caches into the batch
-                    views = {k: out[k][b, sl] for k in step_fields}
+                    views = {k: out[k][b, sl] for k in read_fields}
                     for k in self.text_fields:
                         views[k] = codes[k][b, sl]
-                    self.ds.read_into(g, g + n, views)
+                    if views:
+                        self.ds.read_into(g, g + n, views)
+                    # the step columns a valid dataset has (validate checks them): no Parquet read
+                    out["episode_id"][b, sl] = self._ids[r]
+                    out["t"][b, sl] = steps[t:t + n]
+                    if t + n == self._lens[r]:
+                        out["done"][b, dst + n - 1] = True
                 else:  # a lane buffer of `readahead` steps, filled by one read
                     buf = bufs.get(b) if lanes else None
                     if buf is None or not (buf[0] <= g and g + n <= buf[1]):

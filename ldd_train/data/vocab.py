@@ -20,13 +20,79 @@ from typing import Iterable
 
 import numpy as np
 
+from ldd_data._jit import HAVE_NUMBA, njit
+
 VOCAB_VERSION = 1
 PAD, UNK = "<pad>", "<unk>"
 PAD_ID, UNK_ID = 0, 1
 PATTERN = r"\w+"
 _WORD = re.compile(PATTERN)
+_ASCII_TOKEN = re.compile(r"[0-9a-z_]+")  # what \w+ of lower-cased ASCII text yields
 
 EPISODE_TEXT = ("task", "instruction", "manual", "goal")
+
+
+# -- the compiled ASCII tokenizer: \w+ of lower-cased ASCII is [0-9a-z_]+ after mapping A-Z to a-z.
+# Tokens are looked up by an FNV-1a hash with linear probing and checked byte by byte (exact).
+@njit
+def _fnv(b, lo, hi):
+    h = np.uint64(14695981039346656037)
+    for p in range(lo, hi):
+        c = b[p]
+        if 65 <= c <= 90:
+            c += 32
+        h = (h ^ np.uint64(c)) * np.uint64(1099511628211)
+    return h
+
+
+@njit
+def _hash_table(vbytes, voff, nslots):
+    slots = np.full(nslots, -1, np.int64)
+    mask = np.uint64(nslots - 1)
+    for v in range(len(voff) - 1):
+        j = _fnv(vbytes, voff[v], voff[v + 1]) & mask
+        while slots[j] >= 0:
+            j = (j + np.uint64(1)) & mask
+        slots[j] = v
+    return slots
+
+
+@njit
+def _encode_ascii(data, bounds, vbytes, voff, vids, slots, max_len, out):
+    mask = np.uint64(len(slots) - 1)
+    for i in range(len(bounds) - 1):
+        p, end, k = bounds[i], bounds[i + 1], 0
+        while p < end and k < max_len:
+            c = data[p]
+            if not (48 <= c <= 57 or 65 <= c <= 90 or 97 <= c <= 122 or c == 95):
+                p += 1
+                continue
+            s = p
+            while p < end:
+                c = data[p]
+                if not (48 <= c <= 57 or 65 <= c <= 90 or 97 <= c <= 122 or c == 95):
+                    break
+                p += 1
+            j = _fnv(data, s, p) & mask
+            tok = 1  # UNK_ID
+            while slots[j] >= 0:
+                v = slots[j]
+                a = voff[v]
+                if voff[v + 1] - a == p - s:
+                    same = True
+                    for q in range(p - s):
+                        c = data[s + q]
+                        if 65 <= c <= 90:
+                            c += 32
+                        if c != vbytes[a + q]:
+                            same = False
+                            break
+                    if same:
+                        tok = vids[v]
+                        break
+                j = (j + np.uint64(1)) & mask
+            out[i, k] = tok
+            k += 1
 
 
 def tokenize(text: str | None) -> list[str]:
@@ -79,14 +145,44 @@ class Vocab:
         return out
 
     def encode_table(self, texts: list, max_len: int, dtype=np.int64) -> np.ndarray:
-        """``[len(texts), max_len]`` ids, one row per text (meant for distinct texts: a dictionary's
-        values; it does not fill the per-string cache)."""
+        """``[len(texts), max_len]`` ids, one row per text, as ``encode`` gives them (meant for
+        distinct texts, a dictionary's values; it does not fill the per-string cache).
+
+        ASCII texts go through one compiled pass over their concatenated bytes (when Numba is
+        there): the regex costs ~20 us per status line, and every status line of a game is a
+        distinct text. Others are tokenised with the regex."""
         out = np.zeros((len(texts), max_len), dtype)
-        for i, s in enumerate(texts):
-            if s:
-                ids = self._ids(s, max_len)
-                out[i, :len(ids)] = ids
+        if HAVE_NUMBA and len(texts) > 8:
+            ascii_ = [i for i, t in enumerate(texts) if t and t.isascii()]
+            if ascii_:
+                sub = [texts[i] for i in ascii_]
+                data = np.frombuffer("".join(sub).encode("ascii"), np.uint8)
+                bounds = np.zeros(len(sub) + 1, np.int64)
+                np.cumsum(np.fromiter(map(len, sub), np.int64, len(sub)), out=bounds[1:])
+                rows = np.zeros((len(sub), max_len), dtype)
+                _encode_ascii(data, bounds, *self._ascii_table(), max_len, rows)
+                out[np.asarray(ascii_)] = rows
+            rest = [i for i, t in enumerate(texts) if t and not t.isascii()]
+        else:
+            rest = [i for i, t in enumerate(texts) if t]
+        for i in rest:
+            ids = self._ids(texts[i], max_len)
+            out[i, :len(ids)] = ids
         return out
+
+    def _ascii_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The tokens an ASCII text can produce (lower-case ``[0-9a-z_]+``), as concatenated bytes,
+        offsets, ids and an open-addressing hash table of them, for ``_encode_ascii``."""
+        t = self.__dict__.get("_ascii")
+        if t is None:
+            words = [(w, i) for w, i in self.stoi.items() if _ASCII_TOKEN.fullmatch(w)]
+            vbytes = np.frombuffer("".join(w for w, _ in words).encode("ascii"), np.uint8)
+            voff = np.zeros(len(words) + 1, np.int64)
+            np.cumsum(np.fromiter((len(w) for w, _ in words), np.int64, len(words)), out=voff[1:])
+            vids = np.fromiter((i for _, i in words), np.int64, len(words))
+            slots = _hash_table(vbytes, voff, 1 << max(4, (2 * len(words)).bit_length()))
+            t = self._ascii = (vbytes, voff, vids, slots)
+        return t
 
     def encode_many(self, texts: list, max_len: int) -> np.ndarray:
         # steps repeat their texts heavily: tokenise each distinct one once, then gather

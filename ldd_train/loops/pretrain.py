@@ -326,8 +326,10 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
     result = {"run": str(run.path), "steps": step, "eval": last_eval, "parameters": model.parameter_counts(),
               "rank": rank}
     if rank == 0:
-        save_teacher(model, run.path / "teacher.pt", extra={"config": to_dict(cfg), "steps": step,
-                                                            "eval": last_eval, "dataset": source})
+        save_teacher(model, run.path / "teacher.pt", extra={
+            "config": to_dict(cfg), "steps": step, "eval": last_eval, "dataset": source,
+            # the model's token ids mean these words: data it reads later is tokenised with them
+            "vocabs": {n: v.to_json() for n, v in train.vocabs.items()}})
         metrics.close()
         run.write_json("result.json", result)
     if world > 1:

@@ -123,6 +123,17 @@ def save_teacher(model: DynamicsModel, path: str | Path, extra: dict | None = No
     tmp.replace(path)
 
 
+def load_teacher(path: str | Path, map_location: Any = "cpu") -> tuple[DynamicsModel, dict]:
+    """(model, extra) from a teacher file: extra holds the training config, the final held-out
+    metrics and the vocabularies (``extra["vocabs"][field]``, ``Vocab.to_json`` form)."""
+    blob = torch.load(Path(path), map_location=map_location, weights_only=True)
+    if "spec" not in blob:
+        raise ValueError(f"{path}: not an ldd teacher file")
+    model = DynamicsModel.from_spec(blob["spec"])
+    model.load_state_dict(blob["state_dict"])
+    return model, blob.get("extra", {})
+
+
 def load_model(path: str | Path, map_location: Any = "cpu") -> DynamicsModel:
     """A :class:`DynamicsModel` from a teacher file or a pretraining checkpoint directory."""
     path = Path(path)
@@ -139,4 +150,4 @@ def load_model(path: str | Path, map_location: Any = "cpu") -> DynamicsModel:
 
 __all__ = ["ENCODERS", "register_encoder", "default_encoder", "DynamicsModel", "Encoder", "EncoderOutput",
            "FieldInfo", "Core", "TextEncoder", "CellDecoder", "PolicyHead", "ValueHead", "InverseDynamicsHead",
-           "NetHackEncoder", "GridTextEncoder", "TextOnlyEncoder", "save_teacher", "load_model", "target_layout"]
+           "NetHackEncoder", "GridTextEncoder", "TextOnlyEncoder", "save_teacher", "load_model", "load_teacher", "target_layout"]

@@ -202,3 +202,26 @@ def test_nethack_beats_copying_on_held_out_games(tmp_path):
     assert ev["cells"] == 4 * 8 * 4 * 24 * 80
     assert ev["cell_acc"] > ev["copy_acc"], ev
     assert ev["changed_acc"] > 0.1, ev
+
+
+def test_text_only_dataset_trains_the_text_model(tmp_path):
+    """ALFWorld-shaped data (observation / admissible commands / goal, no grid): the default model
+    is the text-only one and its target the next observation's tokens (padding not counted)."""
+    from ldd_data import Episode, FieldSpec, TrajectoryWriter
+    fields = [FieldSpec("observation", "string", (), "text", ""), FieldSpec("admissible", "string", (), "text", "")]
+    with TrajectoryWriter(tmp_path / "ds", fields=fields) as w:
+        for e in range(6):
+            n = 6 + e
+            obs = [f"you are in room {(e + t) % 5} and see a {'mug' if t % 2 else 'lamp'}" for t in range(n)]
+            w.add_episode(Episode(steps={"observation": obs, "admissible": ["go north, go south"] * n},
+                                  source="toy", goal=f"find the mug in room {e % 5}"))
+    res = pretrain(small(dataset=str(tmp_path / "ds"), out=str(tmp_path / "run"), steps=40, text_len=12,
+                         holdout=0.2, eval_every=0, model_args={"hidden": 32, "text_hidden": 16}))
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert cfg["model"]["encoder"] == "text" and cfg["model"]["target"] == "observation"
+    assert cfg["dataset"]["episode_text"] == ["goal"]
+    rows = [r for r in read_metrics(tmp_path / "run") if r["split"] == "train"]
+    assert rows[-1]["loss"] < rows[0]["loss"]
+    # 9 tokens per observation ("you are in room k and see a x"), the 3 padding positions not counted
+    assert rows[0]["cells"] % 9 == 0
+    assert res["eval"]["cells"] > 0
