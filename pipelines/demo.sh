@@ -39,3 +39,10 @@ echo "== 7. expert demonstrations of a grid game: 500 RTFM stage-1 episodes on t
 ldd-data ingest rollouts --env rtfm-s1-v0 --policy expert --episodes 500 --split test --workers 2 --out "$OUT/rtfm-expert"
 ldd-data show "$OUT/rtfm-expert" --episode 0 --step 0 | head -n 20
 ldd-data stats "$OUT/rtfm-expert" | head -n 12
+echo "== 8. pretrain a dynamics model on them (phase 1 of LDD): next grid from the grid, manual, task, inventory"
+ldd-train pretrain --dataset "$OUT/rtfm-expert" --out "$OUT/pretrain-rtfm" --steps 150 --batch-size 16 --seq-len 8 \
+  --lr 1e-3 --log-every 50 --eval-every 75 --resume
+echo "   metrics: $OUT/pretrain-rtfm/metrics.csv (and tb/ for TensorBoard); teacher: $OUT/pretrain-rtfm/teacher.pt"
+echo "== 9. and pretrain the NetHack model on the recorded games for a few steps (it reads 8 frames, predicts the next screens)"
+ldd-train pretrain --dataset "$DS" --out "$OUT/pretrain-nethack" --steps 20 --batch-size 4 --seq-len 8 --loss-steps 2 \
+  --log-every 10 --eval-every 0 --eval-batches 2 --resume
