@@ -1,14 +1,19 @@
 """Frames/s of our ``[B, T]`` lane stream against ``nle.dataset.TtyrecDataset``, same games, same run.
 
-    python benchmarks/loader.py [--games 16] [--max-steps 1000] [--batch 8] [--seq 32] [--out bench-out/loader]
+    python benchmarks/loader.py [--games 16] [--max-steps 1000] [--batch 8] [--seq 32] [--repeat 5]
+                                [--out bench-out/loader]
 
 Games are recorded here with NLE (walking policy), then (a) put in a TtyrecDataset sqlite db in a
 temp dir and (b) ingested with ``ldd-data ingest ttyrec``. Each side reads one full pass over all
 games as B lanes of T frames (tty_chars, tty_colors, tty_cursor, done), NLE with its threadpool of
-B threads, ours with its prefetch thread (and, in a second figure, also tokenising message and
-status). Each engine counts frames its own way (ours: one per terminal-output record, which are
-more); both the frames/s ratio and the wall-time ratio for the same games are printed, and the
-target is frames/s ratio >= 4. The last line is one JSON object.
+B threads (its documented use; it decodes the ttyrecs in C++ on those threads), ours in-process with
+its one prefetch thread (and, in a second figure, also tokenising message and status). Both sides
+start each pass cold in the same way: a fresh dataset object (ours: new reader, chunk caches and
+token tables; the OS page cache is warm for both). The passes are interleaved (NLE, ours, ours+text)
+``--repeat`` times and each figure is the best pass, so load from other processes on the machine
+skews neither side more. Each engine counts frames its own way (ours: one per terminal-output
+record, which are more); both the frames/s ratio and the wall-time ratio for the same games are
+printed, and the target is frames/s ratio >= 4. The last line is one JSON object.
 """
 from __future__ import annotations
 
@@ -43,11 +48,16 @@ def nle_layout(games: Path, tmp: Path) -> Path:
     return root
 
 
-def nle_pass(rec_parent: Path, B: int, T: int, tmp: Path) -> tuple[int, float]:
+def nle_db(rec_parent: Path, tmp: Path) -> str:
     import nle.dataset as nld
     db = str(tmp / "ttyrecs.db")
     nld.db.create(db)
     nld.populate_db.add_nledata_directory(str(nle_layout(rec_parent / "games", tmp)), "bench", db)
+    return db
+
+
+def nle_pass(db: str, B: int, T: int) -> tuple[int, float]:
+    import nle.dataset as nld
     with ThreadPoolExecutor(max_workers=B) as pool:
         ds = nld.TtyrecDataset("bench", batch_size=B, seq_length=T, dbfilename=db, threadpool=pool,
                                shuffle=True, loop_forever=False)
@@ -73,6 +83,7 @@ def main() -> None:
     ap.add_argument("--max-steps", type=int, default=1000)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--seq", type=int, default=32)
+    ap.add_argument("--repeat", type=int, default=5, help="interleaved passes per figure; the best counts")
     ap.add_argument("--out", default="bench-out/loader")
     a = ap.parse_args()
     from ldd_data.sources.nethack.record import record
@@ -87,12 +98,17 @@ def main() -> None:
     if not (data / "manifest.json").exists():
         ingest_ttyrec([rec_parent / "games"], data, progress=False)
     with tempfile.TemporaryDirectory() as tmp:
-        ours_pass(data, a.batch, a.seq, False)  # warm the page cache and the vocab cache
+        db = nle_db(rec_parent, Path(tmp))
+        nle_pass(db, a.batch, a.seq)  # warm the page cache, the vocab cache and compiled kernels
+        ours_pass(data, a.batch, a.seq, False)
         ours_pass(data, a.batch, a.seq, True)
-        nf, nt = nle_pass(rec_parent, a.batch, a.seq, Path(tmp))
-        of, ot = ours_pass(data, a.batch, a.seq, False)
-        tf, tt = ours_pass(data, a.batch, a.seq, True)
-    res = {"games": a.games, "B": a.batch, "T": a.seq,
+        runs: dict[str, list] = {"nle": [], "ours": [], "text": []}
+        for _ in range(max(1, a.repeat)):
+            runs["nle"].append(nle_pass(db, a.batch, a.seq))
+            runs["ours"].append(ours_pass(data, a.batch, a.seq, False))
+            runs["text"].append(ours_pass(data, a.batch, a.seq, True))
+        (nf, nt), (of, ot), (tf, tt) = (min(runs[k], key=lambda r: r[1]) for k in ("nle", "ours", "text"))
+    res = {"games": a.games, "B": a.batch, "T": a.seq, "repeat": a.repeat,
            "nle_frames": nf, "nle_s": round(nt, 3), "nle_fps": round(nf / nt),
            "ours_frames": of, "ours_s": round(ot, 3), "ours_fps": round(of / ot),
            "ours_text_s": round(tt, 3), "ours_text_fps": round(tf / tt),

@@ -8,6 +8,8 @@ recordings that ship in the nle wheel (read in place). Figures, frames per secon
   ours_decode         our decoder alone (ldd_data.sources.ttyrec.decode), one process
   ingest_1_worker     `ldd-data ingest ttyrec` end to end: hashing, decoding, language fields, writing, commit
   ingest_2_workers    the same with --workers 2 (includes the merge)
+  ingest_1_worker_one_thread   ingest_1_worker in one thread: by default each worker decompresses
+                      its next game in a second thread (NLE's decode is one thread); here it does not
 Target: ingest_1_worker / nle_decode >= 1.0. Two ratios are printed because the engines count frames
 differently on NLE's own v2/v3 files (NLE: one frame per keypress; ours: one per terminal-output
 record, more of them): frames/s against frames/s, and time against time for the same files (the
@@ -82,11 +84,18 @@ def main():
     nle_decode(versions[:1])  # warm up imports
     t_nle, n_nle = timed(lambda: nle_decode(versions))
     t_dec, n_dec = timed(lambda: ours_decode(files))
+    # One untimed ingest first: it loads the compiled kernels (as the decode runs above do for
+    # theirs) and grows the process's heap, so every timed run below starts from the same state.
+    warm = out / "ds-warm-up"
+    shutil.rmtree(warm, ignore_errors=True)
+    ingest_ttyrec([corpus] + PUBLIC, warm, progress=False)
+    shutil.rmtree(warm, ignore_errors=True)
     runs = {}
-    for workers in (1, 2):
+    for workers, threads in ((1, True), (2, True), ("1-one-thread", False)):
         d = out / f"ds-{workers}"
         shutil.rmtree(d, ignore_errors=True)
-        r = ingest_ttyrec([corpus] + PUBLIC, d, workers=workers, progress=False)
+        r = ingest_ttyrec([corpus] + PUBLIC, d, workers=1 if workers == "1-one-thread" else workers,
+                          progress=False, prefetch=threads)
         s = r["summary"]
         assert s["failed"] == 0, [e for e in r["sources"] if e["status"] == "failed"]
         runs[workers] = s
@@ -95,6 +104,7 @@ def main():
         "nle_decode_fps": n_nle / t_nle, "ours_decode_fps": n_dec / t_dec,
         "ingest_1_worker_fps": runs[1]["frames"] / runs[1]["seconds"],
         "ingest_2_workers_fps": runs[2]["frames"] / runs[2]["seconds"],
+        "ingest_1_worker_one_thread_fps": runs["1-one-thread"]["frames"] / runs["1-one-thread"]["seconds"],
     }
     res["nle_decode_seconds"] = t_nle
     res["ours_decode_seconds"] = t_dec
@@ -104,11 +114,14 @@ def main():
     res["time_ratio_ingest_2_vs_nle_decode"] = t_nle / runs[2]["seconds"]
     res["ratio_ingest_1_vs_nle_decode"] = res["ingest_1_worker_fps"] / res["nle_decode_fps"]
     res["ratio_ingest_2_vs_nle_decode"] = res["ingest_2_workers_fps"] / res["nle_decode_fps"]
+    res["ratio_ingest_1_one_thread_vs_nle_decode"] = res["ingest_1_worker_one_thread_fps"] / res["nle_decode_fps"]
     res["ratio_decode_vs_nle_decode"] = res["ours_decode_fps"] / res["nle_decode_fps"]
     print(f"frames: NLE {n_nle} (it drops each file's last record), ours {n_dec}")
-    for k in ("nle_decode_fps", "ours_decode_fps", "ingest_1_worker_fps", "ingest_2_workers_fps"):
-        print(f"{k:<24}{res[k]:>12,.0f} frames/s")
-    print(f"ratios vs NLE decode-only: ingest 1 worker {res['ratio_ingest_1_vs_nle_decode']:.2f}, "
+    for k in ("nle_decode_fps", "ours_decode_fps", "ingest_1_worker_fps", "ingest_2_workers_fps",
+              "ingest_1_worker_one_thread_fps"):
+        print(f"{k:<32}{res[k]:>12,.0f} frames/s")
+    print(f"ratios vs NLE decode-only: ingest 1 worker {res['ratio_ingest_1_vs_nle_decode']:.2f} "
+          f"(one thread: {res['ratio_ingest_1_one_thread_vs_nle_decode']:.2f}), "
           f"2 workers {res['ratio_ingest_2_vs_nle_decode']:.2f}, our decoder alone {res['ratio_decode_vs_nle_decode']:.2f}")
     print(f"time ratios (same files): ingest 1 worker {res['time_ratio_ingest_1_vs_nle_decode']:.2f}, "
           f"2 workers {res['time_ratio_ingest_2_vs_nle_decode']:.2f}")

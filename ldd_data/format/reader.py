@@ -50,6 +50,10 @@ class LRU:
             self._d.move_to_end(key)
         return v
 
+    def peek(self, key):
+        """The cached value or None, without building or reordering."""
+        return self._d.get(key)
+
 
 class Dataset:
     """What every dataset offers, wherever it is stored (native directory, exported folder, Hub)."""
@@ -75,6 +79,54 @@ class Dataset:
         out: dict[str, Any] = {n: column_to_numpy(table[n], table.schema.field(n).type) for n in table.column_names}
         out.update(dense)
         return out
+
+    # Text as ids: each distinct string of a text field gets one id per Dataset object, so a
+    # consumer (a tokenizer) can work per distinct string instead of per step.
+    def text_values(self, name: str) -> list[str]:
+        """The distinct strings of text field ``name`` that ``text_codes`` ids refer to (so far;
+        the list grows as reads reach new strings; do not modify it)."""
+        return self._text_dict(name)[1]
+
+    def text_codes(self, start: int, stop: int, name: str) -> np.ndarray:
+        """Steps ``[start, stop)`` of text field ``name`` as int32 ids into ``text_values(name)``;
+        -1 where the value is null."""
+        return self._codes_of(name, self.steps(start, stop, [name])[name])
+
+    def _text_dict(self, name: str) -> tuple[dict[str, int], list[str]]:
+        d = self.__dict__.setdefault("_text_dicts", {})
+        if name not in d:
+            if name not in {f.name for f in self.fields if f.kind == "text"}:
+                raise KeyError(f"{self.name}: no text field {name!r}")
+            d[name] = ({}, [])
+        return d[name]
+
+    def _ids_of(self, name: str, values: list) -> np.ndarray:
+        """Ids of distinct ``values`` (strings), adding new ones to the field's dictionary."""
+        ids, vals = self._text_dict(name)
+        out = np.empty(len(values), np.int32)
+        for i, v in enumerate(values):
+            j = ids.get(v)
+            if j is None:
+                j = ids[v] = len(vals)
+                vals.append(v)
+            out[i] = j
+        return out
+
+    def _codes_of(self, name: str, texts: list) -> np.ndarray:
+        distinct = list(dict.fromkeys(t for t in texts if t is not None))
+        local = {v: i for v, i in zip(distinct, self._ids_of(name, distinct).tolist())}
+        return np.fromiter((-1 if t is None else local[t] for t in texts), np.int32, len(texts))
+
+    def read_into(self, start: int, stop: int, out: dict[str, np.ndarray]) -> None:
+        """Write steps ``[start, stop)`` into the caller's arrays (each ``[stop - start, ...]``,
+        e.g. views of a batch): dense fields and numeric step columns as ``steps`` gives them,
+        text fields as ``text_codes`` ids (int32)."""
+        text = {f.name for f in self.fields if f.kind == "text"}
+        data = self.steps(start, stop, [n for n in out if n not in STEP_RESERVED])  # one read
+        for n, a in out.items():
+            a[...] = self._codes_of(n, data[n]) if n in text else data[n]
+
+    direct_reads = False  # True where read_into of a few steps is cheap (no per-call table work)
 
     def _check_range(self, start: int, stop: int) -> None:
         if not 0 <= start <= stop <= self.num_steps:
@@ -167,8 +219,10 @@ class LocalDataset(Dataset):
         self._starts = [s["start"] for s in self.shards]
         self._tables = LRU(cache_shards)      # shard -> its step table
         self._converted = LRU(cache_shards)   # shard -> its step columns as numpy / lists
+        self._plans = LRU(cache_shards)       # (shard, names) -> where read_into copies from
         self._arrays: dict[tuple[int, str], Any] = {}
         self._chunk_cache_bytes = chunk_cache_bytes
+        self._chunk_cache_chunks: int | None = None
 
     def __repr__(self) -> str:
         return f"LocalDataset({str(self.root)!r}, episodes={self.num_episodes}, steps={self.num_steps})"
@@ -176,9 +230,9 @@ class LocalDataset(Dataset):
     def shard_path(self, shard: dict[str, Any]) -> Path:
         return self.root / SHARDS / shard_dir_name(shard["id"])
 
-    def _read_parquet(self, path: Path) -> pa.Table:
+    def _read_parquet(self, path: Path, columns: list[str] | None = None) -> pa.Table:
         try:
-            return pq.read_table(path, page_checksum_verification=True)
+            return pq.read_table(path, columns=columns, page_checksum_verification=True)
         except FileNotFoundError:
             raise DatasetError(f"{path}: missing") from None
         except (OSError, pa.ArrowException) as e:
@@ -195,9 +249,9 @@ class LocalDataset(Dataset):
     def _step_table(self, k: int) -> pa.Table:
         return self._tables.get(k, lambda: self._load_step_table(k))
 
-    def _load_step_table(self, k: int) -> pa.Table:
+    def _load_step_table(self, k: int, columns: list[str] | None = None) -> pa.Table:
         path = self.shard_path(self.shards[k]) / "steps.parquet"
-        t = self._read_parquet(path)
+        t = self._read_parquet(path, columns)
         if t.num_rows != self.shards[k]["steps"]:
             raise DatasetError(f"{path}: {t.num_rows} rows, manifest says {self.shards[k]['steps']}")
         return t
@@ -210,7 +264,7 @@ class LocalDataset(Dataset):
             import zarr
             path = self.shard_path(self.shards[k]) / "arrays.zarr"
             if fast:
-                a = open_fast(path / name, self._chunk_cache_bytes)
+                a = open_fast(path / name, self._chunk_cache_bytes, self._chunk_cache_chunks)
                 if a is not None:
                     self._arrays[(k, name, fast)] = a
                     return a
@@ -222,30 +276,115 @@ class LocalDataset(Dataset):
             self._arrays[(k, name, fast)] = a
         return a
 
-    def _columns(self, k: int) -> dict[str, Any]:
-        """Shard ``k``'s step columns converted to numpy / lists once (windows then just slice)."""
+    def set_chunk_cache(self, max_chunks: int | None = None) -> None:
+        """Keep at most ``max_chunks`` decoded chunks per dense array (None: only the byte limit).
+        A sequential reader (a training stream) needs a few per read position; a small cache
+        recycles its buffers sooner, and fresh buffers cost page faults."""
+        self._chunk_cache_chunks = max_chunks
+        for a in self._arrays.values():
+            if hasattr(a, "set_cache"):
+                a.set_cache(max_chunks=max_chunks)
+
+    def _step_columns(self, k: int, names: Iterable[str], text: Iterable[str] = ()) -> dict[str, Any]:
+        """Shard ``k``'s step columns ``names`` converted to numpy / lists, and its text columns
+        ``text`` as ids (under ``("codes", name)``; see ``_text_codes``), each made once (windows
+        then just slice). Only what is missing is read from Parquet, in one read."""
+        conv = self._converted.get(k, dict)
+        missing = [n for n in names if n not in conv]
+        missing_text = [n for n in text if ("codes", n) not in conv]
+        if missing or missing_text:
+            t = self._tables.peek(k)
+            if t is None:
+                t = self._load_step_table(k, list(dict.fromkeys(missing + missing_text)))
+            for n in missing:
+                conv[n] = column_to_numpy(t[n], t.schema.field(n).type)
+            for n in missing_text:
+                conv[("codes", n)] = self._text_codes(n, t[n])
+        return conv
+
+    def _text_codes(self, name: str, col: pa.ChunkedArray) -> np.ndarray:
+        """A text column as int32 ids into ``text_values(name)`` (-1: null): Arrow
+        dictionary-encodes it, so only its distinct strings become Python objects."""
+        enc = (col.combine_chunks() if col.num_chunks != 1 else col.chunk(0)).dictionary_encode()
+        gids = np.append(self._ids_of(name, enc.dictionary.to_pylist()), np.int32(-1))
+        return gids[enc.indices.fill_null(-1).to_numpy(zero_copy_only=False)]  # null -> -1 -> the -1
+
+    def _text_codes_shard(self, k: int, name: str) -> np.ndarray:
+        return self._step_columns(k, (), (name,))[("codes", name)]
+
+    def _pieces(self, start: int, stop: int):
+        """(shard number, lo, hi, position in the request) of each shard piece of ``[start, stop)``."""
+        k = max(0, bisect.bisect_right(self._starts, start) - 1)
+        pos = start
+        while pos < stop:
+            sh = self.shards[k]
+            lo, hi = pos - sh["start"], min(stop, sh["start"] + sh["steps"]) - sh["start"]
+            yield k, lo, hi, pos - start
+            pos = sh["start"] + hi
+            k += 1
+
+    direct_reads = True
+
+    def text_codes(self, start: int, stop: int, name: str) -> np.ndarray:
+        self._check_range(start, stop)
+        self._text_dict(name)
+        out = np.empty(stop - start, np.int32)
+        for k, lo, hi, at in self._pieces(start, stop):
+            out[at:at + hi - lo] = self._text_codes_shard(k, name)[lo:hi]
+        return out
+
+    def _read_plan(self, k: int, names: tuple[str, ...]) -> list[tuple[str, int, Any]]:
+        """What ``read_into`` copies from for shard ``k``: (name, 0, numpy column or text ids) or
+        (name, 1, fast array) or (name, 2, field spec: a zarr-python array), looked up once."""
         def build():
-            t = self._step_table(k)
-            return {n: column_to_numpy(t[n], t.schema.field(n).type) for n in t.column_names}
-        return self._converted.get(k, build)
+            spec = {f.name: f for f in self.fields}
+            unknown = [n for n in names if n not in spec and n not in STEP_RESERVED]
+            if unknown:
+                raise KeyError(f"{self.name}: no fields {unknown}; it has {list(spec)}")
+            cols = [n for n in names if n not in spec or (not spec[n].dense and spec[n].kind != "text")]
+            text = [n for n in names if n in spec and spec[n].kind == "text"]
+            c = self._step_columns(k, cols, text) if cols or text else {}
+            plan = []
+            for n in names:
+                f = spec.get(n)
+                if f is None or not f.dense:
+                    plan.append((n, 0, c[("codes", n)] if f is not None and f.kind == "text" else c[n]))
+                else:
+                    a = self.array(k, n)
+                    plan.append((n, 1, a) if hasattr(a, "read_into") else (n, 2, f))
+            return plan
+        return self._plans.get((k, names), build)
+
+    def read_into(self, start: int, stop: int, out: dict[str, np.ndarray]) -> None:
+        self._check_range(start, stop)
+        names = tuple(out)
+        for k, lo, hi, at in self._pieces(start, stop):
+            m = hi - lo
+            for n, kind, a in self._read_plan(k, names):
+                if kind == 0:
+                    out[n][at:at + m] = a[lo:hi]
+                elif kind == 2:
+                    out[n][at:at + m] = self._read_dense(k, a, lo, hi)
+                else:
+                    try:
+                        a.read_into(lo, hi, out[n][at:at + m])
+                    except DatasetError:
+                        raise
+                    except Exception as e:  # checksum, decompression or missing-chunk errors
+                        path = self.shard_path(self.shards[k]) / "arrays.zarr" / n
+                        raise DatasetError(f"{path}: corrupt or missing data ({type(e).__name__}: {e})") from None
 
     def steps(self, start: int, stop: int, fields: Iterable[str] | None = None) -> dict[str, Any]:
         self._check_range(start, stop)
         dense, cols = self._select(fields)
         names = self._column_names(cols)
         parts: dict[str, list] = {n: [] for n in names + [f.name for f in dense]}
-        k = max(0, bisect.bisect_right(self._starts, start) - 1)
-        pos = start
-        while pos < stop:
-            sh = self.shards[k]
-            lo, hi = pos - sh["start"], min(stop, sh["start"] + sh["steps"]) - sh["start"]
-            c = self._columns(k)
+        for k, lo, hi, _ in self._pieces(start, stop):
+            c = self._step_columns(k, names)
             for n in names:
                 parts[n].append(c[n][lo:hi])
             for f in dense:
                 parts[f.name].append(self._read_dense(k, f, lo, hi))
-            pos = sh["start"] + hi
-            k += 1
         if not parts["t"]:
             return super().steps(start, stop, fields)
         parts_dense = {f.name for f in dense}

@@ -83,11 +83,56 @@ def _byte_counts_kernel(b: np.ndarray) -> np.ndarray:
     return c[0] + c[1] + c[2] + c[3]
 
 
+@njit
+def _frame_counts_kernel(b: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Counts of each byte value in frames b [T, F] (w: the same memory as uint64 [T, F / 8]).
+
+    Consecutive frames (screens, grids) mostly repeat, so each cell's value is counted once per
+    run of frames it stays the same: a changed cell adds the length of the run that just ended,
+    and equal 8-byte words are skipped in one compare. A frame that changed much is counted whole
+    instead (every run is closed there), so frames that never repeat cost about one direct count.
+    """
+    n, f = b.shape
+    nw = w.shape[1]
+    counts = np.zeros(256, np.int64)
+    since = np.zeros(f, np.int64)  # the frame each cell's current run started at
+    if n == 0:
+        return counts
+    for t in range(1, n):
+        changed = 0
+        for j in range(nw):
+            if w[t, j] != w[t - 1, j]:
+                changed += 1
+                if 4 * changed > nw:  # close every run here (cells closed above add 0)
+                    for c in range(f):
+                        counts[b[t - 1, c]] += t - since[c]
+                        since[c] = t
+                    break
+                for c in range(8 * j, 8 * j + 8):
+                    old = b[t - 1, c]
+                    if old != b[t, c]:
+                        counts[old] += t - since[c]
+                        since[c] = t
+    for c in range(f):
+        counts[b[n - 1, c]] += n - since[c]
+    return counts
+
+
+FRAME_BYTES_MIN = 64  # frames smaller than this are counted directly
+
+
 def _byte_counts(b: np.ndarray) -> np.ndarray:
-    """Counts of each byte value (compiled loop when Numba is there: ~1 GB/s, 6x numpy's bincount)."""
-    if HAVE_NUMBA:
-        return _byte_counts_kernel(np.ascontiguousarray(b).reshape(-1))
-    return _byte_counts_numpy(b)
+    """Counts of each byte value of b, an array of 1-byte values [T, ...] (compiled when Numba
+    is there: frames of at least FRAME_BYTES_MIN bytes, a multiple of 8, by runs of repeats;
+    anything else directly, ~1 GB/s, 6x numpy's bincount)."""
+    b = np.ascontiguousarray(b)
+    if not HAVE_NUMBA:
+        return _byte_counts_numpy(b.reshape(-1))
+    frame = b.size // b.shape[0] if b.ndim > 1 and b.shape[0] else 0
+    if frame >= FRAME_BYTES_MIN and frame % 8 == 0:
+        frames = b.reshape(b.shape[0], frame).view(np.uint8)
+        return _frame_counts_kernel(frames, frames.view(np.uint64))
+    return _byte_counts_kernel(b.reshape(-1).view(np.uint8))
 
 
 def _byte_counts_numpy(b: np.ndarray) -> np.ndarray:
@@ -111,7 +156,7 @@ def _histogram(values: np.ndarray) -> dict[int, int]:
     if flat.size == 0:
         return {}
     if flat.dtype.itemsize == 1 and flat.dtype.kind in "biu":
-        counts = _byte_counts(flat.view(np.uint8))
+        counts = _byte_counts(values.view(np.uint8) if values.flags.c_contiguous else flat.view(np.uint8))
         nz = np.nonzero(counts)[0]
         keys = nz.astype(np.uint8).view(flat.dtype).astype(np.int64) if flat.dtype != np.bool_ else nz
         return {int(k): int(counts[i]) for k, i in zip(keys, nz)}
@@ -155,21 +200,37 @@ def _update_from_histogram(d: dict, hist: dict[int, int], nulls: int) -> None:
 def _update_text(d: dict, arr: pa.Array) -> None:
     d["count"] += len(arr)
     d["nulls"] += arr.null_count
-    # Tokenise each distinct string once (screens repeat a message for many frames), and all the
-    # strings seen equally often in one regex pass.
     vc = pc.value_counts(arr.drop_null())
-    values, counts = vc.field("values").to_pylist(), vc.field("counts").to_pylist()
-    by_count: dict[int, list[str]] = {}
-    for v, n in zip(values, counts):
-        if v:
-            d["nonempty"] += n
-            by_count.setdefault(n, []).append(v)
+    values, counts = vc.field("values"), vc.field("counts").to_numpy().astype(np.int64)
+    keep = np.flatnonzero(pc.greater(pc.binary_length(values), 0).to_numpy(zero_copy_only=False))
+    if not len(keep):
+        return
+    d["nonempty"] += int(counts[keep].sum())
+    # Tokens never span a blank, so the tokens of all steps are those of the blank-separated chunks
+    # of the distinct strings, each weighted by how often its string occurs; chunks repeat far more
+    # than strings do ("HP:12(12)"), and each distinct one is tokenised once, in Python.
+    # Token order (first seen) is kept as it was when the strings were tokenised by groups of
+    # equal count: groups in the order their count first appears, strings in first-seen order.
+    c = counts[keep]
+    _, first, group = np.unique(c, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), np.int64)
+    rank[np.argsort(first)] = np.arange(len(first))
+    order = keep[np.argsort(rank[group.ravel()], kind="stable")]
+    lists = pc.split_pattern(values.take(pa.array(order)), " ")
+    enc = pc.dictionary_encode(lists.flatten())  # distinct chunks, first seen first
+    distinct = enc.dictionary
+    weight = np.repeat(counts[order], pc.list_value_length(lists).to_numpy())
+    # float sums of integers are exact below 2**53 occurrences
+    per_chunk = np.rint(np.bincount(enc.indices.to_numpy(), weights=weight,
+                                    minlength=len(distinct))).astype(np.int64)
+    toks: dict[str, int] = {}
+    for chunk, k in zip(distinct.to_pylist(), per_chunk.tolist()):
+        for tok in tokenize(chunk):
+            toks[tok] = toks.get(tok, 0) + k
     tc: dict = d["token_counts"]
-    for n, strings in by_count.items():
-        toks = Counter(tokenize("\n".join(strings)))
-        for tok, k in toks.items():
-            tc[tok] = tc.get(tok, 0) + k * n
-            d["tokens"] += k * n
+    for tok, k in toks.items():
+        tc[tok] = tc.get(tok, 0) + k
+        d["tokens"] += k
 
 
 def update_field_stats(d: dict, spec: FieldSpec, values) -> None:

@@ -20,6 +20,47 @@ from .files import DatasetError
 _EMPTY = np.uint64(2**64 - 1)
 
 
+def _libzstd():
+    """libzstd's one-shot ZSTD_decompress through ctypes, or None: per 100 KiB chunk it is ~30%
+    faster than numcodecs' wrapper (no buffer-protocol checks in Python), and it reports the
+    decompressed size, so a short chunk cannot pass unnoticed."""
+    import ctypes
+    import ctypes.util
+    name = ctypes.util.find_library("zstd")
+    if name is None:
+        return None
+    try:
+        lib = ctypes.CDLL(name)
+        fn, is_error, error_name = lib.ZSTD_decompress, lib.ZSTD_isError, lib.ZSTD_getErrorName
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_char_p, ctypes.c_size_t]
+    fn.restype = ctypes.c_size_t
+    is_error.argtypes, is_error.restype = [ctypes.c_size_t], ctypes.c_uint
+    error_name.argtypes, error_name.restype = [ctypes.c_size_t], ctypes.c_char_p
+    return fn, is_error, error_name
+
+
+try:
+    _ZSTD = _libzstd()
+except Exception:  # any trouble loading it: numcodecs instead
+    _ZSTD = None
+
+
+def zstd_content_size(frame: bytes | memoryview) -> int | None:
+    """The decompressed size a zstd frame header declares (RFC 8878 3.1.1.1), None if it has none."""
+    if len(frame) < 6 or bytes(frame[:4]) != b"\x28\xb5\x2f\xfd":
+        return None
+    fhd = frame[4]
+    fcs_flag, single = fhd >> 6, (fhd >> 5) & 1
+    pos = 5 + (0 if single else 1) + (0, 1, 2, 4)[fhd & 3]
+    size = (1 if single else 0, 2, 4, 8)[fcs_flag]
+    if size == 0 or len(frame) < pos + size:
+        return None
+    v = int.from_bytes(frame[pos:pos + size], "little")
+    return v + 256 if size == 2 else v
+
+
 def _expected_codecs(meta: dict) -> tuple[list[int], int] | None:
     """(inner chunk shape, zstd level) when the array has exactly our layout, else None."""
     try:
@@ -42,9 +83,15 @@ def _expected_codecs(meta: dict) -> tuple[list[int], int] | None:
 
 
 class FastShardArray:
-    """Read-only slices along the first axis of a one-shard array, with a decoded-chunk cache."""
+    """Read-only slices along the first axis of a one-shard array, with a decoded-chunk cache.
 
-    def __init__(self, path: Path, meta: dict, chunk_shape: list[int], cache_bytes: int = 32 << 20):
+    Chunks are decoded into reused buffers (evicted ones): fresh ~100 KiB buffers cost more in
+    page faults than the zstd decode itself. (Decoding ahead on a thread does not pay: the decode
+    thread waits for the GIL between chunks while the reading thread holds it.)
+    """
+
+    def __init__(self, path: Path, meta: dict, chunk_shape: list[int], cache_bytes: int = 32 << 20,
+                 max_chunks: int | None = None):
         import google_crc32c
         from numcodecs import Zstd
 
@@ -60,8 +107,10 @@ class FastShardArray:
         self._fd = None
         self._index = None
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._free: list[np.ndarray] = []  # evicted buffers, decoded into next
         self._cache_bytes = cache_bytes
-        self._cached = 0
+        self.max_chunks = max_chunks
+        self._nbytes = int(np.prod(self.chunk_shape)) * self.dtype.itemsize
 
     def _open(self) -> None:
         try:
@@ -79,6 +128,57 @@ class FastShardArray:
         self._index = np.frombuffer(raw[:-4], "<u8").reshape(n_chunks, 2)
         self._size = size
 
+    def set_cache(self, cache_bytes: int | None = None, max_chunks: int | None = None) -> None:
+        """Limit the decoded-chunk cache (bytes and/or chunks; it always keeps one chunk)."""
+        if cache_bytes is not None:
+            self._cache_bytes = cache_bytes
+        self.max_chunks = max_chunks
+        self._evict(0)
+
+    def _evict(self, room: int) -> None:
+        """Evict least recently used chunks until ``room`` more fit."""
+        while self._cache:
+            n = len(self._cache) + room
+            if n * self._nbytes <= self._cache_bytes and (self.max_chunks is None or n <= self.max_chunks):
+                break
+            _, old = self._cache.popitem(last=False)
+            if len(self._free) < 8:
+                self._free.append(old)
+
+    def _buffer(self) -> np.ndarray:
+        # chunk buffers never leave this object (every read copies out of them): reuse is safe
+        return self._free.pop() if self._free else np.empty(self.chunk_shape, self.dtype)
+
+    def _decode(self, i: int, buf: np.ndarray) -> None:
+        """Read, check and decompress chunk ``i`` into ``buf``."""
+        off, n = self._index[i]
+        if off == _EMPTY:
+            buf.fill(self.fill)
+            return
+        off, n = int(off), int(n)
+        if off + n > self._size or n < 4:
+            raise DatasetError(f"{self.file}: chunk {i} lies outside the file (truncated)")
+        raw = os.pread(self._fd, n, off)
+        if self._crc(raw[:-4]) != int.from_bytes(raw[-4:], "little"):
+            raise DatasetError(f"{self.file}: chunk {i} fails its crc32c check (corrupt data)")
+        if _ZSTD is not None:
+            fn, is_error, error_name = _ZSTD
+            r = fn(buf.ctypes.data, self._nbytes, raw, len(raw) - 4)  # raw minus its crc tail, no copy
+            if is_error(r):
+                raise DatasetError(f"{self.file}: chunk {i} does not decompress "
+                                   f"({error_name(r).decode(errors='replace')})")
+            if r != self._nbytes:
+                raise DatasetError(f"{self.file}: chunk {i} decompresses to {r} bytes, expected {self._nbytes}")
+            return
+        body = memoryview(raw)[:-4]
+        declared = zstd_content_size(body)
+        if declared is not None and declared != self._nbytes:  # decoding into `buf` would hide it
+            raise DatasetError(f"{self.file}: chunk {i} decompresses to {declared} bytes, expected {self._nbytes}")
+        try:
+            self._zstd.decode(body, out=buf)
+        except Exception as e:  # a zstd error on data whose crc passed: a broken writer
+            raise DatasetError(f"{self.file}: chunk {i} does not decompress ({e})") from None
+
     def _chunk(self, i: int) -> np.ndarray:
         c = self._cache.get(i)
         if c is not None:
@@ -86,55 +186,48 @@ class FastShardArray:
             return c
         if self._index is None:
             self._open()
-        off, n = self._index[i]
-        if off == _EMPTY:
-            c = np.full(self.chunk_shape, self.fill, self.dtype)
-        else:
-            off, n = int(off), int(n)
-            if off + n > self._size or n < 4:
-                raise DatasetError(f"{self.file}: chunk {i} lies outside the file (truncated)")
-            raw = os.pread(self._fd, n, off)
-            if self._crc(raw[:-4]) != int.from_bytes(raw[-4:], "little"):
-                raise DatasetError(f"{self.file}: chunk {i} fails its crc32c check (corrupt data)")
-            try:
-                data = self._zstd.decode(raw[:-4])
-            except Exception as e:  # a zstd error on data whose crc passed: a broken writer
-                raise DatasetError(f"{self.file}: chunk {i} does not decompress ({e})") from None
-            c = np.frombuffer(data, self.dtype).reshape(self.chunk_shape)
-        self._cache[i] = c
-        self._cached += c.nbytes
-        while self._cached > self._cache_bytes and len(self._cache) > 1:
-            _, old = self._cache.popitem(last=False)
-            self._cached -= old.nbytes
-        return c
+        buf = self._buffer()
+        try:
+            self._decode(i, buf)
+        except BaseException:
+            self._free.append(buf)
+            raise
+        self._evict(1)
+        self._cache[i] = buf
+        return buf
 
     def __getitem__(self, sl: slice) -> np.ndarray:
         lo, hi, _ = sl.indices(self.shape[0])
         if hi <= lo:
             return np.zeros((0, *self.shape[1:]), self.dtype)
-        first, last = lo // self.chunk, (hi - 1) // self.chunk
-        if first == last:
-            base = first * self.chunk
-            return self._chunk(first)[lo - base:hi - base].copy()
         out = np.empty((hi - lo, *self.shape[1:]), self.dtype)
-        pos = lo
-        for i in range(first, last + 1):
-            base = i * self.chunk
-            a, b = pos - base, min(hi, base + self.chunk) - base
-            out[pos - lo:pos - lo + b - a] = self._chunk(i)[a:b]
-            pos = base + b
+        self.read_into(lo, hi, out)
         return out
+
+    def read_into(self, lo: int, hi: int, out: np.ndarray) -> None:
+        """Copy frames ``[lo, hi)`` into ``out`` (``[hi - lo, *shape[1:]]``, e.g. a view of a batch)."""
+        if not 0 <= lo <= hi <= self.shape[0]:
+            raise IndexError(f"{self.path}: frames [{lo}, {hi}) outside [0, {self.shape[0]})")
+        c = self.chunk
+        pos = lo
+        while pos < hi:
+            i = pos // c
+            base = i * c
+            b = min(hi, base + c)
+            out[pos - lo:b - lo] = self._chunk(i)[pos - base:b - base]
+            pos = b
 
     def close(self) -> None:
         if self._fd is not None:
-            os.close(self._fd)
+            if os is not None:  # None at interpreter shutdown
+                os.close(self._fd)
             self._fd = None
 
     def __del__(self):
         self.close()
 
 
-def open_fast(path: Path, cache_bytes: int = 32 << 20) -> FastShardArray | None:
+def open_fast(path: Path, cache_bytes: int = 32 << 20, max_chunks: int | None = None) -> FastShardArray | None:
     """The fast reader for the array at ``path``, or None when its layout is not ours."""
     try:
         meta = json.loads((path / "zarr.json").read_text())
@@ -145,7 +238,7 @@ def open_fast(path: Path, cache_bytes: int = 32 << 20) -> FastShardArray | None:
     layout = _expected_codecs(meta)
     if layout is None:
         return None
-    return FastShardArray(path, meta, layout[0], cache_bytes)
+    return FastShardArray(path, meta, layout[0], cache_bytes, max_chunks)
 
 
 # ----------------------------------------------------------------------------------------- writing

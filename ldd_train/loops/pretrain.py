@@ -263,6 +263,9 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
     step, acc = 0, dict.fromkeys(SUMS, 0.0)
     if start is not None:
         ck = run.load(start)
+        if len(ck["streams"]) != world:
+            raise ValueError(f"{run.path}: checkpoint {start} was written by {len(ck['streams'])} processes; "
+                             f"resume it with the same number (this run has {world})")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         train.load_state_dict(ck["streams"][rank])

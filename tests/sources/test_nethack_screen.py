@@ -74,5 +74,97 @@ def test_window_candidates_kernel_matches_a_plain_search():
 def test_language_fields_arrays_mode_matches_lists():
     frames = np.stack([screen({23: BOTTOM}), screen({}), screen({22: TOP, 23: BOTTOM})])
     lists, arrays = language_fields(frames), language_fields(frames, arrays=True)
-    assert arrays["hp"].tolist() == lists["hp"] == [9, None, 9]
-    assert arrays["message"] == lists["message"] and arrays["hunger"] == lists["hunger"] == ["Hungry", None, "Hungry"]
+    assert arrays["hp"].to_pylist() == lists["hp"] == [9, None, 9]
+    assert arrays["message"].to_pylist() == lists["message"]  # text fields: Arrow arrays
+    assert arrays["hunger"].to_pylist() == lists["hunger"] == ["Hungry", None, "Hungry"]
+
+
+def _variants(rng, n):
+    """Status lines around the usual bottom line: odd spacing, signs, missing parts, long numbers,
+    extra words, non-ASCII, text before it."""
+    words = ["Hungry", "Burdened", "Weak", "Satiated", "Overloaded", "Stressed", "Blind", "Hungryx", "Fainted"]
+    out = []
+    for _ in range(n):
+        parts = [f"Dlvl:{rng.integers(-3, 60)}", "$:" + "7" * int(rng.integers(1, 22)),
+                 f"HP:{rng.integers(-5, 300)}({rng.integers(0, 300)})", f"Pw:{rng.integers(-5, 99)}({rng.integers(0, 99)})",
+                 f"AC:{rng.integers(-20, 11)}", str(rng.choice(["Xp", "Exp", "HD"])) + f":{rng.integers(0, 30)}"]
+        if rng.random() < 0.5:
+            parts[-1] += str(rng.choice(["/1234", "/-5", "/", "/x"]))
+        if rng.random() < 0.7:
+            parts.append(str(rng.choice(["T:", "T:12", "T:" + "9" * int(rng.integers(1, 25)), "T:x"])))
+        parts += list(rng.choice(words, int(rng.integers(0, 4))))
+        sep = [str(rng.choice([" ", "  ", "", "\t"], p=[0.85, 0.1, 0.03, 0.02])) for _ in parts]
+        line = "".join(p + s for p, s in zip(parts, sep))
+        if rng.random() < 0.1:
+            line = str(rng.choice(["x ", "Dlvl:1 $:0 ", "D", "Home 1 ", "é "])) + line
+        if rng.random() < 0.05:
+            line = line.replace("HP", "hp")
+        out.append(line[:80])
+    return out
+
+
+def test_status_kernel_matches_parse_status():
+    """The compiled parse of the usual bottom line gives what parse_status gives, and hands back
+    (to parse_status) every line it does not read itself."""
+    rng = np.random.default_rng(1)
+    lines = _variants(rng, 3000)
+    frames = np.stack([screen({22: TOP, 23: (0, t)}) for t in lines]
+                      + [screen({23: (0, t)}) for t in lines[:200]] + [screen({22: TOP}), screen({})])
+    out = language_fields(frames)
+    for i, f in enumerate(frames):
+        want = parse_status(status_lines(f))
+        got = {k: out[k][i] for k in want}
+        assert got == want, (status_lines(f), got, want)
+        assert out["status"][i] == status_lines(f) and out["message"][i] == message_line(f)
+
+
+def _py(kernel):
+    return getattr(kernel, "py_func", kernel)  # the plain-Python body of a compiled kernel
+
+
+def test_screen_kernels_compiled_equal_python():
+    from ldd_data.sources.nethack import screen as sc
+    rng = np.random.default_rng(2)
+    lines = _variants(rng, 60)
+    frames = np.stack([screen({0: (0, "You see--More--"), 22: TOP, 23: (0, t), 5: (3, "(end)")}) for t in lines]
+                      + [screen({0: (int(rng.integers(0, 5)), "é--More--  "), 7: (0, "(1 of 2)")}), screen({})])
+    frames[::7, 0, 79] = 0xA0  # a trailing non-breaking space: rstrip() removes it
+    words = sc._words(frames)
+    assert (sc._window_kernel(frames, words) == _py(sc._window_kernel)(frames, words)).all()
+    w = sc._words(frames[:, 22:].reshape(len(frames), 1, -1)).reshape(len(frames), -1)
+    with np.errstate(over="ignore"):
+        a, b = sc._distinct_kernel(w), _py(sc._distinct_kernel)(w)
+    assert (a[0] == b[0]).all() and (a[1] == b[1]).all()
+    blocks = frames[:, 22:]
+    ta, tb = sc._status_texts(blocks, sc._SPACE), _py(sc._status_texts)(blocks, sc._SPACE)
+    assert all((x == y).all() for x, y in zip(ta, tb))
+    ma, mb = sc._message_texts(frames[:, 0], sc._SPACE), _py(sc._message_texts)(frames[:, 0], sc._SPACE)
+    assert all((x == y).all() for x, y in zip(ma, mb))
+    pa_, pb = sc._parse_bottoms(blocks, ta[2]), _py(sc._parse_bottoms)(blocks, ta[2])
+    assert all((x == y).all() for x, y in zip(pa_, pb)) and pa_[4].sum() > 10
+
+
+def test_distinct_blocks_match_numpy_unique():
+    from ldd_data.sources.nethack.screen import _distinct
+    rng = np.random.default_rng(3)
+    for shape in ((500, 80), (500, 2, 80), (300, 13), (1, 80)):
+        a = rng.integers(0, 3, shape, dtype=np.uint8)
+        a[1::3] = a[:-1:3]  # runs of repeats
+        first, inv = _distinct(a)
+        flat = a.reshape(len(a), -1)
+        assert (flat[first][inv] == flat).all()  # each frame maps to a block equal to it
+        assert len(first) == len(np.unique(flat, axis=0)) and (np.diff(first) > 0).all()
+
+
+def test_window_markers_at_every_column():
+    from ldd_data.sources.nethack.screen import window_candidates
+    frames, want = [], []
+    for marker in ("(end)", "--More--", "(1 of 2)", " of ", "(en)", "--Mor--", " o f "):
+        for col in range(80):
+            f = screen({})
+            text = marker[: 80 - col].encode()
+            f[9, col:col + len(text)] = np.frombuffer(text, np.uint8)
+            frames.append(f)
+            want.append(any(m in f[9].tobytes() for m in (b"(end)", b"--More--", b" of ")))
+    frames = np.stack(frames)
+    assert window_candidates(frames).tolist() == want and sum(want) > 100

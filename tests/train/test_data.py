@@ -231,3 +231,92 @@ def test_hub_folder(rtfm, tmp_path):
     a = batches(WindowStream(rtfm, 2, 4, seed=1, num_batches=4, fields=["symbols", "inventory"]))
     b = batches(WindowStream(out, 2, 4, seed=1, num_batches=4, fields=["symbols", "inventory"]))
     assert all(same(x, y) for x, y in zip(a, b))
+
+
+def test_text_ids_equal_per_string_encoding(nethack, rtfm):
+    """Dictionary-encoded text (ids per distinct string, one token table) gives the token ids the
+    per-step path gives: Vocab.encode of each step's string."""
+    for path, fields in ((nethack, ["message", "status", "tty_cursor"]), (rtfm, ["inventory"])):
+        ds = ldd_data.open(path)
+        s = WindowStream(path, 3, 16, fields=fields, epochs=1, seed=4)
+        text = [f for f in fields if f in s.text_fields]
+        n = 0
+        for b in s:
+            for r in range(3):
+                for j in range(16):
+                    if not b["mask"][r, j]:
+                        for f in text:
+                            assert (b[f][r, j] == 0).all()
+                        continue
+                    ref = ds.window(int(b["episode_id"][r, j]), int(b["t"][r, j]), 1, fields=text)
+                    for f in text:
+                        want = s.vocabs[f].encode(ref[f][0], s.text_len)
+                        assert b[f][r, j].tolist() == want.tolist(), (f, ref[f][0])
+                        n += 1
+        assert n > 0
+
+
+@pytest.mark.parametrize("numba", [True, False])
+def test_encode_table_equals_encode(monkeypatch, numba):
+    from ldd_train.data import vocab as vocab_mod
+    monkeypatch.setattr(vocab_mod, "HAVE_NUMBA", numba and vocab_mod.HAVE_NUMBA)
+    v = Vocab(["you", "see", "a", "x_1", "élven", "42", "You"])  # "You" is never produced
+    texts = ["", None, "You see A x_1!", "\x00you", "see\x00a", "ÉLVEN a", "a " * 50, "42 T:42",
+             "nothing known", "Σ you", "x_1x_1 x_1", "YOU\nsee"] * 3
+    for L in (1, 4, 32):
+        got = v.encode_table(texts, L)
+        want = np.stack([v.encode(t, L) for t in texts])
+        assert got.dtype == np.int64 and np.array_equal(got, want), L
+        assert np.array_equal(v.encode_many(texts, L), want)
+    assert v.encode_table([], 3).shape == (0, 3)
+    assert v.encode_table(texts, 4, np.uint16).dtype == np.uint16
+
+
+def test_vocab_settings_through_the_stream(rtfm, tmp_path):
+    import shutil
+    from ldd_train.data.vocab import cache_name
+    ds_path = tmp_path / "ds"
+    shutil.copytree(rtfm, ds_path)
+    ds = ldd_data.open(ds_path)
+    full = load_vocab(ds, "inventory")
+    small = WindowStream(ds_path, 2, 4, fields=["inventory"], vocab_max_size=6, num_batches=1)
+    assert len(small.vocabs["inventory"]) == 6
+    assert small.vocabs["inventory"].itos[2:] == full.itos[2:6]  # the most frequent
+    b = next(iter(small))
+    assert int(b["inventory"].max()) < 6
+    rare = WindowStream(ds_path, 2, 4, fields=["inventory"], vocab_min_count=10 ** 9, num_batches=1)
+    assert len(rare.vocabs["inventory"]) == 2
+    assert set(next(iter(rare))["inventory"].unique().tolist()) <= {PAD_ID, UNK_ID}
+    # each setting has its own cache file, and each is read back, not rebuilt
+    names = {p.name for p in (ds_path / "cache").iterdir()}
+    assert {cache_name("inventory"), cache_name("inventory", 1, 6), cache_name("inventory", 10 ** 9, None)} <= names
+    assert cache_name("inventory", 2, 6) == "vocab-inventory-v1-min2-max6.json"
+    for mc, ms in ((1, None), (1, 6)):
+        p = ds_path / "cache" / cache_name("inventory", mc, ms)
+        d = json.loads(p.read_text())
+        assert d["min_count"] == mc and d["max_size"] == ms
+        d["tokens"] = d["tokens"] + ["zzcached"]
+        p.write_text(json.dumps(d))
+        assert "zzcached" in load_vocab(ldd_data.open(ds_path), "inventory", min_count=mc, max_size=ms).stoi
+    counts = {}
+    for s in ds.steps(0, ds.num_steps, ["inventory"])["inventory"]:
+        for w in tokenize(s):
+            counts[w] = counts.get(w, 0) + 1
+    mid = sorted(counts.values())[len(counts) // 2]
+    v = load_vocab(ds, "inventory", min_count=mid)
+    assert set(v.itos[2:]) == {w for w, c in counts.items() if c >= mid}
+    with pytest.raises(ValueError):
+        load_vocab(ds, "inventory", min_count=0)
+    with pytest.raises(ValueError):
+        WindowStream(ds_path, 2, 4, fields=["inventory"], vocab_max_size=1)
+
+
+def test_resume_exact_with_text_and_small_cache(nethack):
+    kw = dict(batch_size=3, seq_len=7, seed=5, fields=["tty_chars", "message", "status"], num_batches=30)
+    full = batches(WindowStream(nethack, **kw))
+    s = WindowStream(nethack, **kw)
+    first = batches(s, 11)
+    r = WindowStream(nethack, **kw)
+    r.load_state_dict(json.loads(json.dumps(s.state_dict())))
+    rest = batches(r)
+    assert len(first) + len(rest) == 30 and all(same(a, b) for a, b in zip(first + rest, full))

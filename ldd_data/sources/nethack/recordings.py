@@ -10,8 +10,9 @@ interrupted run's worker directories are absorbed first when the command is run 
 """
 from __future__ import annotations
 
-import hashlib
 import functools
+import hashlib
+import itertools
 import os
 import time
 import traceback
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
+import pyarrow as pa
 
 from ... import parallel
 from ...format.files import atomic_write_json, sha256_file
@@ -43,9 +45,11 @@ def game_key(game: GameFiles) -> tuple[str, list[str]]:
     return key, shas
 
 
-def _episode_header(game: GameFiles, key: str, shas: list[str], salt: str) -> dict[str, Any]:
-    from ..ttyrec import detect
-    info = detect(game.parts[0])
+def _episode_header(game: GameFiles, key: str, shas: list[str], salt: str, info=None) -> dict[str, Any]:
+    """``info``: the first part's TtyrecInfo when the decoder already read it."""
+    if info is None:
+        from ..ttyrec import detect
+        info = detect(game.parts[0])
     meta: dict[str, Any] = {"layout": game.layout, "parts": game.rel, "part_sha256": shas,
                             "ttyrec_version": info.version, "compression": info.compression,
                             "decoder": f"{CONVERTER} {CONVERTER_VERSION}"}
@@ -76,14 +80,17 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
         return {**entry, "status": "skipped", "frames": 0}
     frames = 0
     try:
-        head = _episode_header(game, key, shas, salt)
+        infos: list = []
+        batches = decode(game.parts, batch_size=BATCH, info_out=infos)
+        first = next(batches, None)  # opens the first part: its format is known from here on
+        head = _episode_header(game, key, shas, salt, infos[0] if infos else None)
         with w.source(key, path=rel[0], converter=CONVERTER, converter_version=CONVERTER_VERSION,
                       licence=LICENCE, parts=rel):
             h = w.begin_episode("ttyrec", split, task="play NetHack",
                                 provenance=Provenance(rel[0], key, CONVERTER, CONVERTER_VERSION, LICENCE),
                                 metadata=head["meta"])
             last_score = None
-            for batch in decode(game.parts, batch_size=BATCH):
+            for batch in itertools.chain([first] if first is not None else [], batches):
                 steps = _steps(batch, head["version"], last_score)
                 if len(batch.score):
                     known = batch.score[batch.score >= 0]
@@ -104,29 +111,46 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
             "seconds": round(time.perf_counter() - t0, 3)}
 
 
+_SOURCES = pa.array(["none", "logged"], pa.string())
+
+
 def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
     chars = batch.tty_chars
     steps: dict[str, Any] = {"tty_chars": chars, "tty_colors": batch.tty_colors, "tty_cursor": batch.tty_cursor,
                              "timestamp": batch.timestamp, **language_fields(chars, arrays=True)}
     if version >= 2:  # keypresses are logged: the key pressed after each frame
         act = batch.action.astype(np.int64)
-        steps["action"] = np.ma.masked_less(act, 0)
-        steps["action_source"] = np.where(act < 0, "none", "logged").astype(object)
+        steps["action"] = pa.array(act, pa.int64(), mask=act < 0)
+        steps["action_source"] = _SOURCES.take(pa.array((act >= 0).view(np.int8)))
     if version >= 3:  # in-game score: its change is the reward, as in NLE's score task
         score = batch.score.astype(np.float64)
         prev = np.concatenate([[np.nan if last_score is None else last_score], score[:-1]])
-        steps["reward"] = np.ma.masked_invalid(np.where((score >= 0) & (prev >= 0), score - prev, np.nan))
+        scored = (score >= 0) & (prev >= 0)
+        steps["reward"] = pa.array(np.where(scored, score - prev, np.nan), pa.float64(), mask=~scored)
     return steps
 
 
-def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known: frozenset[str]) -> dict[str, Any]:
-    return convert_game(w, game, split, salt, known)
+def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known: frozenset[str],
+             following: dict | None = None) -> dict[str, Any]:
+    """``following``: parts of a game -> the parts of the game its worker converts next, whose
+    decompression starts in a background thread while this one is converted."""
+    from ..ttyrec.container import forget_prefetched, prefetch
+    nxt = following.get(tuple(game.parts)) if following else None
+    if nxt:
+        prefetch(nxt)
+    try:
+        return convert_game(w, game, split, salt, known)
+    finally:
+        forget_prefetched(game.parts)  # unused when the game was skipped or failed early
 
 
 def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, workers: int = 1,
                   engine: str = "local", split: str = "train", salt: str = "ldd",
-                  progress: bool = True) -> dict[str, Any]:
-    """Ingest every game under ``sources`` into dataset ``out``; writes ``out/ingest-report.json``."""
+                  progress: bool = True, prefetch: bool = True) -> dict[str, Any]:
+    """Ingest every game under ``sources`` into dataset ``out``; writes ``out/ingest-report.json``.
+
+    ``prefetch``: each worker decompresses its next game in a second thread while it converts the
+    current one (bz2 releases the GIL); the dataset is the same either way."""
     from tqdm import tqdm
 
     out = Path(out)
@@ -154,9 +178,14 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     else:
         sizes = [sum(p.stat().st_size for p in g.parts if p.exists()) for g in games]
         chunks = parallel.split_by_size(games, sizes, max(1, workers))
-        convert = functools.partial(_convert, split=split, salt=salt, known=known)
-        for e in parallel.run(chunks, out, NETHACK_TTY_FIELDS, convert, problems):
-            take(e)
+        following = {tuple(a.parts): b.parts for c in chunks for a, b in zip(c, c[1:])} if prefetch else None
+        convert = functools.partial(_convert, split=split, salt=salt, known=known, following=following)
+        try:
+            for e in parallel.run(chunks, out, NETHACK_TTY_FIELDS, convert, problems):
+                take(e)
+        finally:
+            from ..ttyrec.container import forget_prefetched
+            forget_prefetched()
     bar.close()
     seconds = time.perf_counter() - t0
     report = {"sources": entries, "problems": problems,

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import bz2
 import gzip
+import io
 import lzma
 import os
 import struct
@@ -32,7 +33,7 @@ import zlib
 from dataclasses import dataclass
 
 import numpy as np
-from typing import IO, Iterable, Iterator, NamedTuple, Sequence
+from typing import IO, Any, Iterable, Iterator, NamedTuple, Sequence
 
 __all__ = ["TtyrecError", "TtyrecInfo", "Record", "RecordBlock", "detect", "iter_records",
            "iter_parts", "iter_blocks", "open_decompressed", "MAX_RECORD_BYTES", "CH_OUTPUT",
@@ -102,8 +103,12 @@ def _compression_of(head: bytes) -> str:
 
 
 def open_decompressed(path) -> tuple[IO[bytes], str]:
-    """Open ``path`` and return (binary stream of the decompressed bytes, compression name)."""
+    """Open ``path`` and return (binary stream of the decompressed bytes, compression name).
+    A file handed to ``prefetch`` is served from the bytes decompressed in the background."""
     path = os.fspath(path)
+    ahead = _take_prefetched(path)
+    if ahead is not None:
+        return io.BytesIO(ahead[1]), ahead[0]
     try:
         with open(path, "rb") as f:
             head = f.read(6)
@@ -115,6 +120,58 @@ def open_decompressed(path) -> tuple[IO[bytes], str]:
 
 
 _DECOMPRESS_ERRORS = (OSError, EOFError, zlib.error, lzma.LZMAError, ValueError)
+
+# ---- decompressing ahead ---------------------------------------------------------------------------
+# bz2 decompression releases the GIL, so a second thread can decompress the next files while this
+# one decodes: ``prefetch(paths)`` queues them, and ``open_decompressed`` takes the result. The
+# thread decompresses a whole file in one call (bz2.decompress reads concatenated streams and
+# ignores trailing junk, as BZ2File does), so it seldom needs the GIL. A file that fails to
+# decompress, is not bz2 or is larger than the limits is read the usual way instead, so the bytes
+# and any error are exactly what they would be without the prefetch.
+PREFETCH_MAX_COMPRESSED = 8 << 20  # bz2 compresses ttyrecs ~10x: ~80 MiB held, one game ahead
+_prefetched: dict[str, Any] = {}  # path -> Future of (compression, bytes) or None
+_prefetch_pool: list = [None, None]  # (pid, executor): a forked worker starts its own thread
+
+
+def _decompress_whole(path: str):
+    try:
+        if os.path.getsize(path) > PREFETCH_MAX_COMPRESSED:
+            return None
+        with open(path, "rb") as f:
+            raw = f.read()
+        if _compression_of(raw[:6]) != "bz2":
+            return None
+        return "bz2", bz2.decompress(raw)
+    except Exception:  # read it again in the foreground, which reports the problem
+        return None
+
+
+def prefetch(paths: Iterable) -> None:
+    """Start decompressing ``paths`` in a background thread (one per process), for a later
+    ``open_decompressed`` of each. Uses a second thread: call it only where that is wanted."""
+    from concurrent.futures import ThreadPoolExecutor
+    pid, pool = _prefetch_pool
+    if pool is None or pid != os.getpid():
+        pool = ThreadPoolExecutor(1, thread_name_prefix="ttyrec-prefetch")
+        _prefetch_pool[:] = [os.getpid(), pool]
+        _prefetched.clear()  # futures inherited over a fork never complete here
+    for p in paths:
+        p = os.fspath(p)
+        if p not in _prefetched:
+            _prefetched[p] = pool.submit(_decompress_whole, p)
+
+
+def _take_prefetched(path: str):
+    fut = _prefetched.pop(path, None)
+    return None if fut is None else fut.result()
+
+
+def forget_prefetched(paths: Iterable | None = None) -> None:
+    """Drop what was prefetched for ``paths`` (default: everything) and not used."""
+    for p in list(_prefetched) if paths is None else map(os.fspath, paths):
+        fut = _prefetched.pop(p, None)
+        if fut is not None:
+            fut.cancel()
 
 
 class _Reader:

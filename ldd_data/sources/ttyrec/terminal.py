@@ -827,13 +827,15 @@ def scan_geometry(path, version: int | None = None, max_record_bytes: int = MAX_
     return geo
 
 
-def _scan(path, version, max_record_bytes, text_extent, compiled, keep_bytes, part):
+def _scan(path, version, max_record_bytes, text_extent, compiled, keep_bytes, part, info_out=None):
     """(Geometry, the blocks when they fit in keep_bytes else None, TtyrecError or None).
 
-    On damage the geometry is that of the records before it, so they can still be decoded."""
+    On damage the geometry is that of the records before it, so they can still be decoded.
+    The file's TtyrecInfo is appended to ``info_out`` when given."""
     if compiled is None:
         compiled = _numba_available()
-    info: list = []
+    info: list = [] if info_out is None else info_out
+    n_info = len(info)
     scanner = None
     kept: list | None = [] if keep_bytes > 0 else None
     kept_bytes, last_buf = 0, None
@@ -841,7 +843,7 @@ def _scan(path, version, max_record_bytes, text_extent, compiled, keep_bytes, pa
     try:
         for blk in iter_blocks(path, version, max_record_bytes, info, part):
             if scanner is None:
-                extent = info[0].version == 1 if text_extent is None else text_extent
+                extent = info[n_info].version == 1 if text_extent is None else text_extent
                 scanner = _Scanner(extent, compiled)
             scanner.add(blk)
             if kept is not None:
@@ -1018,7 +1020,8 @@ DEFAULT_REPLAY_BYTES = 32 << 20
 def decode(paths, batch_size: int = 1024, background: bool = False, version: int | None = None,
            max_record_bytes: int = MAX_RECORD_BYTES,
            geometry: Geometry | Sequence[Geometry] | None = None, sgr: str = "xterm",
-           engine: str = "auto", replay_bytes: int = DEFAULT_REPLAY_BYTES) -> Iterator[FrameBatch]:
+           engine: str = "auto", replay_bytes: int = DEFAULT_REPLAY_BYTES,
+           info_out: list | None = None) -> Iterator[FrameBatch]:
     """Decode one game (a file, or its ordered part files) into batches of at most
     ``batch_size`` frames. See the module docstring for what the arrays mean.
 
@@ -1031,6 +1034,8 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
     ``sgr="nle"`` reproduces NLE's reading of extended colour codes (see :class:`Terminal`).
     ``engine``: "numba" (compiled, the fast path), "python" (the reference), or "auto"
     (numba when it is installed). Both give identical frames.
+    ``info_out``: a list that gets each part's TtyrecInfo (compression, version) once the part
+    is opened, so a caller needs no separate ``detect`` (which would decompress its start again).
     Raises TtyrecError (after yielding every frame decoded before the damage).
     """
     if isinstance(paths, (str, bytes, os.PathLike)):
@@ -1048,9 +1053,10 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
     def parts():
         for i, p in enumerate(paths):
             if geometry is not None:
-                yield geometry[i], iter_blocks(p, version, max_record_bytes, None, i)
+                yield geometry[i], iter_blocks(p, version, max_record_bytes, info_out, i)
                 continue
-            geo, kept, err = _scan(p, version, max_record_bytes, None, compiled, replay_bytes, i)
+            geo, kept, err = _scan(p, version, max_record_bytes, None, compiled, replay_bytes, i,
+                                   info_out)
             if kept is None:
                 yield geo, iter_blocks(p, version, max_record_bytes, None, i)
             else:
