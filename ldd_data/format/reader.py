@@ -10,6 +10,7 @@ import bisect
 import json
 from collections import OrderedDict
 from functools import cached_property
+from itertools import islice
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -103,13 +104,9 @@ class Dataset:
     def _ids_of(self, name: str, values: list) -> np.ndarray:
         """Ids of distinct ``values`` (strings), adding new ones to the field's dictionary."""
         ids, vals = self._text_dict(name)
-        out = np.empty(len(values), np.int32)
-        for i, v in enumerate(values):
-            j = ids.get(v)
-            if j is None:
-                j = ids[v] = len(vals)
-                vals.append(v)
-            out[i] = j
+        n0 = len(ids)
+        out = np.fromiter((ids.setdefault(v, len(ids)) for v in values), np.int32, len(values))
+        vals.extend(islice(ids, n0, None))  # the keys added, in id order (dicts keep insertion order)
         return out
 
     def _codes_of(self, name: str, texts: list) -> np.ndarray:

@@ -14,9 +14,12 @@ Vocabularies are the dataset's own (``load_vocab``, cached per setting): ``vocab
 ``vocab_max_size`` choose them, ``vocabs`` gives them outright.
 
 Reading: on a local dataset each lane segment is copied straight from the reader's decoded-chunk
-cache into the batch (``Dataset.read_into``); other datasets are read ``readahead`` steps per lane at
-a time. Step text comes as per-distinct-string ids (``Dataset.text_codes``), each distinct string is
-tokenised once, and a batch's text is one gather from that token table.
+cache into the batch (``Dataset.read_into``; the stream limits that cache to the few chunks per
+array its rows need, ``set_chunk_cache``, also on a dataset object passed in), and ``episode_id``,
+``t`` and ``done`` come from the episodes table (what a valid dataset stores); other datasets are
+read ``readahead`` steps per lane at a time. Step text comes as per-distinct-string ids
+(``Dataset.text_codes``), each distinct string is tokenised once per stream (``Vocab.encode_table``),
+and a batch's text is one gather from that token table.
 
 Lanes (as NLE's ``TtyrecDataset``): each of the B lanes reads episodes back to back and takes the
 next episode of its shard's (seeded, per-epoch shuffled) queue when one ends. Random: each row is a
