@@ -13,7 +13,12 @@ token tables; the OS page cache is warm for both). The passes are interleaved (N
 ``--repeat`` times and each figure is the best pass, so load from other processes on the machine
 skews neither side more. Each engine counts frames its own way (ours: one per terminal-output
 record, which are more); both the frames/s ratio and the wall-time ratio for the same games are
-printed, and the target is frames/s ratio >= 4. The last line is one JSON object.
+printed, and the target is frames/s ratio >= 4.
+
+Then the data-wait fraction during pretraining: ``ldd-train pretrain`` (the NetHack model at its
+defaults, the same B and T, every text field it reads) runs ``--train-steps`` steps on the same
+dataset and its ``data_wait_frac`` (time blocked on the stream / step time, after a warm-up row) is
+reported; target < 5%. The last line is one JSON object.
 """
 from __future__ import annotations
 
@@ -84,6 +89,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--seq", type=int, default=32)
     ap.add_argument("--repeat", type=int, default=5, help="interleaved passes per figure; the best counts")
+    ap.add_argument("--train-steps", type=int, default=30, help="pretraining steps for the data-wait figure")
     ap.add_argument("--out", default="bench-out/loader")
     a = ap.parse_args()
     from ldd_data.sources.nethack.record import record
@@ -119,7 +125,25 @@ def main() -> None:
     print(f"ours (lanes+text)  {tf:8d} frames {tt:7.3f} s {res['ours_text_fps']:9d} frames/s")
     print(f"ratio frames/s {res['fps_ratio']}x (with text {res['fps_ratio_with_text']}x), "
           f"wall time for the same games {res['time_ratio']}x; target frames/s >= 4x")
+    res.update(data_wait(data, a.batch, a.seq, a.train_steps, out / "pretrain"))
+    print(f"pretraining (NetHack model, B={a.batch}, T={a.seq}): {res['train_frames_per_s']} frames/s, "
+          f"waiting for data {100 * res['data_wait_frac']:.2f}% of step time; target < 5%")
     print(json.dumps(res))
+
+
+def data_wait(data: Path, B: int, T: int, steps: int, run: Path) -> dict:
+    from ldd_train.config import PretrainConfig
+    from ldd_train.loops.pretrain import pretrain
+    from ldd_train.runs import read_metrics
+    shutil.rmtree(run, ignore_errors=True)
+    every = max(1, steps // 3)
+    pretrain(PretrainConfig(dataset=str(data), out=str(run), steps=steps, batch_size=B, seq_len=T - 1,
+                            loss_steps=8, log_every=every, eval_every=0, eval_batches=1, checkpoint_every=0,
+                            holdout=0.0, progress=False))
+    rows = [r for r in read_metrics(run) if r["split"] == "train"][1:]   # the first row holds the warm-up
+    wait = sum(r["data_wait_frac"] for r in rows) / len(rows)   # rows cover equal numbers of steps
+    return {"train_steps": steps, "train_frames_per_s": round(sum(r["frames_per_s"] for r in rows) / len(rows), 1),
+            "data_wait_frac": round(wait, 4)}
 
 
 if __name__ == "__main__":
