@@ -225,3 +225,26 @@ def test_text_only_dataset_trains_the_text_model(tmp_path):
     # 9 tokens per observation ("you are in room k and see a x"), the 3 padding positions not counted
     assert rows[0]["cells"] % 9 == 0
     assert res["eval"]["cells"] > 0
+
+
+def test_pretrain_from_a_hub_repo_id(tiny, tmp_path):
+    """A repo id goes through huggingface_hub's real lookup (offline, from a cache laid out as it
+    writes one; the Hub itself cannot be reached here)."""
+    import ldd_data
+    from ldd_data.hub import export_hf
+    export_hf(ldd_data.open(tiny), tmp_path / "export")
+    commit = "89abcdef0123456789abcdef0123456789abcdef"
+    repo = tmp_path / "hub" / "datasets--ldd-test--synthetic"
+    (repo / "refs").mkdir(parents=True)
+    (repo / "refs" / "main").write_text(commit)
+    (repo / "snapshots").mkdir()
+    (tmp_path / "export").rename(repo / "snapshots" / commit)
+    env = dict(os.environ, PYTHONPATH=str(ROOT), HF_HUB_CACHE=str(tmp_path / "hub"), HF_HUB_OFFLINE="1")
+    r = subprocess.run([sys.executable, "-m", "ldd_train.cli", "pretrain", "--dataset", "ldd-test/synthetic",
+                        "--out", str(tmp_path / "run"), "--steps", "3", "--log-every", "1", "--seq-len", "4",
+                        "--holdout", "0.25", "--eval-batches", "1", "--no-progress", "--threads", "1"],
+                       env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert cfg["dataset"]["source"] == "ldd-test/synthetic" and cfg["dataset"]["fields"] == ["grid", "note"]
+    assert [row["step"] for row in read_metrics(tmp_path / "run") if row["split"] == "train"] == [1, 2, 3]
