@@ -179,3 +179,11 @@ def test_interrupted_parallel_run_is_recovered(recorded, tmp_path):
     ds = ldd_data.open(out)
     assert ds.num_episodes == 4 and len({ds.episode_info(e)["source_sha256"] for e in ds.episode_ids()}) == 4
     assert validate(out).ok and not (out / WORKERS_DIR).exists()
+
+
+def test_prefetching_the_next_game_gives_the_same_dataset(recorded, tmp_path):
+    import json as _json
+    ingest_ttyrec([recorded], tmp_path / "ahead", progress=False, prefetch=True)
+    ingest_ttyrec([recorded], tmp_path / "plain", progress=False, prefetch=False)
+    ma, mb = (_json.loads((tmp_path / d / "manifest.json").read_text()) for d in ("ahead", "plain"))
+    assert ma["files"] == mb["files"] and ma["stats"] == mb["stats"]  # byte for byte, by checksum

@@ -128,15 +128,13 @@ _DECOMPRESS_ERRORS = (OSError, EOFError, zlib.error, lzma.LZMAError, ValueError)
 # ignores trailing junk, as BZ2File does), so it seldom needs the GIL. A file that fails to
 # decompress, is not bz2 or is larger than the limits is read the usual way instead, so the bytes
 # and any error are exactly what they would be without the prefetch.
-PREFETCH_MAX_COMPRESSED = 8 << 20  # bz2 compresses ttyrecs ~10x: ~80 MiB held, one game ahead
+PREFETCH_MAX_COMPRESSED = 8 << 20  # per prefetch call; bz2 packs ttyrecs ~10x: ~80 MiB held
 _prefetched: dict[str, Any] = {}  # path -> Future of (compression, bytes) or None
 _prefetch_pool: list = [None, None]  # (pid, executor): a forked worker starts its own thread
 
 
 def _decompress_whole(path: str):
     try:
-        if os.path.getsize(path) > PREFETCH_MAX_COMPRESSED:
-            return None
         with open(path, "rb") as f:
             raw = f.read()
         if _compression_of(raw[:6]) != "bz2":
@@ -148,15 +146,22 @@ def _decompress_whole(path: str):
 
 def prefetch(paths: Iterable) -> None:
     """Start decompressing ``paths`` in a background thread (one per process), for a later
-    ``open_decompressed`` of each. Uses a second thread: call it only where that is wanted."""
+    ``open_decompressed`` of each; those past PREFETCH_MAX_COMPRESSED bytes in all are left to be
+    read as usual. Uses a second thread: call it only where that is wanted."""
     from concurrent.futures import ThreadPoolExecutor
     pid, pool = _prefetch_pool
     if pool is None or pid != os.getpid():
         pool = ThreadPoolExecutor(1, thread_name_prefix="ttyrec-prefetch")
         _prefetch_pool[:] = [os.getpid(), pool]
         _prefetched.clear()  # futures inherited over a fork never complete here
-    for p in paths:
-        p = os.fspath(p)
+    room = PREFETCH_MAX_COMPRESSED
+    for p in map(os.fspath, paths):
+        try:
+            room -= os.path.getsize(p)
+        except OSError:
+            return
+        if room < 0:
+            return
         if p not in _prefetched:
             _prefetched[p] = pool.submit(_decompress_whole, p)
 

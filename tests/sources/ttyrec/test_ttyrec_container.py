@@ -1,6 +1,7 @@
 """Containers: format detection, compression, multi-part games, damaged input, bounded memory."""
 from __future__ import annotations
 
+import bz2
 import struct
 import tracemalloc
 
@@ -212,3 +213,42 @@ def test_memory_stays_bounded_on_a_large_game(tmp_path):
             tracemalloc.stop()
         assert n == 80_000
         assert peak < bound, (replay, peak)
+
+
+# ---- decompressing ahead (a second thread) ------------------------------------------------------
+
+def test_prefetched_files_read_the_same_and_fail_the_same(tmp_path):
+    from ldd_data.sources.ttyrec import container
+    big = records_v1([b"\x1b[H" + bytes([65 + i % 26]) * 50 for i in range(3000)])
+    good = write(tmp_path / "good.ttyrec", big, "bz2")
+    bad = write(tmp_path / "bad.ttyrec", big, "bz2")
+    raw = bytearray(bad.read_bytes())
+    raw[len(raw) // 2:len(raw) // 2 + 16] = bytes(16)
+    bad.write_bytes(bytes(raw))
+    cut = write(tmp_path / "cut.ttyrec", big, "bz2")
+    cut.write_bytes(cut.read_bytes()[:-20])
+    plain = write(tmp_path / "plain.ttyrec", big, "none")
+    want = {p: [b.tty_chars for b in decode(p)] for p in (good, plain)}
+    errors = {p: (str(_err(p)[0]), _err(p)[1]) for p in (bad, cut)}
+    container.prefetch([good, bad, cut, plain])
+    assert container._prefetched[str(good)].result()[1] == bz2.decompress(good.read_bytes())
+    assert container._prefetched[str(bad)].result() is None  # read again in the foreground
+    for p, frames in want.items():
+        got = [b.tty_chars for b in decode(p)]
+        assert len(got) == len(frames) and all((a == b).all() for a, b in zip(got, frames))
+    for p, (msg, n) in errors.items():
+        e, frames = _err(p)
+        assert (str(e), frames) == (msg, n)
+    assert not container._prefetched  # each prefetched file is served once
+    container.prefetch([good])
+    container.forget_prefetched()
+    assert not container._prefetched
+
+
+def test_prefetch_stops_at_its_byte_budget(tmp_path, monkeypatch):
+    from ldd_data.sources.ttyrec import container
+    a, b = (write(tmp_path / f"{n}.ttyrec", V1 * 100, "bz2") for n in "ab")
+    monkeypatch.setattr(container, "PREFETCH_MAX_COMPRESSED", a.stat().st_size + 1)
+    container.prefetch([a, b])
+    assert list(container._prefetched) == [str(a)]
+    container.forget_prefetched()
