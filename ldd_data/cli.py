@@ -137,14 +137,16 @@ def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, a
 @click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True)
 @click.option("--split", default="train", show_default=True)
 @click.option("--salt", default="ldd", show_default=True, help="Salt of the player-name pseudonyms.")
-def ingest_ttyrec(sources, out, workers, engine, split, salt):
+@click.option("--prefetch/--no-prefetch", default=True, show_default=True,
+              help="Each worker decompresses its next game on a second thread while converting the current one.")
+def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch):
     """NetHack recordings (files or directories: public-server, NLE, loose) into a dataset.
 
     Writes OUT/ingest-report.json; exits 1 when any game failed, after ingesting every good one.
     Run it again to skip what is in and retry what failed.
     """
     from .sources.nethack.recordings import REPORT, ingest_ttyrec as run
-    r = run(sources, out, workers=workers, engine=engine, split=split, salt=salt, progress=True)
+    r = run(sources, out, workers=workers, engine=engine, split=split, salt=salt, progress=True, prefetch=prefetch)
     s = r["summary"]
     for p in r["problems"]:
         click.echo(f"problem: {p}", err=True)
