@@ -1,13 +1,16 @@
 """Frames/s of our ``[B, T]`` lane stream against ``nle.dataset.TtyrecDataset``, same games, same run.
 
     python benchmarks/loader.py [--games 16] [--max-steps 1000] [--batch 8] [--seq 32] [--repeat 5]
-                                [--out bench-out/loader]
+                                [--decode-threads N] [--out bench-out/loader]
 
 Games are recorded here with NLE (walking policy), then (a) put in a TtyrecDataset sqlite db in a
 temp dir and (b) ingested with ``ldd-data ingest ttyrec``. Each side reads one full pass over all
 games as B lanes of T frames (tty_chars, tty_colors, tty_cursor, done), NLE with its threadpool of
 B threads (its documented use; it decodes the ttyrecs in C++ on those threads), ours in-process with
-its one prefetch thread (and, in a second figure, also tokenising message and status). Both sides
+its one prefetch thread plus N decode threads (``WindowStream(decode_threads=N)``, zstd chunks decoded
+one batch ahead; the stream's default N unless ``--decode-threads``), and again with N = 0 (the
+prefetch thread decodes; ``ours_serial``), so the effect of the decode threads shows in the same run
+(and, in a further figure, also tokenising message and status, N decode threads). Both sides
 start each pass cold in the same way: a fresh dataset object (ours: new reader, chunk caches and
 token tables; the OS page cache is warm for both). The passes are interleaved (NLE, ours, ours+text)
 ``--repeat`` times and each figure is the best pass, so load from other processes on the machine
@@ -72,10 +75,10 @@ def nle_pass(db: str, B: int, T: int) -> tuple[int, float]:
         return frames, time.perf_counter() - t0
 
 
-def ours_pass(dataset: Path, B: int, T: int, text: bool) -> tuple[int, float]:
+def ours_pass(dataset: Path, B: int, T: int, text: bool, decode_threads: int | None = None) -> tuple[int, float]:
     from ldd_train.data import WindowStream
     fields = ["tty_chars", "tty_colors", "tty_cursor"] + (["message", "status"] if text else [])
-    s = WindowStream(dataset, B, T, mode="lanes", fields=fields, epochs=1, seed=0)
+    s = WindowStream(dataset, B, T, mode="lanes", fields=fields, epochs=1, seed=0, decode_threads=decode_threads)
     frames, t0 = 0, time.perf_counter()
     for b in s:
         frames += int(b["mask"].sum())
@@ -90,8 +93,12 @@ def main() -> None:
     ap.add_argument("--seq", type=int, default=32)
     ap.add_argument("--repeat", type=int, default=5, help="interleaved passes per figure; the best counts")
     ap.add_argument("--train-steps", type=int, default=30, help="pretraining steps for the data-wait figure")
+    ap.add_argument("--decode-threads", type=int, default=None,
+                    help="our decode threads (default: WindowStream's); ours_serial always uses 0")
     ap.add_argument("--out", default="bench-out/loader")
     a = ap.parse_args()
+    from ldd_train.data import stream as _stream
+    N = _stream.DECODE_THREADS if a.decode_threads is None else a.decode_threads
     from ldd_data.sources.nethack.record import record
     from ldd_data.sources.nethack.recordings import ingest_ttyrec
 
@@ -106,23 +113,29 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         db = nle_db(rec_parent, Path(tmp))
         nle_pass(db, a.batch, a.seq)  # warm the page cache, the vocab cache and compiled kernels
-        ours_pass(data, a.batch, a.seq, False)
-        ours_pass(data, a.batch, a.seq, True)
-        runs: dict[str, list] = {"nle": [], "ours": [], "text": []}
+        ours_pass(data, a.batch, a.seq, False, N)
+        ours_pass(data, a.batch, a.seq, False, 0)
+        ours_pass(data, a.batch, a.seq, True, N)
+        runs: dict[str, list] = {"nle": [], "ours": [], "serial": [], "text": []}
         for _ in range(max(1, a.repeat)):
             runs["nle"].append(nle_pass(db, a.batch, a.seq))
-            runs["ours"].append(ours_pass(data, a.batch, a.seq, False))
-            runs["text"].append(ours_pass(data, a.batch, a.seq, True))
-        (nf, nt), (of, ot), (tf, tt) = (min(runs[k], key=lambda r: r[1]) for k in ("nle", "ours", "text"))
+            runs["ours"].append(ours_pass(data, a.batch, a.seq, False, N))
+            runs["serial"].append(ours_pass(data, a.batch, a.seq, False, 0))
+            runs["text"].append(ours_pass(data, a.batch, a.seq, True, N))
+        (nf, nt), (of, ot), (sf, st), (tf, tt) = (min(runs[k], key=lambda r: r[1])
+                                                  for k in ("nle", "ours", "serial", "text"))
     res = {"games": a.games, "B": a.batch, "T": a.seq, "repeat": a.repeat,
+           "nle_threads": a.batch, "ours_threads": f"1 prefetch + {N} decode",
            "nle_frames": nf, "nle_s": round(nt, 3), "nle_fps": round(nf / nt),
            "ours_frames": of, "ours_s": round(ot, 3), "ours_fps": round(of / ot),
+           "ours_serial_s": round(st, 3), "ours_serial_fps": round(sf / st),
            "ours_text_s": round(tt, 3), "ours_text_fps": round(tf / tt),
-           "fps_ratio": round(of / ot / (nf / nt), 2), "time_ratio": round(nt / ot, 2),
-           "fps_ratio_with_text": round(tf / tt / (nf / nt), 2)}
-    print(f"TtyrecDataset      {nf:8d} frames {nt:7.3f} s {res['nle_fps']:9d} frames/s")
-    print(f"ours (lanes)       {of:8d} frames {ot:7.3f} s {res['ours_fps']:9d} frames/s")
-    print(f"ours (lanes+text)  {tf:8d} frames {tt:7.3f} s {res['ours_text_fps']:9d} frames/s")
+           "fps_ratio": round(of / ot / (nf / nt), 2), "fps_ratio_serial": round(sf / st / (nf / nt), 2),
+           "time_ratio": round(nt / ot, 2), "fps_ratio_with_text": round(tf / tt / (nf / nt), 2)}
+    print(f"TtyrecDataset ({a.batch} threads)           {nf:8d} frames {nt:7.3f} s {res['nle_fps']:9d} frames/s")
+    print(f"ours (lanes; 1 prefetch + {N} decode)  {of:8d} frames {ot:7.3f} s {res['ours_fps']:9d} frames/s")
+    print(f"ours (lanes; 1 prefetch + 0 decode)  {sf:8d} frames {st:7.3f} s {res['ours_serial_fps']:9d} frames/s")
+    print(f"ours (lanes+text; 1 + {N} decode)      {tf:8d} frames {tt:7.3f} s {res['ours_text_fps']:9d} frames/s")
     print(f"ratio frames/s {res['fps_ratio']}x (with text {res['fps_ratio_with_text']}x), "
           f"wall time for the same games {res['time_ratio']}x; target frames/s >= 4x")
     res.update(data_wait(data, a.batch, a.seq, a.train_steps, out / "pretrain"))

@@ -20,7 +20,7 @@ import pyarrow.parquet as pq
 
 from .files import DatasetError, read_json
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
-from .zarr_shard import open_fast
+from .zarr_shard import Pending, open_fast
 from .schema import STEP_RESERVED, FieldSpec, episode_schema, step_schema
 
 
@@ -220,6 +220,8 @@ class LocalDataset(Dataset):
         self._arrays: dict[tuple[int, str], Any] = {}
         self._chunk_cache_bytes = chunk_cache_bytes
         self._chunk_cache_chunks: int | None = None
+        self._decode_threads = 0
+        self._pool = None  # ((pid, threads), executor): a forked DataLoader worker makes its own
 
     def __repr__(self) -> str:
         return f"LocalDataset({str(self.root)!r}, episodes={self.num_episodes}, steps={self.num_steps})"
@@ -281,6 +283,46 @@ class LocalDataset(Dataset):
         for a in self._arrays.values():
             if hasattr(a, "set_cache"):
                 a.set_cache(max_chunks=max_chunks)
+
+    def set_decode_threads(self, n: int) -> None:
+        """Decode chunks ahead on ``n`` threads of their own when asked (``decode_ahead``); 0: off
+        (every chunk is decoded by the reading thread when a read reaches it)."""
+        self._decode_threads = max(0, int(n))
+
+    def _executor(self):
+        import os
+        from concurrent.futures import ThreadPoolExecutor
+        key = (os.getpid(), self._decode_threads)
+        if self._pool is None or self._pool[0] != key:
+            if self._pool is not None and self._pool[0][0] == key[0]:
+                self._pool[1].shutdown(wait=False)  # its queued runs still finish
+            self._pool = (key, ThreadPoolExecutor(self._decode_threads, thread_name_prefix="ldd-decode"))
+        return self._pool[1]
+
+    def decode_ahead(self, spans: Iterable[tuple[int, int]], names: Iterable[str]) -> None:
+        """Start decoding, on the decode threads, the chunks of dense fields ``names`` that reading
+        steps ``spans`` ([start, stop) pairs) will need: a later ``read_into`` then copies instead
+        of decoding. Only a hint: nothing is raised here; a read raises what serial reading would."""
+        if self._decode_threads < 1:
+            return
+        spec = {f.name: f for f in self.fields}
+        dense = [n for n in names if n in spec and spec[n].dense]
+        items: list[tuple] = []
+        for start, stop in spans:
+            if not 0 <= start < stop <= self.num_steps:
+                continue
+            for k, lo, hi, _ in self._pieces(start, stop):
+                for n in dense:
+                    try:
+                        a = self.array(k, n)
+                    except Exception:  # left for the read to report
+                        continue
+                    if hasattr(a, "plan_ahead"):
+                        items.extend(a.plan_ahead(lo, hi))
+        if items:
+            # one task per thread, each a run of chunks in reading order: a future per ~50 us
+            # chunk would cost about as much Python (under the GIL) as the decode it moves
+            Pending.submit_groups(self._executor(), items, self._decode_threads)
 
     def _step_columns(self, k: int, names: Iterable[str], text: Iterable[str] = ()) -> dict[str, Any]:
         """Shard ``k``'s step columns ``names`` converted to numpy / lists, and its text columns

@@ -86,8 +86,14 @@ class FastShardArray:
     """Read-only slices along the first axis of a one-shard array, with a decoded-chunk cache.
 
     Chunks are decoded into reused buffers (evicted ones): fresh ~100 KiB buffers cost more in
-    page faults than the zstd decode itself. (Decoding ahead on a thread does not pay: the decode
-    thread waits for the GIL between chunks while the reading thread holds it.)
+    page faults than the zstd decode itself.
+
+    Decoding ahead (``plan_ahead``, then ``Pending.submit_groups`` to other threads): the reading
+    thread reads and crc-checks each chunk it will need, gives it a buffer of its own and files it
+    as pending; a read that reaches a pending chunk waits for it, raises its error (if any) and
+    only then caches it, so the cache, the free list and what reads return are exactly what serial
+    decoding gives. All bookkeeping stays on the reading thread; decode threads only decompress
+    into their own buffers (libzstd through a Numba kernel, without the GIL), and nothing else.
     """
 
     def __init__(self, path: Path, meta: dict, chunk_shape: list[int], cache_bytes: int = 32 << 20,
@@ -108,6 +114,7 @@ class FastShardArray:
         self._index = None
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._free: list[np.ndarray] = []  # evicted buffers, decoded into next
+        self._pending: dict[int, Pending] = {}  # chunks being decoded ahead
         self._cache_bytes = cache_bytes
         self.max_chunks = max_chunks
         self._nbytes = int(np.prod(self.chunk_shape)) * self.dtype.itemsize
@@ -149,26 +156,38 @@ class FastShardArray:
         # chunk buffers never leave this object (every read copies out of them): reuse is safe
         return self._free.pop() if self._free else np.empty(self.chunk_shape, self.dtype)
 
-    def _decode(self, i: int, buf: np.ndarray) -> None:
-        """Read, check and decompress chunk ``i`` into ``buf``."""
+    def _raw(self, i: int) -> bytes | None:
+        """Chunk ``i`` as stored (crc-checked, with its crc tail), None when it is not stored."""
         off, n = self._index[i]
         if off == _EMPTY:
-            buf.fill(self.fill)
-            return
+            return None
         off, n = int(off), int(n)
         if off + n > self._size or n < 4:
             raise DatasetError(f"{self.file}: chunk {i} lies outside the file (truncated)")
         raw = os.pread(self._fd, n, off)
         if self._crc(raw[:-4]) != int.from_bytes(raw[-4:], "little"):
             raise DatasetError(f"{self.file}: chunk {i} fails its crc32c check (corrupt data)")
+        return raw
+
+    def _check(self, i: int, r: int) -> None:
+        """Raise for what libzstd's ZSTD_decompress returned for chunk ``i``, unless it is a whole chunk."""
+        _, is_error, error_name = _ZSTD
+        if is_error(r):
+            raise DatasetError(f"{self.file}: chunk {i} does not decompress "
+                               f"({error_name(r).decode(errors='replace')})")
+        if r != self._nbytes:
+            raise DatasetError(f"{self.file}: chunk {i} decompresses to {r} bytes, expected {self._nbytes}")
+
+    def _decode(self, i: int, buf: np.ndarray, raw: bytes | None = None) -> None:
+        """Read (unless given ``raw``), check and decompress chunk ``i`` into ``buf``."""
+        if raw is None:
+            raw = self._raw(i)
+            if raw is None:
+                buf.fill(self.fill)
+                return
         if _ZSTD is not None:
-            fn, is_error, error_name = _ZSTD
-            r = fn(buf.ctypes.data, self._nbytes, raw, len(raw) - 4)  # raw minus its crc tail, no copy
-            if is_error(r):
-                raise DatasetError(f"{self.file}: chunk {i} does not decompress "
-                                   f"({error_name(r).decode(errors='replace')})")
-            if r != self._nbytes:
-                raise DatasetError(f"{self.file}: chunk {i} decompresses to {r} bytes, expected {self._nbytes}")
+            r = _ZSTD[0](buf.ctypes.data, self._nbytes, raw, len(raw) - 4)  # raw minus its crc tail, no copy
+            self._check(i, r)
             return
         body = memoryview(raw)[:-4]
         declared = zstd_content_size(body)
@@ -184,17 +203,52 @@ class FastShardArray:
         if c is not None:
             self._cache.move_to_end(i)
             return c
-        if self._index is None:
-            self._open()
-        buf = self._buffer()
-        try:
-            self._decode(i, buf)
-        except BaseException:
-            self._free.append(buf)
-            raise
+        p = self._pending.pop(i, None)
+        done = False
+        if p is not None:
+            buf = p.buf
+            try:
+                done = p.finish()  # the decode thread's outcome; raises its error here, in the reader
+            except BaseException:
+                self._free.append(buf)
+                raise
+        if not done:  # not pending, or its task never ran (pool shut down): decode it here
+            if self._index is None:
+                self._open()
+            buf = self._buffer() if p is None else buf
+            try:
+                self._decode(i, buf)
+            except BaseException:
+                self._free.append(buf)
+                raise
         self._evict(1)
         self._cache[i] = buf
         return buf
+
+    def plan_ahead(self, lo: int, hi: int, limit: int = 64) -> list["Pending"]:
+        """A ``Pending`` (read and crc-checked here, decompressed on another thread once sent
+        with ``Pending.submit_groups``) for each stored chunk of frames ``[lo, hi)`` not cached or
+        pending yet, filed as pending, each with a buffer of its own. A hint: trouble opening the
+        shard is left for the read to raise; a chunk's read or crc error is kept and raised by the
+        read that reaches it."""
+        if self._index is None:
+            try:
+                self._open()
+            except Exception:
+                return []
+        items = []
+        for i in range(lo // self.chunk, -(-hi // self.chunk) if hi > lo else 0):
+            if len(self._pending) >= limit:
+                break
+            if i in self._cache or i in self._pending or self._index[i, 0] == _EMPTY:
+                continue
+            try:
+                it = Pending(self, i, self._buffer(), self._raw(i))
+            except DatasetError as e:
+                it = Pending(self, i, self._buffer(), None, e)
+            self._pending[i] = it
+            items.append(it)
+        return items
 
     def __getitem__(self, sl: slice) -> np.ndarray:
         lo, hi, _ = sl.indices(self.shape[0])
@@ -225,6 +279,106 @@ class FastShardArray:
 
     def __del__(self):
         self.close()
+
+
+_many = None
+
+
+def _zstd_many():
+    """A Numba kernel (nogil) calling ZSTD_decompress for a run of chunks, or None (no Numba or no
+    libzstd): a decode thread then needs the GIL once per run, not three times per ~50 us chunk,
+    which otherwise costs more in hand-offs between threads than the decode it moves."""
+    global _many
+    if _many is None:
+        _many = False
+        try:
+            import ctypes
+            from .._jit import HAVE_NUMBA
+            if _ZSTD is None or not HAVE_NUMBA:
+                return None
+            import numba
+            u = ctypes.c_size_t  # pointers as integers: the same ABI, and what Numba passes freely
+            zd = ctypes.CFUNCTYPE(u, u, u, u, u)(ctypes.cast(_ZSTD[0], ctypes.c_void_p).value)
+
+            @numba.njit(nogil=True)
+            def many(args, res):  # args rows: dst, capacity, src, src length
+                for j in range(args.shape[0]):
+                    res[j] = zd(args[j, 0], args[j, 1], args[j, 2], args[j, 3])
+
+            args = np.zeros((0, 4), np.uint64)
+            many(args, np.zeros(0, np.uint64))  # compile now, on the caller's thread
+            _many = many
+        except Exception:  # any trouble: the plain Python decode
+            _many = False
+    return None if _many is False else _many
+
+
+class Pending:
+    """A chunk being decoded ahead: its buffer, its stored bytes (or the error reading them), and
+    once ``submit_groups`` has sent it to a decode thread, the future of its run of chunks."""
+    __slots__ = ("array", "i", "buf", "raw", "error", "fut", "pos")
+
+    def __init__(self, array: FastShardArray, i: int, buf: np.ndarray, raw: bytes | None,
+                 error: BaseException | None = None):
+        self.array, self.i, self.buf, self.raw, self.error = array, i, buf, raw, error
+        self.fut, self.pos = None, 0
+
+    @staticmethod
+    def submit_groups(pool, items: list["Pending"], groups: int) -> None:
+        """Split ``items`` into ``groups`` runs in reading order and decode each on ``pool``."""
+        items = [it for it in items if it.error is None]
+        if not items:
+            return
+        many = _zstd_many() if _ZSTD is not None else None
+        per = -(-len(items) // groups)
+        for j in range(0, len(items), per):
+            run = items[j:j + per]
+            if many is not None:
+                args = np.array([(it.buf.ctypes.data, it.array._nbytes,
+                                  ctypes_addr(it.raw), len(it.raw) - 4) for it in run], np.uint64)
+                res = np.zeros(len(run), np.uint64)
+                fut = pool.submit(many, args, res)
+                fut.codes = res
+            else:
+                fut = pool.submit(Pending._decode_run, run)
+                fut.codes = None
+            for pos, it in enumerate(run):
+                it.fut, it.pos = fut, pos
+
+    @staticmethod
+    def _decode_run(run: list["Pending"]) -> list[BaseException | None]:
+        errors: list[BaseException | None] = []
+        for it in run:
+            try:
+                it.array._decode(it.i, it.buf, it.raw)
+                errors.append(None)
+            except BaseException as e:
+                errors.append(e)
+        return errors
+
+    def finish(self) -> bool:
+        """On the reading thread: True once the buffer holds the chunk; raises its error (with the
+        file name); False when it was never decoded (its task did not run)."""
+        if self.error is not None:
+            raise self.error
+        if self.fut is None:
+            return False
+        try:
+            out = self.fut.result()
+        except BaseException:  # cancelled: the pool was shut down
+            return False
+        if self.fut.codes is not None:
+            self.array._check(self.i, int(self.fut.codes[self.pos]))
+        elif out[self.pos] is not None:
+            raise out[self.pos]
+        self.raw = None
+        return True
+
+
+def ctypes_addr(b: bytes) -> int:
+    """The address of a bytes object's data (kept alive by its ``Pending``)."""
+    import ctypes
+    return ctypes.cast(ctypes.c_char_p(b), ctypes.c_void_p).value
 
 
 def open_fast(path: Path, cache_bytes: int = 32 << 20, max_chunks: int | None = None) -> FastShardArray | None:

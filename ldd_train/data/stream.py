@@ -17,7 +17,10 @@ Reading: on a local dataset each lane segment is copied straight from the reader
 cache into the batch (``Dataset.read_into``; the stream limits that cache to the few chunks per
 array its rows need, ``set_chunk_cache``, also on a dataset object passed in), and ``episode_id``,
 ``t`` and ``done`` come from the episodes table (what a valid dataset stores); other datasets are
-read ``readahead`` steps per lane at a time. Step text comes as per-distinct-string ids
+read ``readahead`` steps per lane at a time. With ``decode_threads=N > 0`` (default 1 where there
+are two or more CPUs, else 0) the next batch is planned one batch ahead and its zstd chunks are
+decoded on N threads of the reader (``LocalDataset.decode_ahead``) while this batch is copied;
+batches, cursors and errors are exactly those of N = 0. Step text comes as per-distinct-string ids
 (``Dataset.text_codes``), each distinct string is tokenised once per stream (``Vocab.encode_table``),
 and a batch's text is one gather from that token table.
 
@@ -36,6 +39,7 @@ are not resumable from the main process).
 from __future__ import annotations
 
 import copy
+import os
 import queue
 import threading
 from typing import Any, Iterable, Sequence
@@ -48,6 +52,7 @@ import ldd_data
 from .vocab import EPISODE_TEXT, Vocab, load_vocab, manifest_fingerprint
 
 STATE_VERSION = 1
+DECODE_THREADS = 1 if (os.cpu_count() or 1) > 1 else 0  # default decode_threads (module docstring)
 RESERVED = ("reward", "timestamp")
 
 
@@ -75,7 +80,8 @@ class WindowStream(torch.utils.data.IterableDataset):
                  epochs: int | None = None, num_batches: int | None = None,
                  rank: int = 0, world_size: int = 1, prefetch: int = 2, readahead: int = 512,
                  vocab_cache_dir: str | None = None, vocabs: dict[str, Vocab] | None = None,
-                 vocab_min_count: int = 1, vocab_max_size: int | None = None):
+                 vocab_min_count: int = 1, vocab_max_size: int | None = None,
+                 decode_threads: int | None = None):
         if mode not in ("lanes", "random"):
             raise ValueError(f"mode must be 'lanes' or 'random', not {mode!r}")
         self.ds = source if isinstance(source, ldd_data.Dataset) else ldd_data.open(source)
@@ -96,6 +102,7 @@ class WindowStream(torch.utils.data.IterableDataset):
         self.epochs, self.num_batches = epochs, num_batches
         self.rank, self.world_size = int(rank), int(world_size)
         self.prefetch, self.readahead = int(prefetch), int(readahead)
+        self.decode_threads = DECODE_THREADS if decode_threads is None else int(decode_threads)
         self.vocabs = dict(vocabs or {})
         for n in self.text_fields + self.episode_text:
             if n not in self.vocabs:
@@ -248,12 +255,31 @@ class WindowStream(torch.utils.data.IterableDataset):
         if direct and hasattr(self.ds, "set_chunk_cache"):
             # a row reads at most two chunks per array and batch (lanes go on where they stopped)
             self.ds.set_chunk_cache(4 * self.B + 4)
+        ahead = direct and self.decode_threads > 0 and hasattr(self.ds, "decode_ahead")
+        if ahead:
+            self.ds.set_decode_threads(self.decode_threads)
         steps = np.arange(max(self._lens.max(initial=0), 1), dtype=np.int64)
-        while self.num_batches is None or st["batches"] < self.num_batches:
+
+        def plan():
+            """The next batch's segments and the cursor after it (None: no more batches), its
+            chunks sent to the decode threads; planned one batch ahead, so they decode while
+            this thread copies the batch before it."""
+            if self.num_batches is not None and st["batches"] >= self.num_batches:
+                return None
             segs = (self._plan_lanes(st, rows, shard, orders) if lanes
                     else self._plan_random(st, rows, shard, cum))
             if not segs:
-                return
+                return None
+            st["batches"] += 1
+            if ahead:
+                self.ds.decode_ahead([(int(self._offs[r]) + t, int(self._offs[r]) + t + n)
+                                      for _, _, r, t, n in segs], read_fields)
+            return segs, _copy_state(st)
+
+        nxt = plan()
+        while nxt is not None:
+            segs, state = nxt
+            nxt = plan() if ahead else None
             out, codes = self._alloc()
             for b, dst, r, t, n in segs:
                 g = int(self._offs[r]) + t
@@ -290,8 +316,9 @@ class WindowStream(torch.utils.data.IterableDataset):
             for f, c in codes.items():  # one gather per field; -1 (no text, padding) -> row 0
                 c += 1
                 out[f] = self._token_table(f, tables)[c].astype(np.int64)
-            st["batches"] += 1
-            yield {k: _torch(v) for k, v in out.items()}, _copy_state(st)
+            yield {k: _torch(v) for k, v in out.items()}, state
+            if not ahead:
+                nxt = plan()
 
     def __iter__(self):
         shard, num_shards = self.shard()

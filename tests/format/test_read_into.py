@@ -107,3 +107,79 @@ def test_short_chunk_is_named(tmp_path, monkeypatch):
             with pytest.raises(DatasetError, match="chunk 0 decompresses to 98 bytes, expected 100"):
                 a[0:1]
         a.close()
+
+
+def _pending(ds):
+    return sum(len(getattr(a, "_pending", ())) for a in ds._arrays.values())
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_decode_ahead_reads_the_same(ds_path, threads):
+    """Chunks decoded ahead on other threads read exactly what serial decoding reads, across
+    shards, with a cache small enough that pending and cached chunks change places often."""
+    serial, par = ldd_data.open(ds_path), ldd_data.open(ds_path)
+    par.set_decode_threads(threads)
+    for d in (serial, par):
+        d.set_chunk_cache(2)
+    names = ["tty_chars", "symbols", "cursor", "hp", "message"]
+    spans = list(_windows(serial, np.random.default_rng(3), k=60))
+    used = 0
+    for j, (a, b) in enumerate(spans):
+        par.decode_ahead(spans[j:j + 2], names)  # this read's chunks and the next one's
+        used += _pending(par)
+        outs = []
+        for d in (serial, par):
+            o = {"tty_chars": np.zeros((b - a, 24, 80), np.uint8), "symbols": np.zeros((b - a, 3, 4, 2), np.int16),
+                 "cursor": np.zeros((b - a, 2), np.int16), "hp": np.zeros(b - a, np.int32),
+                 "message": np.zeros(b - a, np.int32)}
+            d.read_into(a, b, o)
+            outs.append(o)
+        for n in names:
+            np.testing.assert_array_equal(outs[0][n], outs[1][n], err_msg=n)
+    assert used > 0
+    off = ldd_data.open(ds_path)  # off (the default): a hint that does nothing
+    off.decode_ahead([(0, off.num_steps)], names)
+    assert _pending(off) == 0
+
+
+def corrupt_chunk(shard, off: int, n: int, how: str) -> None:
+    """Break the stored chunk at ``off`` (``n`` bytes with its crc tail): "crc" flips a byte (its
+    crc32c check fails, found when it is read); "zstd" breaks the zstd frame's magic and fixes the
+    crc (found only by decompressing it, on a decode thread when decoded ahead)."""
+    import google_crc32c
+    raw = bytearray(shard.read_bytes())
+    raw[off + (20 if how == "crc" else 0)] ^= 0x40
+    if how == "zstd":
+        raw[off + n - 4:off + n] = google_crc32c.value(bytes(raw[off:off + n - 4])).to_bytes(4, "little")
+    shard.write_bytes(bytes(raw))
+
+
+@pytest.mark.parametrize("how, decoder", [("crc", "libzstd"), ("zstd", "libzstd"), ("zstd", "numcodecs")])
+def test_decode_ahead_error_reaches_the_reader(ds_path, tmp_path, monkeypatch, how, decoder):
+    """A corrupt chunk decoded ahead: nothing is raised by decode_ahead, reads of other chunks
+    work, and the read that reaches it raises the error naming the file (again on a second try,
+    decoded serially then)."""
+    import shutil
+    if decoder == "numcodecs":
+        monkeypatch.setattr(zarr_shard, "_ZSTD", None)
+    elif zarr_shard._ZSTD is None:
+        pytest.skip("no libzstd here")
+    p = tmp_path / "ds"
+    shutil.copytree(ds_path, p)
+    a = ldd_data.open(p).array(0, "tty_chars")
+    a._open()
+    assert a._index.shape[0] >= 2
+    (off, n), shard = (int(v) for v in a._index[1]), a.file
+    a.close()
+    corrupt_chunk(shard, off, n, how)
+    ds = ldd_data.open(p)
+    ds.set_decode_threads(2)
+    c = ds.array(0, "tty_chars").chunk
+    ds.decode_ahead([(0, 2 * c)], ["tty_chars"])
+    assert 1 in ds.array(0, "tty_chars")._pending
+    out = np.zeros((c, 24, 80), np.uint8)
+    ds.read_into(0, c, {"tty_chars": out})
+    msg = "fails its crc32c check" if how == "crc" else "does not decompress"
+    for _ in range(2):
+        with pytest.raises(DatasetError, match=rf"arrays.zarr/tty_chars/c/0/0/0: chunk 1 {msg}"):
+            ds.read_into(c, c + 1, {"tty_chars": out[:1]})

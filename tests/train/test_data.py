@@ -320,3 +320,66 @@ def test_resume_exact_with_text_and_small_cache(nethack):
     r.load_state_dict(json.loads(json.dumps(s.state_dict())))
     rest = batches(r)
     assert len(first) + len(rest) == 30 and all(same(a, b) for a, b in zip(first + rest, full))
+
+
+@pytest.fixture(scope="module")
+def multishard(tmp_path_factory):
+    from ldd_data import TrajectoryWriter
+    from tests.conftest import ALL_FIELDS, make_episode
+    rng = np.random.default_rng(11)
+    out = tmp_path_factory.mktemp("ms") / "ds"
+    with TrajectoryWriter(out, fields=ALL_FIELDS, shard_bytes=60_000) as w:
+        for n in (5, 70, 1, 140, 33, 69, 90, 12):
+            w.add_episode(make_episode(rng, n))
+    assert len(ldd_data.open(out).shards) > 2
+    return out
+
+
+MS_FIELDS = ["tty_chars", "symbols", "cursor", "hp", "message"]
+
+
+@pytest.mark.parametrize("mode", ["lanes", "random"])
+def test_decode_threads_give_identical_batches_and_resume(multishard, mode):
+    kw = dict(batch_size=3, seq_len=16, mode=mode, seed=4, fields=MS_FIELDS, num_batches=40, epochs=3)
+    serial = batches(WindowStream(multishard, **kw, decode_threads=0))
+    assert len(serial) > 10
+    for threads in (1, 2):
+        for prefetch in (0, 2):
+            par = batches(WindowStream(multishard, **kw, decode_threads=threads, prefetch=prefetch))
+            assert len(par) == len(serial) and all(same(a, b) for a, b in zip(par, serial))
+            s = WindowStream(multishard, **kw, decode_threads=threads, prefetch=prefetch)
+            first = batches(s, 9)
+            r = WindowStream(multishard, **kw, decode_threads=threads, prefetch=prefetch)
+            r.load_state_dict(json.loads(json.dumps(s.state_dict())))
+            rest = batches(r)
+            assert len(first) + len(rest) == len(serial)
+            assert all(same(a, b) for a, b in zip(first + rest, serial))
+
+
+@pytest.mark.parametrize("how", ["crc", "zstd"])
+def test_decode_thread_error_reaches_the_consumer(multishard, tmp_path, how):
+    """A corrupt chunk met on a decode thread: the consumer gets every batch before it, as the
+    serial stream does, then the same error naming the file."""
+    import shutil
+    from ldd_data import DatasetError
+    from tests.format.test_read_into import corrupt_chunk
+    p = tmp_path / "ds"
+    shutil.copytree(multishard, p)
+    ds = ldd_data.open(p)
+    k = max(range(len(ds.shards)), key=lambda k: ds.shards[k]["steps"])
+    a = ds.array(k, "tty_chars")
+    a._open()
+    (off, n), shard = (int(v) for v in a._index[1]), a.file
+    a.close()
+    corrupt_chunk(shard, off, n, how)
+    kw = dict(batch_size=2, seq_len=16, seed=1, fields=MS_FIELDS, shuffle=False)
+    got = {}
+    for threads in (0, 2):
+        seen = []
+        msg = "fails its crc32c check" if how == "crc" else "does not decompress"
+        with pytest.raises(DatasetError, match=rf"arrays.zarr/tty_chars/c/0/0/0: chunk 1 {msg}") as e:
+            for b in WindowStream(p, **kw, decode_threads=threads):
+                seen.append(b)
+        assert str(shard) in str(e.value)  # the file, in its shard's directory
+        got[threads] = seen
+    assert len(got[0]) == len(got[2]) > 0 and all(same(a, b) for a, b in zip(got[0], got[2]))
