@@ -58,6 +58,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--games", type=int, default=24)
     ap.add_argument("--max-steps", type=int, default=3000)
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="interleaved rounds of every measurement; each figure is its best round")
     ap.add_argument("--out", default="bench-out/ttyrec_ingest")
     args = ap.parse_args()
     from ldd_data.sources.nethack.record import record
@@ -82,23 +84,30 @@ def main():
         return time.perf_counter() - t, r
 
     nle_decode(versions[:1])  # warm up imports
-    t_nle, n_nle = timed(lambda: nle_decode(versions))
-    t_dec, n_dec = timed(lambda: ours_decode(files))
     # One untimed ingest first: it loads the compiled kernels (as the decode runs above do for
     # theirs) and grows the process's heap, so every timed run below starts from the same state.
     warm = out / "ds-warm-up"
     shutil.rmtree(warm, ignore_errors=True)
     ingest_ttyrec([corpus] + PUBLIC, warm, progress=False)
     shutil.rmtree(warm, ignore_errors=True)
-    runs = {}
-    for workers, threads in ((1, True), (2, True), ("1-one-thread", False)):
-        d = out / f"ds-{workers}"
-        shutil.rmtree(d, ignore_errors=True)
-        r = ingest_ttyrec([corpus] + PUBLIC, d, workers=1 if workers == "1-one-thread" else workers,
-                          progress=False, prefetch=threads)
-        s = r["summary"]
-        assert s["failed"] == 0, [e for e in r["sources"] if e["status"] == "failed"]
-        runs[workers] = s
+    # Rounds interleave every measurement and each keeps its best round, so load from other
+    # processes on the machine skews no side more than another.
+    t_nle = t_dec = float("inf")
+    runs: dict = {}
+    for _ in range(max(1, args.repeat)):
+        t, n_nle = timed(lambda: nle_decode(versions))
+        t_nle = min(t_nle, t)
+        t, n_dec = timed(lambda: ours_decode(files))
+        t_dec = min(t_dec, t)
+        for workers, threads in ((1, True), (2, True), ("1-one-thread", False)):
+            d = out / f"ds-{workers}"
+            shutil.rmtree(d, ignore_errors=True)
+            r = ingest_ttyrec([corpus] + PUBLIC, d, workers=1 if workers == "1-one-thread" else workers,
+                              progress=False, prefetch=threads)
+            s = r["summary"]
+            assert s["failed"] == 0, [e for e in r["sources"] if e["status"] == "failed"]
+            if workers not in runs or s["seconds"] < runs[workers]["seconds"]:
+                runs[workers] = s
     res = {
         "files": len(files), "frames_nle": n_nle, "frames_ours": n_dec,
         "nle_decode_fps": n_nle / t_nle, "ours_decode_fps": n_dec / t_dec,
