@@ -29,6 +29,8 @@ next episode of its shard's (seeded, per-epoch shuffled) queue when one ends. Ra
 window starting uniformly over the valid starts of the shard's episodes (``0 .. length-T``; an
 episode shorter than T gives one window at 0, padded).
 
+Episodes: those of ``split`` (all when None), narrowed to the ids in ``episodes`` when given.
+
 Sharding: the episodes (of ``split``) are dealt to ``world_size * num_workers`` shards, rank-major,
 by a seeded permutation fixed across epochs, so shards are disjoint and together cover every
 episode. ``state_dict()`` is the cursor after the last batch handed out; a stream given it with
@@ -39,6 +41,7 @@ are not resumable from the main process).
 from __future__ import annotations
 
 import copy
+import hashlib
 import os
 import queue
 import threading
@@ -81,7 +84,7 @@ class WindowStream(torch.utils.data.IterableDataset):
                  rank: int = 0, world_size: int = 1, prefetch: int = 2, readahead: int = 512,
                  vocab_cache_dir: str | None = None, vocabs: dict[str, Vocab] | None = None,
                  vocab_min_count: int = 1, vocab_max_size: int | None = None,
-                 decode_threads: int | None = None):
+                 decode_threads: int | None = None, episodes: Sequence[int] | None = None):
         if mode not in ("lanes", "random"):
             raise ValueError(f"mode must be 'lanes' or 'random', not {mode!r}")
         self.ds = source if isinstance(source, ldd_data.Dataset) else ldd_data.open(source)
@@ -112,8 +115,16 @@ class WindowStream(torch.utils.data.IterableDataset):
         rows = np.arange(ep.num_rows)
         if split is not None:
             rows = rows[np.asarray([s == split for s in ep["split"].to_pylist()], bool)]
-        self._rows = rows
         self._ids = ep["episode_id"].to_numpy()
+        self._episodes = None
+        if episodes is not None:  # e.g. the training or held-out part of a split
+            wanted = np.unique(np.asarray(list(episodes), np.int64))
+            missing = np.setdiff1d(wanted, self._ids)
+            if len(missing):
+                raise KeyError(f"{self.ds.name}: no episodes {missing[:10].tolist()}")
+            rows = rows[np.isin(self._ids[rows], wanted)]
+            self._episodes = hashlib.sha256(wanted.tobytes()).hexdigest()
+        self._rows = rows
         self._offs = ep["offset"].to_numpy()
         self._lens = ep["length"].to_numpy()
         self._ep_text = {n: ep[n].to_pylist() for n in self.episode_text}
@@ -142,7 +153,8 @@ class WindowStream(torch.utils.data.IterableDataset):
     # -- cursor
     def _config(self, shard: int, num_shards: int) -> dict:
         return {"mode": self.mode, "B": self.B, "T": self.T, "seed": self.seed, "shuffle": self.shuffle,
-                "split": self.split, "shard": shard, "num_shards": num_shards, "dataset": self._fingerprint}
+                "split": self.split, "episodes": self._episodes, "shard": shard, "num_shards": num_shards,
+                "dataset": self._fingerprint}
 
     def _fresh_state(self, shard: int, num_shards: int) -> dict:
         return {"version": STATE_VERSION, "config": self._config(shard, num_shards), "batches": 0,

@@ -10,8 +10,6 @@ one process or under ``torchrun`` (DDP; gloo on CPU). ``resume=True`` continues 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import os
 import random
 import sys
@@ -56,17 +54,6 @@ def episode_sets(ds, cfg: PretrainConfig) -> tuple[dict, dict]:
     n_eval = min(max(n_eval, 1 if cfg.holdout > 0 and len(ids) > 1 else 0), len(ids) - 1)
     perm = rng.permutation(ids)
     return {"episodes": sorted(perm[n_eval:].tolist())}, {"episodes": sorted(perm[:n_eval].tolist())}
-
-
-def restrict(stream: WindowStream, episodes: list[int] | None) -> WindowStream:
-    """Keep only the given episode ids in ``stream`` (part of its resume fingerprint)."""
-    if episodes is None:
-        return stream
-    keep = np.isin(stream._ids[stream._rows], np.asarray(episodes, np.int64))
-    stream._rows = stream._rows[keep]
-    stream._fingerprint = hashlib.sha256((stream._fingerprint + json.dumps(list(map(int, episodes))))
-                                         .encode()).hexdigest()
-    return stream
 
 
 def available_fields(ds) -> dict[str, str]:
@@ -238,8 +225,9 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
     def stream(sel: dict, **kw) -> WindowStream:
         s = WindowStream(ds, batch_size=kw.pop("batch_size", cfg.batch_size // world), seq_len=cfg.seq_len + 1,
                          fields=step_fields, text_len=cfg.text_len, episode_text=episode_text,
-                         episode_text_len=cfg.episode_text_len, split=sel.get("split"), **kw)
-        return restrict(s, sel.get("episodes"))
+                         episode_text_len=cfg.episode_text_len, split=sel.get("split"), episodes=sel.get("episodes"),
+                         **kw)
+        return s
 
     train = stream(train_sel, mode=cfg.mode, seed=cfg.seed, rank=rank, world_size=world, prefetch=cfg.prefetch)
     if len(train._rows) == 0:

@@ -3,8 +3,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from ldd_train.models import (ENCODERS, DynamicsModel, FieldInfo, GridTextEncoder, NetHackEncoder, TextEncoder,
-                              TextOnlyEncoder, load_model, save_teacher)
+from ldd_train.models import (ENCODERS, DynamicsModel, FieldInfo, TextEncoder,
+                              load_model, save_teacher)
 from ldd_train.models.base import Core, encode_distinct
 from ldd_train.objectives import dynamics_terms, valid_transitions
 
@@ -53,7 +53,7 @@ def test_encoder_interface_and_dynamics_shapes(name):
         obs = {n: torch.randint(0, 30, (B, T, L), generator=g) for n in fields}
         target, tshape = "observation", (L,)
     model = DynamicsModel(name, fields, target)
-    assert set(model.inputs) == set(fields) - ({"tty_cursor"} - set(fields))
+    assert set(model.inputs) == set(fields)   # every field given is read
     out = model.encoder(obs)
     assert out.rep.shape == (B, T, model.encoder.rep_dim)
     assert out.cells.shape[:3] == (B, T, model.encoder.cell_dim)

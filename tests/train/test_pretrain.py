@@ -2,7 +2,6 @@
 the copy baseline, kill + resume equality, DDP against one process, ablation flags, the registry."""
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import signal
@@ -248,3 +247,17 @@ def test_pretrain_from_a_hub_repo_id(tiny, tmp_path):
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())
     assert cfg["dataset"]["source"] == "ldd-test/synthetic" and cfg["dataset"]["fields"] == ["grid", "note"]
     assert [row["step"] for row in read_metrics(tmp_path / "run") if row["split"] == "train"] == [1, 2, 3]
+
+
+def test_held_out_episodes_never_reach_training(tiny, tmp_path):
+    from ldd_train.data import WindowStream
+    from ldd_train.loops.pretrain import episode_sets
+    import ldd_data
+    ds = ldd_data.open(tiny)
+    train, held = episode_sets(ds, small(dataset=tiny, holdout=0.25))
+    assert len(held["episodes"]) == 2 and not set(train["episodes"]) & set(held["episodes"])
+    s = WindowStream(ds, 4, 5, mode="random", episodes=train["episodes"], num_batches=20, prefetch=0)
+    seen = {int(e) for b in s for e in b["episode_id"].flatten().tolist() if e >= 0}
+    assert seen and seen <= set(train["episodes"])
+    with pytest.raises(KeyError, match="no episodes"):
+        WindowStream(ds, 4, 5, episodes=[999])
