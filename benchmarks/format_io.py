@@ -27,14 +27,21 @@ BLOCK, WINDOW, N_WINDOWS = 4096, 32, 1000
 
 
 def record_frames(n_target: int, seed: int = 0):
-    from ldd_data.sources.nethack.play import play_episode
+    """NetHack screens played with NLE (walking policy), as episodes with the env's dataset fields."""
+    import ldd_envs
+    from ldd_data import Episode
+    from ldd_envs.rollouts import play
+    env = ldd_envs.make("nethack")
+    policy = ldd_envs.make_policy("walk", env, seed=None)
     eps, n, i = [], 0, 0
     while n < min(n_target, 10_000):
-        e = play_episode("walk", seed, i, max_steps=500)
-        eps.append(e)
-        n += len(e.steps["message"])
+        ep = play(env, policy, seed, i, max_steps=500)
+        cols = {k: [s[k] for s in ep["steps"]] for k in ep["steps"][0]}
+        cols = {k: np.stack(v) if isinstance(v[0], np.ndarray) else v for k, v in cols.items()}
+        eps.append(Episode(steps=cols, source="rollout:nethack:walk"))
+        n += len(cols["message"])
         i += 1
-    return eps
+    return eps, env.fields
 
 
 def tile(eps, n_target):
@@ -65,20 +72,20 @@ def main():
     import datasets
     import ldd_data
     from ldd_data.hub import export_hf
-    from ldd_data.sources.nethack.screen import NETHACK_TTY_FIELDS
 
     out = Path(args.out)
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     print("recording NetHack screens ...", flush=True)
-    eps = tile(record_frames(args.frames), args.frames)
+    played, fields = record_frames(args.frames)
+    eps = tile(played, args.frames)
     n = sum(len(e.steps["message"]) for e in eps)
     dense = ("tty_chars", "tty_colors", "tty_cursor")
     arrays = {k: np.concatenate([e.steps[k] for e in eps]) for k in dense}
     print(f"{n} frames in {len(eps)} episodes", flush=True)
 
     def write():
-        with ldd_data.TrajectoryWriter(out / "ds", fields=NETHACK_TTY_FIELDS) as w:
+        with ldd_data.TrajectoryWriter(out / "ds", fields=fields) as w:
             for e in eps:
                 w.add_episode(e)
     t_write, _ = timed(write)
