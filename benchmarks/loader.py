@@ -6,11 +6,12 @@
 Games are recorded here with NLE (walking policy), then (a) put in a TtyrecDataset sqlite db in a
 temp dir and (b) ingested with ``ldd-data ingest ttyrec``. Each side reads one full pass over all
 games as B lanes of T frames (tty_chars, tty_colors, tty_cursor, done), NLE with its threadpool of
-B threads (its documented use; it decodes the ttyrecs in C++ on those threads), ours in-process with
-its one prefetch thread plus N decode threads (``WindowStream(decode_threads=N)``, zstd chunks decoded
-one batch ahead; the stream's default N unless ``--decode-threads``), and again with N = 0 (the
-prefetch thread decodes; ``ours_serial``), so the effect of the decode threads shows in the same run
-(and, in a further figure, also tokenising message and status, N decode threads). Both sides
+B threads (its documented use; it decodes the ttyrecs in C++ on those threads), ours in-process in
+three configurations: the stream's defaults (one prefetch thread makes the batches; ``ours``), no
+prefetch thread (batches made in the consumer's thread; ``ours_inline``), and the prefetch thread plus
+``--decode-threads`` (default 1) threads decoding chunks one batch ahead (``ours_decode_ahead``); and
+the defaults again also tokenising message and status (``ours_text``). The headline ratio is the
+defaults'. Both sides
 start each pass cold in the same way: a fresh dataset object (ours: new reader, chunk caches and
 token tables; the OS page cache is warm for both). The passes are interleaved (NLE, ours, ours+text)
 ``--repeat`` times and each figure is the best pass, so load from other processes on the machine
@@ -75,10 +76,10 @@ def nle_pass(db: str, B: int, T: int) -> tuple[int, float]:
         return frames, time.perf_counter() - t0
 
 
-def ours_pass(dataset: Path, B: int, T: int, text: bool, decode_threads: int | None = None) -> tuple[int, float]:
+def ours_pass(dataset: Path, B: int, T: int, text: bool, **stream_kw) -> tuple[int, float]:
     from ldd_train.data import WindowStream
     fields = ["tty_chars", "tty_colors", "tty_cursor"] + (["message", "status"] if text else [])
-    s = WindowStream(dataset, B, T, mode="lanes", fields=fields, epochs=1, seed=0, decode_threads=decode_threads)
+    s = WindowStream(dataset, B, T, mode="lanes", fields=fields, epochs=1, seed=0, **stream_kw)
     frames, t0 = 0, time.perf_counter()
     for b in s:
         frames += int(b["mask"].sum())
@@ -93,12 +94,10 @@ def main() -> None:
     ap.add_argument("--seq", type=int, default=32)
     ap.add_argument("--repeat", type=int, default=5, help="interleaved passes per figure; the best counts")
     ap.add_argument("--train-steps", type=int, default=30, help="pretraining steps for the data-wait figure")
-    ap.add_argument("--decode-threads", type=int, default=None,
-                    help="our decode threads (default: WindowStream's); ours_serial always uses 0")
+    ap.add_argument("--decode-threads", type=int, default=1, help="decode threads of the ours_decode_ahead figure")
     ap.add_argument("--out", default="bench-out/loader")
     a = ap.parse_args()
-    from ldd_train.data import stream as _stream
-    N = _stream.DECODE_THREADS if a.decode_threads is None else a.decode_threads
+    N = a.decode_threads
     from ldd_data.sources.nethack.record import record
     from ldd_data.sources.nethack.recordings import ingest_ttyrec
 
@@ -113,31 +112,36 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         db = nle_db(rec_parent, Path(tmp))
         nle_pass(db, a.batch, a.seq)  # warm the page cache, the vocab cache and compiled kernels
-        ours_pass(data, a.batch, a.seq, False, N)
-        ours_pass(data, a.batch, a.seq, False, 0)
-        ours_pass(data, a.batch, a.seq, True, N)
-        runs: dict[str, list] = {"nle": [], "ours": [], "serial": [], "text": []}
+        configs = {"ours": dict(text=False), "inline": dict(text=False, prefetch=0, decode_threads=0),
+                   "ahead": dict(text=False, decode_threads=N), "text": dict(text=True)}
+        for kw in configs.values():
+            ours_pass(data, a.batch, a.seq, **kw)
+        runs: dict[str, list] = {k: [] for k in ["nle", *configs]}
         for _ in range(max(1, a.repeat)):
             runs["nle"].append(nle_pass(db, a.batch, a.seq))
-            runs["ours"].append(ours_pass(data, a.batch, a.seq, False, N))
-            runs["serial"].append(ours_pass(data, a.batch, a.seq, False, 0))
-            runs["text"].append(ours_pass(data, a.batch, a.seq, True, N))
-        (nf, nt), (of, ot), (sf, st), (tf, tt) = (min(runs[k], key=lambda r: r[1])
-                                                  for k in ("nle", "ours", "serial", "text"))
-    res = {"games": a.games, "B": a.batch, "T": a.seq, "repeat": a.repeat,
-           "nle_threads": a.batch, "ours_threads": f"1 prefetch + {N} decode",
-           "nle_frames": nf, "nle_s": round(nt, 3), "nle_fps": round(nf / nt),
-           "ours_frames": of, "ours_s": round(ot, 3), "ours_fps": round(of / ot),
-           "ours_serial_s": round(st, 3), "ours_serial_fps": round(sf / st),
-           "ours_text_s": round(tt, 3), "ours_text_fps": round(tf / tt),
-           "fps_ratio": round(of / ot / (nf / nt), 2), "fps_ratio_serial": round(sf / st / (nf / nt), 2),
-           "time_ratio": round(nt / ot, 2), "fps_ratio_with_text": round(tf / tt / (nf / nt), 2)}
-    print(f"TtyrecDataset ({a.batch} threads)           {nf:8d} frames {nt:7.3f} s {res['nle_fps']:9d} frames/s")
-    print(f"ours (lanes; 1 prefetch + {N} decode)  {of:8d} frames {ot:7.3f} s {res['ours_fps']:9d} frames/s")
-    print(f"ours (lanes; 1 prefetch + 0 decode)  {sf:8d} frames {st:7.3f} s {res['ours_serial_fps']:9d} frames/s")
-    print(f"ours (lanes+text; 1 + {N} decode)      {tf:8d} frames {tt:7.3f} s {res['ours_text_fps']:9d} frames/s")
-    print(f"ratio frames/s {res['fps_ratio']}x (with text {res['fps_ratio_with_text']}x), "
-          f"wall time for the same games {res['time_ratio']}x; target frames/s >= 4x")
+            for k, kw in configs.items():
+                runs[k].append(ours_pass(data, a.batch, a.seq, **kw))
+        best = {k: min(v, key=lambda r: r[1]) for k, v in runs.items()}
+    nf, nt = best["nle"]
+    fps = {k: f / t for k, (f, t) in best.items()}
+    res = {"games": a.games, "B": a.batch, "T": a.seq, "repeat": a.repeat, "nle_threads": a.batch,
+           "ours_threads": "1 prefetch (inline: 0; decode_ahead: 1 prefetch + %d decode)" % N,
+           "nle_frames": nf, "nle_s": round(nt, 3), "nle_fps": round(fps["nle"]), "ours_frames": best["ours"][0],
+           "ours_s": round(best["ours"][1], 3), "ours_fps": round(fps["ours"]),
+           "ours_inline_fps": round(fps["inline"]), "ours_decode_ahead_fps": round(fps["ahead"]),
+           "ours_text_fps": round(fps["text"]),
+           "fps_ratio": round(fps["ours"] / fps["nle"], 2), "fps_ratio_inline": round(fps["inline"] / fps["nle"], 2),
+           "fps_ratio_decode_ahead": round(fps["ahead"] / fps["nle"], 2),
+           "fps_ratio_with_text": round(fps["text"] / fps["nle"], 2), "time_ratio": round(nt / best["ours"][1], 2)}
+    rows = [(f"TtyrecDataset ({a.batch} threads)", "nle"), ("ours (defaults: 1 prefetch thread)", "ours"),
+            ("ours (no prefetch thread)", "inline"), (f"ours (1 prefetch + {N} decode)", "ahead"),
+            ("ours (defaults, + message/status text)", "text")]
+    for label, k in rows:
+        f, t = best[k]
+        print(f"{label:<40}{f:8d} frames {t:7.3f} s {round(fps[k]):9d} frames/s")
+    print(f"ratio frames/s {res['fps_ratio']}x (no prefetch thread {res['fps_ratio_inline']}x, decode ahead "
+          f"{res['fps_ratio_decode_ahead']}x, with text {res['fps_ratio_with_text']}x), wall time for the same games "
+          f"{res['time_ratio']}x; target frames/s >= 4x")
     res.update(data_wait(data, a.batch, a.seq, a.train_steps, out / "pretrain"))
     print(f"pretraining (NetHack model, B={a.batch}, T={a.seq}): {res['train_frames_per_s']} frames/s, "
           f"waiting for data {100 * res['data_wait_frac']:.2f}% of step time; target < 5%")

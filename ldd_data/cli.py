@@ -94,6 +94,12 @@ def export_hf(dataset, out):
                f"load with datasets.load_dataset({out!r}) or upload with huggingface_hub.upload_large_folder")
 
 
+def _codec_option(f):
+    """--codec, shared by every ingest command."""
+    return click.option("--codec", type=click.Choice(["lz4", "zstd"]), default="lz4", show_default=True,
+                        help="Chunk codec of the dense arrays: lz4 reads ~4x faster, zstd is ~2.5x smaller.")(f)
+
+
 @main.group()
 def ingest():
     """Convert native sources into a dataset."""
@@ -112,12 +118,13 @@ def ingest():
 @click.option("--action-free/--with-actions", default=True, show_default=True,
               help="Leave the policy's actions out (the paper's demonstrations are action-free).")
 @click.option("--out", required=True, help="Dataset directory (created, or resumed).")
-def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, action_free, out):
+@_codec_option
+def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, action_free, out, codec):
     """Play a policy in an environment and write its episodes (resumable: written slots are skipped)."""
     from ldd_envs.rollouts import REPORT, ingest_rollouts as run
     try:
         r = run(env_id, out, episodes, policy=policy, split=split, seed=seed, max_steps=max_steps,
-                action_free=action_free, workers=workers, progress=True)
+                action_free=action_free, workers=workers, progress=True, codec=codec)
     except (KeyError, ValueError) as e:
         raise click.ClickException(str(e.args[0] if e.args else e)) from None
     s = r["summary"]
@@ -139,14 +146,16 @@ def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, a
 @click.option("--salt", default="ldd", show_default=True, help="Salt of the player-name pseudonyms.")
 @click.option("--prefetch/--no-prefetch", default=True, show_default=True,
               help="Each worker decompresses its next game on a second thread while converting the current one.")
-def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch):
+@_codec_option
+def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, codec):
     """NetHack recordings (files or directories: public-server, NLE, loose) into a dataset.
 
     Writes OUT/ingest-report.json; exits 1 when any game failed, after ingesting every good one.
     Run it again to skip what is in and retry what failed.
     """
     from .sources.nethack.recordings import REPORT, ingest_ttyrec as run
-    r = run(sources, out, workers=workers, engine=engine, split=split, salt=salt, progress=True, prefetch=prefetch)
+    r = run(sources, out, workers=workers, engine=engine, split=split, salt=salt, progress=True, prefetch=prefetch,
+            codec=codec)
     s = r["summary"]
     for p in r["problems"]:
         click.echo(f"problem: {p}", err=True)
@@ -165,13 +174,14 @@ def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch):
 @click.option("--out", required=True, help="Dataset directory (created, or resumed).")
 @click.option("--split", default=None, help="Override the split (default: ALFRED's folder, a trace's split, else train).")
 @click.option("--action-free", is_flag=True, help="Store no actions (the expert's commands / PDDL plan stay out of steps).")
-def ingest_alfworld(roots, out, split, action_free):
+@_codec_option
+def ingest_alfworld(roots, out, split, action_free, codec):
     """ALFRED traj_data.json trees and ALFWorld .jsonl traces into a dataset (docs/alfworld.md).
 
     Writes OUT/ingest-report.json; exits 1 when any file failed, after ingesting every good one.
     """
     from .sources.alfworld import REPORT, ingest_alfworld as run
-    r = run(list(roots), out, split=split, action_free=action_free, progress=True)
+    r = run(list(roots), out, split=split, action_free=action_free, progress=True, codec=codec)
     _report_and_exit(r, out, REPORT, "steps")
 
 
@@ -183,7 +193,8 @@ def ingest_alfworld(roots, out, split, action_free):
               help="maj_ds_a10.npz-style maps (one 47x128 class map per panorama): adds views and captions.")
 @click.option("--split", default=None, help="Override the split (default: from each file name).")
 @click.option("--out", required=True, help="Dataset directory (created, or resumed).")
-def ingest_touchdown(paths, graph_dir, segmentation, split, out):
+@_codec_option
+def ingest_touchdown(paths, graph_dir, segmentation, split, out, codec):
     """Touchdown routes (official JSON lines) into a dataset (docs/touchdown.md).
 
     Routes that name an unknown panorama or take an unlinked step are reported and skipped.
@@ -191,7 +202,7 @@ def ingest_touchdown(paths, graph_dir, segmentation, split, out):
     """
     from .sources.touchdown import ingest_touchdown as run
     from .sources.touchdown.ingest import REPORT
-    r = run(list(paths), graph_dir, out, segmentation=segmentation, split=split, progress=True)
+    r = run(list(paths), graph_dir, out, segmentation=segmentation, split=split, progress=True, codec=codec)
     _report_and_exit(r, out, REPORT, "steps")
 
 

@@ -65,7 +65,8 @@ def play(env, policy, seed: int, index: int, max_steps: int | None = None) -> di
 
 
 def _convert(w, index: int, env_id: str, env_kwargs: dict, policy: str, split: str, seed: int,
-             max_steps: int | None, action_free: bool, known: frozenset[str]) -> dict[str, Any]:
+             max_steps: int | None, action_free: bool, known: frozenset[str], codec: str = "lz4") -> dict[str, Any]:
+    w.set_codec(codec)  # the writer is the worker's own (parallel.run makes it)
     key = slot_key(env_id, env_kwargs, policy, split, seed, index)
     entry = {"source": f"rollout:{env_id}:{policy}/{split}/seed={seed}/{index}", "sha256": key}
     if key in known or w.has_source(key):
@@ -110,8 +111,9 @@ def _env_cache(env_id: str, kwargs_json: str):
 
 def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "expert", split: str = "train",
                     seed: int = 0, max_steps: int | None = None, action_free: bool = True, workers: int = 1,
-                    env_kwargs: dict | None = None, progress: bool = True) -> dict[str, Any]:
-    """Play ``episodes`` episodes into dataset ``out``; writes ``out/ingest-report.json``."""
+                    env_kwargs: dict | None = None, progress: bool = True, codec: str = "lz4") -> dict[str, Any]:
+    """Play ``episodes`` episodes into dataset ``out``; writes ``out/ingest-report.json``.
+    ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller, slower to read)."""
     from tqdm import tqdm
 
     out = Path(out)
@@ -128,7 +130,7 @@ def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "
     recovered = parallel.recover(out, fields)
     known = parallel.known_sources(out)
     convert = functools.partial(_convert, env_id=env_id, env_kwargs=env_kwargs, policy=policy, split=split, seed=seed,
-                                max_steps=max_steps, action_free=action_free, known=known)
+                                max_steps=max_steps, action_free=action_free, known=known, codec=codec)
     idx = list(range(episodes))
     chunks = [idx[i::max(1, workers)] for i in range(max(1, workers))]
     entries, problems = [], []

@@ -79,3 +79,31 @@ def test_console_scripts_are_installed():
         exe = __import__("pathlib").Path(sys.executable).with_name(cmd)
         r = subprocess.run([str(exe), "--version"], capture_output=True, text=True)
         assert r.returncode == 0 and "0.1.0" in r.stdout
+
+
+@pytest.mark.parametrize("command", ["ttyrec", "rollouts", "alfworld", "touchdown"])
+def test_ingest_commands_pass_the_codec(tmp_path, monkeypatch, command):
+    """--codec lz4|zstd (default lz4) reaches the ingester; other values are refused."""
+    import importlib
+    target = {"ttyrec": ("ldd_data.sources.nethack.recordings", "ingest_ttyrec"),
+              "rollouts": ("ldd_envs.rollouts", "ingest_rollouts"),
+              "alfworld": ("ldd_data.sources.alfworld", "ingest_alfworld"),
+              "touchdown": ("ldd_data.sources.touchdown", "ingest_touchdown")}[command]
+    seen = []
+
+    def fake(*a, **kw):
+        seen.append(kw["codec"])
+        return {"summary": {"games": 0, "ok": 0, "skipped": 0, "failed": 0, "frames": 0, "seconds": 0, "steps": 0,
+                            "win_rate": None}, "problems": [], "sources": []}
+    monkeypatch.setattr(importlib.import_module(target[0]), target[1], fake)
+    src = tmp_path / "src"
+    src.mkdir()
+    args = {"ttyrec": ["ingest", "ttyrec", src], "rollouts": ["ingest", "rollouts", "--env", "x", "--episodes", 1],
+            "alfworld": ["ingest", "alfworld", src], "touchdown": ["ingest", "touchdown", src, "--graph", src]}[command]
+    args = args + ["--out", tmp_path / "ds"]
+    for extra, want in (([], "lz4"), (["--codec", "zstd"], "zstd")):
+        r = run(*args, *extra)
+        assert r.exit_code == 0, r.output
+        assert seen[-1] == want
+    r = run(*args, "--codec", "snappy")
+    assert r.exit_code == 2 and "snappy" in r.output

@@ -11,9 +11,17 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-FORMAT_VERSION = "1.0"
-# Readers accept any dataset whose major version they know.
+FORMAT_VERSION = "1.1"
+# Readers accept any dataset whose major version they know. Minor versions add what an older
+# reader of the same major still reads (perhaps more slowly): 1.1 added lz4 chunks ("numcodecs.lz4",
+# which a 1.0 reader hands to zarr-python); 1.0 datasets (zstd only) stay as they are.
 SUPPORTED_MAJOR = 1
+LZ4_SINCE = "1.1"
+
+
+def version_tuple(v: str) -> tuple[int, ...]:
+    """"1.10" -> (1, 10), to compare format versions."""
+    return tuple(int(x) for x in str(v).split("."))
 
 KINDS = ("grid", "text", "scalar", "action")
 NUMERIC_DTYPES = ("bool", "uint8", "int8", "uint16", "int16", "uint32", "int32", "int64",

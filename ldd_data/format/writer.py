@@ -29,10 +29,11 @@ from .. import __version__
 from . import statistics as st
 from .files import (DatasetError, WriterLock, atomic_write_json, fsync_dir, read_json, sha256_bytes,
                     sha256_file, write_bytes_durable)
-from .schema import (ACTION_SOURCE_RE, EPISODE_LANGUAGE, FORMAT_VERSION, Episode,
-                     FieldSpec, Provenance, SchemaError, episode_schema, normalise_fields, step_schema)
+from .schema import (ACTION_SOURCE_RE, EPISODE_LANGUAGE, FORMAT_VERSION, LZ4_SINCE, Episode,
+                     FieldSpec, Provenance, SchemaError, episode_schema, normalise_fields, step_schema,
+                     version_tuple)
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
-from .zarr_shard import write_array, write_group
+from .zarr_shard import CODECS, write_array, write_group
 
 SPLIT_RE = __import__("re").compile(r"^[A-Za-z0-9_]+$")
 CHUNK_BYTES = 128 * 1024  # uncompressed bytes per Zarr chunk: a few windows per read
@@ -96,7 +97,9 @@ class TrajectoryWriter:
     """
 
     def __init__(self, path: str | os.PathLike, fields=None, name: str | None = None,
-                 shard_bytes: int = 64 << 20, commit_interval: float = 60.0, compression_level: int = 3):
+                 shard_bytes: int = 64 << 20, commit_interval: float = 60.0, compression_level: int = 3,
+                 codec: str = "lz4"):
+        self.set_codec(codec)
         self.root = Path(path)
         self.shard_bytes = int(shard_bytes)
         self.commit_interval = float(commit_interval)
@@ -114,7 +117,17 @@ class TrajectoryWriter:
         self._episode: EpisodeHandle | None = None
         self._source: dict[str, Any] | None = None
         self._pending: list[dict[str, Any]] = []  # flushed shards not yet in the manifest
+        self._min_version = str(self.manifest["format_version"])
         self.closed = False
+
+    def set_codec(self, codec: str) -> None:
+        """The chunk codec of the dense arrays of shards written from now on: "lz4" (the default)
+        decodes ~4x faster than "zstd" (decoding limits the training loader), "zstd" stores ~2.5x
+        smaller. Shards of one dataset may differ (resume, absorb); readers decide per array. A
+        setter so ingesters can pass it to the writers parallel workers open."""
+        if codec not in CODECS:
+            raise WriterError(f"codec {codec!r}: not one of {', '.join(CODECS)}")
+        self.codec = codec
 
     # ------------------------------------------------------------------ opening and resuming
     def _open(self, fields, name) -> None:
@@ -304,6 +317,8 @@ class TrajectoryWriter:
                               f"(e.g. {m['sources'][dup[0]].get('path') or dup[0]})")
         id_base = self._next_episode_id
         step_base = self.manifest["counts"]["steps"] + sum(p["steps"] for p in self._pending)
+        if m["shards"]:
+            self._need_version(str(m["format_version"]))  # its shards may hold lz4 arrays
         for sh in m["shards"]:
             self._absorb_shard(src, m, sh, id_base, step_base)
         self._next_episode_id = id_base + m["next_episode_id"]
@@ -575,7 +590,9 @@ class TrajectoryWriter:
                 data = np.concatenate([b[f.name] for b in batches]) if len(batches) > 1 else batches[0][f.name]
                 st.update_field_stats(stats["steps"][f.name], f, data)
                 write_array(staging / "arrays.zarr" / f.name, data, _chunk_frames(f), self.compression_level,
-                            {"kind": f.kind})
+                            {"kind": f.kind}, codec=self.codec)
+            if self.codec == "lz4":
+                self._need_version(LZ4_SINCE)
         atomic_write_json(staging / "stats.json", stats, compact=True)
 
         # Checksums of every file, then move the finished shard into place in one rename.
@@ -589,6 +606,12 @@ class TrajectoryWriter:
         fsync_dir(self.root / SHARDS)
         self._pending.append({"id": sid, "start": start, "steps": n, "episodes": len(rows),
                               "files": checks, "stats": stats, "rows": rows})
+
+    def _need_version(self, v: str) -> None:
+        """The next commit records at least format version ``v`` (a 1.0 dataset that gets lz4
+        shards becomes 1.1; the version never goes down)."""
+        if version_tuple(v) > version_tuple(self._min_version):
+            self._min_version = v
 
     def _parquet_bytes(self, table: pa.Table) -> bytes:
         sink = io.BytesIO()
@@ -621,6 +644,8 @@ class TrajectoryWriter:
                                          "converter_version": s["converter_version"], "licence": s["licence"],
                                          "episodes": s["episodes"], "steps": s["steps"], **s["info"]}
         m["next_shard"] += len(self._pending)
+        if version_tuple(self._min_version) > version_tuple(m["format_version"]):
+            m["format_version"] = self._min_version
         if self._episode is None and self._source is None:
             m["next_episode_id"] = self._next_episode_id
         else:  # committing the work before an open unit: the unit's ids are not taken yet

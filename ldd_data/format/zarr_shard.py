@@ -1,10 +1,12 @@
-"""A fast reader for the Zarr v3 arrays our writer makes (one shard, bytes -> zstd -> crc32c).
+"""A fast reader for the Zarr v3 arrays our writer makes (one shard, bytes -> lz4 or zstd -> crc32c).
 
 zarr-python costs ~2 ms per read in its async machinery, which dominates random [T]-step windows.
 Our arrays are always one shard with a fixed codec chain, so reading a chunk is: look it up in the
-shard index (read once, crc32c-checked), check the chunk's crc32c, zstd-decompress. Arrays with
-any other layout are read with zarr-python instead (`open_fast` returns None for them).
-Spec: Zarr v3 core + the sharding_indexed and crc32c codec specifications.
+shard index (read once, crc32c-checked), check the chunk's crc32c, decompress. Arrays with any
+other layout are read with zarr-python instead (`open_fast` returns None for them).
+Spec: Zarr v3 core + the sharding_indexed and crc32c codec specifications. The inner compressor is
+the core "zstd" codec or "numcodecs.lz4" (zarr-python's name for numcodecs' LZ4: a 4-byte
+little-endian decompressed size, then one LZ4 block), chosen per array when it is written.
 """
 from __future__ import annotations
 
@@ -47,6 +49,34 @@ except Exception:  # any trouble loading it: numcodecs instead
     _ZSTD = None
 
 
+def _liblz4():
+    """liblz4's LZ4_decompress_safe through ctypes, or None (numcodecs.LZ4 then): it returns the
+    decompressed size (negative for a malformed block) and never writes past its capacity."""
+    import ctypes
+    import ctypes.util
+    name = ctypes.util.find_library("lz4")
+    if name is None:
+        return None
+    try:
+        fn = ctypes.CDLL(name).LZ4_decompress_safe
+    except (OSError, AttributeError):
+        return None
+    # src, dst as addresses: the source starts 4 bytes into the stored chunk (after numcodecs' header)
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int]
+    fn.restype = ctypes.c_int
+    return fn
+
+
+try:
+    _LZ4 = _liblz4()
+except Exception:  # any trouble loading it: numcodecs instead
+    _LZ4 = None
+
+CODECS = ("lz4", "zstd")
+# the inner-chunk codec entry each of our codecs is recorded as (zarr-python reads both)
+_INNER_NAME = {"zstd": "zstd", "lz4": "numcodecs.lz4"}
+
+
 def zstd_content_size(frame: bytes | memoryview) -> int | None:
     """The decompressed size a zstd frame header declares (RFC 8878 3.1.1.1), None if it has none."""
     if len(frame) < 6 or bytes(frame[:4]) != b"\x28\xb5\x2f\xfd":
@@ -61,8 +91,8 @@ def zstd_content_size(frame: bytes | memoryview) -> int | None:
     return v + 256 if size == 2 else v
 
 
-def _expected_codecs(meta: dict) -> tuple[list[int], int] | None:
-    """(inner chunk shape, zstd level) when the array has exactly our layout, else None."""
+def _expected_codecs(meta: dict) -> tuple[list[int], str] | None:
+    """(inner chunk shape, "lz4" or "zstd") when the array has exactly our layout, else None."""
     try:
         (shard,) = meta["codecs"]
         cfg = shard["configuration"]
@@ -71,12 +101,13 @@ def _expected_codecs(meta: dict) -> tuple[list[int], int] | None:
         little = all(c.get("configuration", {}).get("endian", "little") == "little"
                      for c in cfg["codecs"] + cfg["index_codecs"] if c["name"] == "bytes")
         grid = meta["chunk_grid"]["configuration"]["chunk_shape"]
-        if (shard["name"] == "sharding_indexed" and inner == ["bytes", "zstd", "crc32c"]
+        codec = {v: k for k, v in _INNER_NAME.items()}.get(inner[1]) if len(inner) == 3 else None
+        if (shard["name"] == "sharding_indexed" and codec is not None and inner[::2] == ["bytes", "crc32c"]
                 and index == ["bytes", "crc32c"] and cfg.get("index_location", "end") == "end" and little
                 and meta["chunk_key_encoding"]["name"] == "default"
                 and meta["chunk_key_encoding"].get("configuration", {}).get("separator", "/") == "/"
                 and grid[0] >= meta["shape"][0] and list(grid[1:]) == list(meta["shape"][1:])):
-            return list(cfg["chunk_shape"]), 0
+            return list(cfg["chunk_shape"]), codec
     except (KeyError, TypeError, ValueError):
         pass
     return None
@@ -93,13 +124,13 @@ class FastShardArray:
     as pending; a read that reaches a pending chunk waits for it, raises its error (if any) and
     only then caches it, so the cache, the free list and what reads return are exactly what serial
     decoding gives. All bookkeeping stays on the reading thread; decode threads only decompress
-    into their own buffers (libzstd through a Numba kernel, without the GIL), and nothing else.
+    into their own buffers (libzstd / liblz4 through a Numba kernel, without the GIL), and nothing else.
     """
 
     def __init__(self, path: Path, meta: dict, chunk_shape: list[int], cache_bytes: int = 32 << 20,
-                 max_chunks: int | None = None):
+                 max_chunks: int | None = None, codec: str = "zstd"):
         import google_crc32c
-        from numcodecs import Zstd
+        from numcodecs import LZ4, Zstd
 
         self.path = path
         self.shape = tuple(meta["shape"])
@@ -109,7 +140,8 @@ class FastShardArray:
         self.fill = meta.get("fill_value", 0)
         self.file = path / "c" / "/".join("0" * len(self.shape))
         self._crc = google_crc32c.value
-        self._zstd = Zstd()
+        self.codec = codec
+        self._zstd = Zstd() if codec == "zstd" else LZ4()  # the fallback decoder
         self._fd = None
         self._index = None
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
@@ -167,14 +199,23 @@ class FastShardArray:
         raw = os.pread(self._fd, n, off)
         if self._crc(raw[:-4]) != int.from_bytes(raw[-4:], "little"):
             raise DatasetError(f"{self.file}: chunk {i} fails its crc32c check (corrupt data)")
+        if self.codec == "lz4":  # numcodecs' size header: a wrong one would be a broken writer
+            declared = int.from_bytes(raw[:4], "little") if n >= 8 else -1
+            if declared != self._nbytes:
+                raise DatasetError(f"{self.file}: chunk {i} decompresses to {declared} bytes, expected {self._nbytes}")
         return raw
 
     def _check(self, i: int, r: int) -> None:
-        """Raise for what libzstd's ZSTD_decompress returned for chunk ``i``, unless it is a whole chunk."""
-        _, is_error, error_name = _ZSTD
-        if is_error(r):
-            raise DatasetError(f"{self.file}: chunk {i} does not decompress "
-                               f"({error_name(r).decode(errors='replace')})")
+        """Raise for what libzstd's ZSTD_decompress (or liblz4's LZ4_decompress_safe) returned for
+        chunk ``i``, unless it is a whole chunk."""
+        if self.codec == "lz4":
+            if r < 0 or r >= 1 << 63:  # negative; from a kernel, as the int64 it was stored as
+                raise DatasetError(f"{self.file}: chunk {i} does not decompress (malformed LZ4 block)")
+        else:
+            _, is_error, error_name = _ZSTD
+            if is_error(r):
+                raise DatasetError(f"{self.file}: chunk {i} does not decompress "
+                                   f"({error_name(r).decode(errors='replace')})")
         if r != self._nbytes:
             raise DatasetError(f"{self.file}: chunk {i} decompresses to {r} bytes, expected {self._nbytes}")
 
@@ -185,6 +226,9 @@ class FastShardArray:
             if raw is None:
                 buf.fill(self.fill)
                 return
+        if self.codec == "lz4":
+            self._decode_lz4(i, buf, raw)
+            return
         if _ZSTD is not None:
             r = _ZSTD[0](buf.ctypes.data, self._nbytes, raw, len(raw) - 4)  # raw minus its crc tail, no copy
             self._check(i, r)
@@ -196,6 +240,16 @@ class FastShardArray:
         try:
             self._zstd.decode(body, out=buf)
         except Exception as e:  # a zstd error on data whose crc passed: a broken writer
+            raise DatasetError(f"{self.file}: chunk {i} does not decompress ({e})") from None
+
+    def _decode_lz4(self, i: int, buf: np.ndarray, raw: bytes) -> None:
+        """Decompress ``raw`` (header already checked by ``_raw``) into ``buf``."""
+        if _LZ4 is not None:
+            self._check(i, _LZ4(ctypes_addr(raw) + 4, buf.ctypes.data, len(raw) - 8, self._nbytes))
+            return
+        try:
+            self._zstd.decode(memoryview(raw)[:-4], out=buf)
+        except Exception as e:  # an lz4 error on data whose crc passed: a broken writer
             raise DatasetError(f"{self.file}: chunk {i} does not decompress ({e})") from None
 
     def _chunk(self, i: int) -> np.ndarray:
@@ -281,36 +335,47 @@ class FastShardArray:
         self.close()
 
 
-_many = None
+_many: dict[str, object] = {}
 
 
-def _zstd_many():
-    """A Numba kernel (nogil) calling ZSTD_decompress for a run of chunks, or None (no Numba or no
-    libzstd): a decode thread then needs the GIL once per run, not three times per ~50 us chunk,
-    which otherwise costs more in hand-offs between threads than the decode it moves."""
-    global _many
-    if _many is None:
-        _many = False
+def _decode_many(codec: str):
+    """A Numba kernel (nogil) calling ZSTD_decompress or LZ4_decompress_safe for a run of chunks,
+    or None (no Numba or no library): a decode thread then needs the GIL once per run, not three
+    times per chunk, which otherwise costs more in hand-offs between threads than the decode it moves."""
+    if (_ZSTD if codec == "zstd" else _LZ4) is None:  # checked per call: tests switch decoders
+        return None
+    if codec not in _many:
+        _many[codec] = False
         try:
             import ctypes
             from .._jit import HAVE_NUMBA
-            if _ZSTD is None or not HAVE_NUMBA:
+            fn = _ZSTD[0] if codec == "zstd" and _ZSTD is not None else _LZ4 if codec == "lz4" else None
+            if fn is None or not HAVE_NUMBA:
                 return None
             import numba
             u = ctypes.c_size_t  # pointers as integers: the same ABI, and what Numba passes freely
-            zd = ctypes.CFUNCTYPE(u, u, u, u, u)(ctypes.cast(_ZSTD[0], ctypes.c_void_p).value)
+            addr = ctypes.cast(fn, ctypes.c_void_p).value
+            if codec == "zstd":
+                zd = ctypes.CFUNCTYPE(u, u, u, u, u)(addr)
 
-            @numba.njit(nogil=True)
-            def many(args, res):  # args rows: dst, capacity, src, src length
-                for j in range(args.shape[0]):
-                    res[j] = zd(args[j, 0], args[j, 1], args[j, 2], args[j, 3])
+                @numba.njit(nogil=True)
+                def many(args, res):  # args rows: dst, capacity, src, src length
+                    for j in range(args.shape[0]):
+                        res[j] = zd(args[j, 0], args[j, 1], args[j, 2], args[j, 3])
+            else:
+                i32 = ctypes.c_int
+                lz = ctypes.CFUNCTYPE(i32, u, u, i32, i32)(addr)
 
-            args = np.zeros((0, 4), np.uint64)
-            many(args, np.zeros(0, np.uint64))  # compile now, on the caller's thread
-            _many = many
+                @numba.njit(nogil=True)
+                def many(args, res):  # the same rows; lz4 takes (src, dst, src length, capacity)
+                    for j in range(args.shape[0]):
+                        res[j] = lz(args[j, 2], args[j, 0], np.int32(args[j, 3]), np.int32(args[j, 1]))
+
+            many(np.zeros((0, 4), np.uint64), np.zeros(0, np.uint64))  # compile now, on the caller's thread
+            _many[codec] = many
         except Exception:  # any trouble: the plain Python decode
-            _many = False
-    return None if _many is False else _many
+            _many[codec] = False
+    return _many[codec] or None
 
 
 class Pending:
@@ -329,13 +394,20 @@ class Pending:
         items = [it for it in items if it.error is None]
         if not items:
             return
-        many = _zstd_many() if _ZSTD is not None else None
+        by_codec: dict[str, list[Pending]] = {}  # a dataset may mix codecs (absorbed shards)
+        for it in items:
+            by_codec.setdefault(it.array.codec, []).append(it)
+        for codec, group in by_codec.items():
+            Pending._submit(pool, group, groups, _decode_many(codec), 4 if codec == "lz4" else 0)
+
+    @staticmethod
+    def _submit(pool, items: list["Pending"], groups: int, many, skip: int) -> None:
         per = -(-len(items) // groups)
         for j in range(0, len(items), per):
             run = items[j:j + per]
-            if many is not None:
+            if many is not None:  # the source skips lz4's size header; the length, the crc tail too
                 args = np.array([(it.buf.ctypes.data, it.array._nbytes,
-                                  ctypes_addr(it.raw), len(it.raw) - 4) for it in run], np.uint64)
+                                  ctypes_addr(it.raw) + skip, len(it.raw) - 4 - skip) for it in run], np.uint64)
                 res = np.zeros(len(run), np.uint64)
                 fut = pool.submit(many, args, res)
                 fut.codes = res
@@ -368,7 +440,9 @@ class Pending:
         except BaseException:  # cancelled: the pool was shut down
             return False
         if self.fut.codes is not None:
-            self.array._check(self.i, int(self.fut.codes[self.pos]))
+            r = int(self.fut.codes[self.pos])
+            # lz4's int result was stored as uint64: back to its sign
+            self.array._check(self.i, r - (1 << 64) if self.array.codec == "lz4" and r >= 1 << 63 else r)
         elif out[self.pos] is not None:
             raise out[self.pos]
         self.raw = None
@@ -392,7 +466,7 @@ def open_fast(path: Path, cache_bytes: int = 32 << 20, max_chunks: int | None = 
     layout = _expected_codecs(meta)
     if layout is None:
         return None
-    return FastShardArray(path, meta, layout[0], cache_bytes, max_chunks)
+    return FastShardArray(path, meta, layout[0], cache_bytes, max_chunks, layout[1])
 
 
 # ----------------------------------------------------------------------------------------- writing
@@ -413,10 +487,14 @@ def write_group(path: Path, attributes: dict) -> None:
 
 
 def write_array(path: Path, data: np.ndarray, chunk_frames: int, level: int = 3,
-                attributes: dict | None = None) -> None:
-    """Write ``data`` [n, ...] as a one-shard Zarr v3 array at ``path`` (bytes -> zstd -> crc32c)."""
+                attributes: dict | None = None, codec: str = "lz4") -> None:
+    """Write ``data`` [n, ...] as a one-shard Zarr v3 array at ``path`` (bytes -> ``codec`` -> crc32c;
+    ``level`` is zstd's, unused by lz4)."""
     import google_crc32c
-    from numcodecs import Zstd
+    from numcodecs import LZ4, Zstd
+
+    if codec not in CODECS:
+        raise ValueError(f"codec {codec!r}: not one of {', '.join(CODECS)}")
 
     n = data.shape[0]
     c = max(1, min(chunk_frames, n))
@@ -424,7 +502,10 @@ def write_array(path: Path, data: np.ndarray, chunk_frames: int, level: int = 3,
     dtype = data.dtype
     le = dtype.newbyteorder("<")
     data = np.ascontiguousarray(data, dtype=le)
-    zstd = Zstd(level=level)
+    # numcodecs' LZ4 writes the 4-byte size header zarr-python's numcodecs.lz4 expects
+    compressor = Zstd(level=level) if codec == "zstd" else LZ4(acceleration=1)
+    inner = ({"name": "zstd", "configuration": {"level": level, "checksum": False}} if codec == "zstd"
+             else {"name": "numcodecs.lz4", "configuration": {"acceleration": 1}})
     blobs, index = [], np.empty((n_chunks, 2), "<u8")
     offset = 0
     for i in range(n_chunks):
@@ -432,7 +513,7 @@ def write_array(path: Path, data: np.ndarray, chunk_frames: int, level: int = 3,
         if block.shape[0] < c:  # a regular grid stores edge chunks whole, padded with the fill value
             pad = np.full((c - block.shape[0], *data.shape[1:]), _fill_value(dtype), le)
             block = np.concatenate([block, pad])
-        raw = zstd.encode(block)  # numcodecs reads the contiguous buffer directly
+        raw = compressor.encode(block)  # numcodecs reads the contiguous buffer directly
         blob = bytes(raw) + google_crc32c.value(raw).to_bytes(4, "little")
         blobs.append(blob)
         index[i] = (offset, len(blob))
@@ -454,8 +535,7 @@ def write_array(path: Path, data: np.ndarray, chunk_frames: int, level: int = 3,
         "fill_value": _fill_value(dtype),
         "codecs": [{"name": "sharding_indexed", "configuration": {
             "chunk_shape": [c, *shape[1:]],
-            "codecs": [_bytes_codec(dtype), {"name": "zstd", "configuration": {"level": level, "checksum": False}},
-                       {"name": "crc32c"}],
+            "codecs": [_bytes_codec(dtype), inner, {"name": "crc32c"}],
             "index_codecs": [{"name": "bytes", "configuration": {"endian": "little"}}, {"name": "crc32c"}],
             "index_location": "end"}}],
         "attributes": attributes or {}, "zarr_format": 3, "node_type": "array", "storage_transformers": [],

@@ -7,11 +7,13 @@ from ldd_data import FieldSpec, TrajectoryWriter
 from ldd_data.format.statistics import _histogram, tokenize
 
 
-def test_fast_reader_equals_zarr_python(tmp_path):
+@pytest.mark.filterwarnings("ignore:Numcodecs codecs are not in the Zarr version 3")
+@pytest.mark.parametrize("codec", ["lz4", "zstd"])
+def test_fast_reader_equals_zarr_python(tmp_path, codec):
     rng = np.random.default_rng(3)
     fields = [FieldSpec("a", "uint8", (24, 80)), FieldSpec("b", "int16", (5, 5, 3)), FieldSpec("c", "float32", (2,), "scalar"),
               FieldSpec("z", "uint8", (7, 7))]
-    with TrajectoryWriter(tmp_path / "ds", fields=fields, shard_bytes=500_000) as w:
+    with TrajectoryWriter(tmp_path / "ds", fields=fields, shard_bytes=500_000, codec=codec) as w:
         for n in (1, 67, 68, 69, 300, 5):
             w.add_episode(ldd_data.Episode(steps={
                 "a": rng.integers(0, 256, (n, 24, 80), dtype=np.uint8),
@@ -23,7 +25,7 @@ def test_fast_reader_equals_zarr_python(tmp_path):
     for k, sh in enumerate(ds.shards):
         for f in fields:
             fast, ref = ds.array(k, f.name), ds.array(k, f.name, fast=False)
-            assert type(fast).__name__ == "FastShardArray"
+            assert type(fast).__name__ == "FastShardArray" and fast.codec == codec
             n = sh["steps"]
             np.testing.assert_array_equal(fast[0:n], ref[:])
             for _ in range(30):

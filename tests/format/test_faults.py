@@ -214,7 +214,9 @@ def test_manifest_missing_or_broken(dataset, tmp_path):
     with pytest.raises(DatasetError, match="manifest.json: not valid JSON"):
         ldd_data.open(dataset)
     assert "not valid JSON" in validate(dataset).problems[0]
-    (dataset / "manifest.json").write_text(m.replace('"format_version": "1.0"', '"format_version": "7.0"'))
+    bad = m.replace(f'"format_version": "{ldd_data.FORMAT_VERSION}"', '"format_version": "7.0"')
+    assert bad != m
+    (dataset / "manifest.json").write_text(bad)
     with pytest.raises(DatasetError, match="format version 7.0 is not supported"):
         ldd_data.open(dataset)
     (dataset / "manifest.json").unlink()

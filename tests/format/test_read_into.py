@@ -1,5 +1,5 @@
 """LocalDataset.read_into / text_codes give what steps gives; the chunk cache's buffer reuse and
-both zstd decoders (libzstd through ctypes, numcodecs) read the same values."""
+both decoders of each codec (libzstd / liblz4 through ctypes, numcodecs) read the same values."""
 import numpy as np
 import pytest
 
@@ -9,11 +9,11 @@ from ldd_data.format import zarr_shard
 from tests.conftest import ALL_FIELDS, make_episode
 
 
-@pytest.fixture(scope="module")
-def ds_path(tmp_path_factory):
+@pytest.fixture(scope="module", params=["lz4", "zstd"])
+def ds_path(tmp_path_factory, request):
     rng = np.random.default_rng(5)
     out = tmp_path_factory.mktemp("ri") / "ds"
-    with TrajectoryWriter(out, fields=ALL_FIELDS, shard_bytes=60_000) as w:
+    with TrajectoryWriter(out, fields=ALL_FIELDS, shard_bytes=60_000, codec=request.param) as w:
         for n in (5, 70, 1, 140, 33, 69):
             w.add_episode(make_episode(rng, n))
     return out
@@ -70,12 +70,18 @@ def test_base_read_into_matches_local(ds_path):
         np.testing.assert_array_equal(np.asarray(outs[0][n], object), np.asarray(outs[1][n], object))
 
 
-@pytest.mark.parametrize("decoder", ["libzstd", "numcodecs"])
-def test_small_chunk_cache_and_both_decoders(ds_path, monkeypatch, decoder):
+def use_decoder(monkeypatch, decoder: str) -> None:
+    """"lib": libzstd / liblz4 through ctypes (skip when missing); "numcodecs": its codecs."""
     if decoder == "numcodecs":
         monkeypatch.setattr(zarr_shard, "_ZSTD", None)
-    elif zarr_shard._ZSTD is None:
-        pytest.skip("no libzstd here")
+        monkeypatch.setattr(zarr_shard, "_LZ4", None)
+    elif zarr_shard._ZSTD is None or zarr_shard._LZ4 is None:
+        pytest.skip("no libzstd or liblz4 here")
+
+
+@pytest.mark.parametrize("decoder", ["lib", "numcodecs"])
+def test_small_chunk_cache_and_both_decoders(ds_path, monkeypatch, decoder):
+    use_decoder(monkeypatch, decoder)
     ds = ldd_data.open(ds_path)
     ds.set_chunk_cache(1)  # every new chunk reuses the evicted one's buffer
     rng = np.random.default_rng(1)
@@ -88,23 +94,30 @@ def test_small_chunk_cache_and_both_decoders(ds_path, monkeypatch, decoder):
         assert len(fast._cache) <= 1
 
 
-def test_short_chunk_is_named(tmp_path, monkeypatch):
+@pytest.mark.parametrize("codec, lie", [("zstd", False), ("lz4", False), ("lz4", True)])
+def test_short_chunk_is_named(tmp_path, monkeypatch, codec, lie):
     """A chunk whose crc passes but that decompresses short (a broken writer) is an error with
-    either decoder, not a half-filled buffer."""
+    either decoder, not a half-filled buffer; for lz4 also when its size header claims a whole chunk
+    (``lie``)."""
     import google_crc32c
-    from numcodecs import Zstd
+    from numcodecs import LZ4, Zstd
     data = np.arange(2 * 50, dtype=np.int16).reshape(2, 50)
-    zarr_shard.write_array(tmp_path / "a", data, chunk_frames=1)
-    blob = bytes(Zstd().encode(np.zeros(49, np.int16)))  # one value short
+    zarr_shard.write_array(tmp_path / "a", data, chunk_frames=1, codec=codec)
+    blob = bytes((Zstd() if codec == "zstd" else LZ4()).encode(np.zeros(49, np.int16)))  # one value short
+    if lie:
+        blob = (100).to_bytes(4, "little") + blob[4:]
     blob += google_crc32c.value(blob).to_bytes(4, "little")
-    for zstd in (zarr_shard._ZSTD, None):
+    for zstd, lz4 in ((zarr_shard._ZSTD, zarr_shard._LZ4), (None, None)):
         monkeypatch.setattr(zarr_shard, "_ZSTD", zstd)
+        monkeypatch.setattr(zarr_shard, "_LZ4", lz4)
         a = zarr_shard.open_fast(tmp_path / "a")
         np.testing.assert_array_equal(a[0:2], data)
         a._cache.clear()
         with monkeypatch.context() as m:
             m.setattr(zarr_shard.os, "pread", lambda fd, n, off: blob)
-            with pytest.raises(DatasetError, match="chunk 0 decompresses to 98 bytes, expected 100"):
+            with pytest.raises(DatasetError, match=f"{a.file}: chunk 0 "
+                               + ("does not decompress" if lie and lz4 is None else
+                                  "decompresses to 98 bytes, expected 100")):
                 a[0:1]
         a.close()
 
@@ -144,26 +157,30 @@ def test_decode_ahead_reads_the_same(ds_path, threads):
 
 def corrupt_chunk(shard, off: int, n: int, how: str) -> None:
     """Break the stored chunk at ``off`` (``n`` bytes with its crc tail): "crc" flips a byte (its
-    crc32c check fails, found when it is read); "zstd" breaks the zstd frame's magic and fixes the
-    crc (found only by decompressing it, on a decode thread when decoded ahead)."""
+    crc32c check fails, found when it is read); "zstd" (any codec, named so for old callers) breaks
+    the compressed data and fixes the crc (found only by decompressing it, on a decode thread when
+    decoded ahead): a zstd frame's magic, or an lz4 block (after its size header) made of 0xff
+    bytes, a literal run longer than the block."""
     import google_crc32c
     raw = bytearray(shard.read_bytes())
-    raw[off + (20 if how == "crc" else 0)] ^= 0x40
-    if how == "zstd":
+    if how == "crc":
+        raw[off + 20] ^= 0x40
+    elif bytes(raw[off:off + 4]) == b"\x28\xb5\x2f\xfd":
+        raw[off] ^= 0x40
+    else:
+        raw[off + 4:off + n - 4] = b"\xff" * (n - 8)
+    if how != "crc":
         raw[off + n - 4:off + n] = google_crc32c.value(bytes(raw[off:off + n - 4])).to_bytes(4, "little")
     shard.write_bytes(bytes(raw))
 
 
-@pytest.mark.parametrize("how, decoder", [("crc", "libzstd"), ("zstd", "libzstd"), ("zstd", "numcodecs")])
+@pytest.mark.parametrize("how, decoder", [("crc", "lib"), ("zstd", "lib"), ("zstd", "numcodecs")])
 def test_decode_ahead_error_reaches_the_reader(ds_path, tmp_path, monkeypatch, how, decoder):
     """A corrupt chunk decoded ahead: nothing is raised by decode_ahead, reads of other chunks
     work, and the read that reaches it raises the error naming the file (again on a second try,
     decoded serially then)."""
     import shutil
-    if decoder == "numcodecs":
-        monkeypatch.setattr(zarr_shard, "_ZSTD", None)
-    elif zarr_shard._ZSTD is None:
-        pytest.skip("no libzstd here")
+    use_decoder(monkeypatch, decoder)
     p = tmp_path / "ds"
     shutil.copytree(ds_path, p)
     a = ldd_data.open(p).array(0, "tty_chars")

@@ -28,10 +28,11 @@ def assert_episode_equal(ep, got):
         assert (got["action"] == -1).all() and set(got["action_source"]) == {"none"}
 
 
-def test_every_field_kind_round_trips(tmp_path, rng):
+@pytest.mark.parametrize("codec", ["lz4", "zstd"])
+def test_every_field_kind_round_trips(tmp_path, rng, codec):
     eps = [make_episode(rng, n, split=s, logged=l) for n, s, l in
            [(5, "train", True), (1, "train", False), (37, "test", True), (12, "dev", False)]]
-    with TrajectoryWriter(tmp_path / "ds", fields=ALL_FIELDS, shard_bytes=40_000) as w:
+    with TrajectoryWriter(tmp_path / "ds", fields=ALL_FIELDS, shard_bytes=40_000, codec=codec) as w:
         ids = [w.add_episode(e) for e in eps]
     ds = ldd_data.open(tmp_path / "ds")
     assert ids == [0, 1, 2, 3]

@@ -91,12 +91,14 @@ def _convert(w: TrajectoryWriter, kind: str, data: bytes, rel: str, split: str |
 
 
 def ingest_alfworld(root_or_files: str | os.PathLike | Iterable[str | os.PathLike], out: str | os.PathLike,
-                    split: str | None = None, action_free: bool = False, progress: bool = True) -> dict[str, Any]:
+                    split: str | None = None, action_free: bool = False, progress: bool = True,
+                    codec: str = "lz4") -> dict[str, Any]:
     """Ingest ALFRED ``traj_data.json`` trees and ALFWorld ``.jsonl`` traces into dataset ``out``.
 
     ``split``: override the split (default: ALFRED's split folder, a trace's ``split`` key, else
     ``train``). ``action_free``: store no actions (the PDDL plan stays in the episode metadata).
-    Returns the report, also written to ``out/ingest-report.json``.
+    ``codec``: of the dense arrays' chunks, "lz4" or "zstd". Returns the report, also written to
+    ``out/ingest-report.json``.
     """
     from tqdm import tqdm
 
@@ -106,7 +108,7 @@ def ingest_alfworld(root_or_files: str | os.PathLike | Iterable[str | os.PathLik
     out.mkdir(parents=True, exist_ok=True)
     entries: list[dict[str, Any]] = []
     bar = tqdm(total=len(files), desc="ingest alfworld", unit="file", disable=not progress)
-    with TrajectoryWriter(out, fields=FIELDS, name=out.name) as w:
+    with TrajectoryWriter(out, fields=FIELDS, name=out.name, codec=codec) as w:
         for kind, path, rel in files:
             try:
                 if kind == "alfred":

@@ -33,7 +33,7 @@ def _from_row(r) -> GameFiles:
 
 
 def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: str,
-            known: frozenset[str] = frozenset()) -> Iterator[dict[str, Any]]:
+            known: frozenset[str] = frozenset(), codec: str = "lz4") -> Iterator[dict[str, Any]]:
     import ray
 
     from ...format.writer import TrajectoryWriter
@@ -56,7 +56,7 @@ def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: s
         def convert(batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             d = os.path.join(workdir, f"ray-{uuid.uuid4().hex[:12]}")
             entries = []
-            with TrajectoryWriter(d, fields=NETHACK_TTY_FIELDS, name=os.path.basename(d)) as w:
+            with TrajectoryWriter(d, fields=NETHACK_TTY_FIELDS, name=os.path.basename(d), codec=codec) as w:
                 for i in range(len(batch["root"])):
                     row = {k: batch[k][i] for k in batch}
                     entries.append(json.dumps(convert_game(w, _from_row(row), split, salt, known)))

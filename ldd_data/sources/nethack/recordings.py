@@ -131,10 +131,11 @@ def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
 
 
 def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known: frozenset[str],
-             following: dict | None = None) -> dict[str, Any]:
+             following: dict | None = None, codec: str = "lz4") -> dict[str, Any]:
     """``following``: parts of a game -> the parts of the game its worker converts next, whose
     decompression starts in a background thread while this one is converted."""
     from ..ttyrec.container import forget_prefetched, prefetch
+    w.set_codec(codec)  # the writer is the worker's own (parallel.run makes it)
     nxt = following.get(tuple(game.parts)) if following else None
     if nxt:
         prefetch(nxt)
@@ -146,8 +147,9 @@ def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known:
 
 def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, workers: int = 1,
                   engine: str = "local", split: str = "train", salt: str = "ldd",
-                  progress: bool = True, prefetch: bool = True) -> dict[str, Any]:
+                  progress: bool = True, prefetch: bool = True, codec: str = "lz4") -> dict[str, Any]:
     """Ingest every game under ``sources`` into dataset ``out``; writes ``out/ingest-report.json``.
+    ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller, slower to read).
 
     ``prefetch``: each worker decompresses its next game in a second thread while it converts the
     current one (bz2 releases the GIL); the dataset is the same either way."""
@@ -173,13 +175,14 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
 
     if engine == "ray":
         from .ray_engine import run_ray
-        for e in run_ray(games, out, max(1, workers), split, salt, known):
+        for e in run_ray(games, out, max(1, workers), split, salt, known, codec=codec):
             take(e)
     else:
         sizes = [sum(p.stat().st_size for p in g.parts if p.exists()) for g in games]
         chunks = parallel.split_by_size(games, sizes, max(1, workers))
         following = {tuple(a.parts): b.parts for c in chunks for a, b in zip(c, c[1:])} if prefetch else None
-        convert = functools.partial(_convert, split=split, salt=salt, known=known, following=following)
+        convert = functools.partial(_convert, split=split, salt=salt, known=known, following=following,
+                                    codec=codec)
         try:
             for e in parallel.run(chunks, out, NETHACK_TTY_FIELDS, convert, problems):
                 take(e)

@@ -174,10 +174,11 @@ def _read_lines(path: Path) -> list[tuple[int, str]]:
 
 def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.PathLike | TouchdownGraph,
                      out: str | os.PathLike, segmentation: str | os.PathLike | None = None,
-                     split: str | None = None, progress: bool = True) -> dict[str, Any]:
+                     split: str | None = None, progress: bool = True, codec: str = "lz4") -> dict[str, Any]:
     """Ingest every route of the JSON-lines files ``paths`` into dataset ``out``; returns the report
     (also written to ``out/ingest-report.json``). ``graph_dir``: the directory of ``nodes.txt`` and
-    ``links.txt`` (or a loaded TouchdownGraph). ``split``: for all files; default from each file name."""
+    ``links.txt`` (or a loaded TouchdownGraph). ``split``: for all files; default from each file name.
+    ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller, slower to read)."""
     from tqdm import tqdm
 
     t0 = time.perf_counter()
@@ -204,7 +205,7 @@ def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.Pat
 
     out.mkdir(parents=True, exist_ok=True)
     bar = tqdm(total=sum(len(x[2]) for x in files), desc="ingest touchdown", unit="route", disable=not progress)
-    with TrajectoryWriter(out, fields=fields, name=out.name) as w:
+    with TrajectoryWriter(out, fields=fields, name=out.name, codec=codec) as w:
         for path, sp, lines in files:
             for no, line in lines:
                 entries.append(_convert(w, path, no, line, sp, graph, maps))
