@@ -17,10 +17,11 @@ Reading: on a local dataset each lane segment is copied straight from the reader
 cache into the batch (``Dataset.read_into``; the stream limits that cache to the few chunks per
 array its rows need, ``set_chunk_cache``, also on a dataset object passed in), and ``episode_id``,
 ``t`` and ``done`` come from the episodes table (what a valid dataset stores); other datasets are
-read ``readahead`` steps per lane at a time. With ``decode_threads=N > 0`` (default 1 where there
-are two or more CPUs, else 0) the next batch is planned one batch ahead and its zstd chunks are
-decoded on N threads of the reader (``LocalDataset.decode_ahead``) while this batch is copied;
-batches, cursors and errors are exactly those of N = 0. Step text comes as per-distinct-string ids
+read ``readahead`` steps per lane at a time. With ``decode_threads=N > 0`` (default 0) the next batch
+is planned one batch ahead and its chunks are decoded on N threads of the reader
+(``LocalDataset.decode_ahead``) while this batch is copied; batches, cursors and errors are exactly
+those of N = 0. It pays for zstd-compressed datasets (+1..20% on 2 cores); with lz4 (the default
+codec since format 1.1) decoding is cheap and the hand-off costs more than it saves, so it is off. Step text comes as per-distinct-string ids
 (``Dataset.text_codes``), each distinct string is tokenised once per stream (``Vocab.encode_table``),
 and a batch's text is one gather from that token table.
 
@@ -55,7 +56,7 @@ import ldd_data
 from .vocab import EPISODE_TEXT, Vocab, load_vocab, manifest_fingerprint
 
 STATE_VERSION = 1
-DECODE_THREADS = 1 if (os.cpu_count() or 1) > 1 else 0  # default decode_threads (module docstring)
+DECODE_THREADS = 0  # default decode_threads (module docstring: worth 1 for zstd datasets, not for lz4)
 RESERVED = ("reward", "timestamp")
 
 

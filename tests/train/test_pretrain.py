@@ -187,18 +187,19 @@ def test_cli_errors_and_registry(tiny, tmp_path, monkeypatch):
 
 
 def test_nethack_beats_copying_on_held_out_games(tmp_path):
-    """A short CPU run on NLE-recorded games; evaluation on 2 games it never trained on."""
+    """A short CPU run on NLE-recorded games; evaluation on 2 games it never trained on. (NLE's
+    NetHackChallenge cannot be seeded, so the games differ between runs: 120 steps leave a margin.)"""
     from ldd_data.sources.nethack.record import record
     from ldd_data.sources.nethack.recordings import ingest_ttyrec
     record(tmp_path / "rec", 10, "walk", 0, 300, progress=False)
     ingest_ttyrec([tmp_path / "rec"], tmp_path / "ds", progress=False)
-    res = pretrain(PretrainConfig(dataset=str(tmp_path / "ds"), out=str(tmp_path / "run"), steps=80, batch_size=8,
-                                  seq_len=4, lr=2e-3, log_every=20, eval_every=0, eval_batches=4, holdout=0.2,
+    res = pretrain(PretrainConfig(dataset=str(tmp_path / "ds"), out=str(tmp_path / "run"), steps=120, batch_size=8,
+                                  seq_len=4, lr=2e-3, log_every=20, eval_every=0, eval_batches=6, holdout=0.2,
                                   progress=False, threads=1, model_args={"hidden": 64, "channels": 16}))
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())
     assert cfg["dataset"]["eval"] == {"episodes": 2} and cfg["model"]["encoder"] == "nethack"
     ev = res["eval"]
-    assert ev["cells"] == 4 * 8 * 4 * 24 * 80
+    assert ev["cells"] == 6 * 8 * 4 * 24 * 80
     assert ev["cell_acc"] > ev["copy_acc"], ev
     assert ev["changed_acc"] > 0.1, ev
 
