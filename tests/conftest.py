@@ -1,5 +1,8 @@
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -42,3 +45,15 @@ def make_episode(rng: np.random.Generator, n: int, split: str = "train", logged:
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+def hub_cache(tmp_path: Path, folder: Path, repo: str = "ldd-test/tiny") -> Path:
+    """A Hugging Face cache laid out as huggingface_hub writes one, holding ``folder`` as the one
+    snapshot of dataset ``repo``: the Hub itself cannot be reached here, its offline lookup can."""
+    owner, name = repo.split("/")
+    commit = "0123456789abcdef0123456789abcdef01234567"
+    base = tmp_path / "cache" / f"datasets--{owner}--{name}"
+    (base / "refs").mkdir(parents=True)
+    (base / "refs" / "main").write_text(commit)
+    shutil.copytree(folder, base / "snapshots" / commit)
+    return tmp_path / "cache"

@@ -16,7 +16,7 @@ import pytest
 import ldd_data
 from ldd_data import TrajectoryWriter
 from ldd_data.hub import export_hf
-from tests.conftest import ALL_FIELDS, make_episode
+from tests.conftest import ALL_FIELDS, hub_cache, make_episode
 
 
 @pytest.fixture(scope="module")
@@ -92,16 +92,6 @@ def test_card_declares_configs_and_splits(exported):
     assert json.loads((out / "ldd_manifest.json").read_text())["export"]["splits"] == rows
 
 
-def _hub_cache(tmp_path, out, repo="ldd-test/tiny"):
-    owner, name = repo.split("/")
-    commit = "0123456789abcdef0123456789abcdef01234567"
-    base = tmp_path / "cache" / f"datasets--{owner}--{name}"
-    (base / "refs").mkdir(parents=True)
-    (base / "refs" / "main").write_text(commit)
-    shutil.copytree(out, base / "snapshots" / commit)
-    return tmp_path / "cache"
-
-
 def _run(code, cache, offline=True):
     env = {**os.environ, "HF_HUB_CACHE": str(cache), "HF_HUB_OFFLINE": "1" if offline else "0"}
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
@@ -109,7 +99,7 @@ def _run(code, cache, offline=True):
 
 def test_open_repo_id_from_the_hub_cache_offline(exported, tmp_path):
     path, out, _ = exported
-    cache = _hub_cache(tmp_path, out)
+    cache = hub_cache(tmp_path, out)
     r = _run("import ldd_data\nds = ldd_data.open('ldd-test/tiny')\n"
              "e = ds.episode(2)\nprint(type(ds).__name__, ds.num_steps, len(e['message']), int(e['tty_chars'].sum()))", cache)
     assert r.returncode == 0, r.stderr

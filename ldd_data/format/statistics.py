@@ -8,7 +8,6 @@ from __future__ import annotations
 import heapq
 import math
 import re
-from collections import Counter
 from typing import Any
 
 import numpy as np

@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import os
 import queue
 import threading
 from typing import Any, Iterable, Sequence

@@ -73,8 +73,7 @@ def choose_fields(ds, cfg: PretrainConfig) -> tuple[str, str, list[str], list[st
     unknown = drop - set(avail)
     if unknown:
         raise KeyError(f"{ds.name}: cannot drop {sorted(unknown)}: no such fields (fields: {sorted(avail)})")
-    encoder = cfg.model or default_encoder({n: FieldInfo(k, "", ()) if k != "grid" else
-                                            FieldInfo(k, "", (), classes=1) for n, k in avail.items()})
+    encoder = cfg.model or default_encoder(avail)
     if encoder not in ENCODERS:
         raise KeyError(f"unknown model {encoder!r}; known: {sorted(ENCODERS)}")
     target = cfg.target or ("tty_chars" if "tty_chars" in avail else

@@ -30,10 +30,11 @@ for _cls in (NetHackEncoder, GridTextEncoder, TextOnlyEncoder):
     register_encoder(_cls.name, _cls)
 
 
-def default_encoder(fields: dict[str, FieldInfo]) -> str:
-    if "tty_chars" in fields:
+def default_encoder(kinds: dict[str, str]) -> str:
+    """The encoder for data with these fields (name -> kind)."""
+    if "tty_chars" in kinds:
         return "nethack"
-    if any(f.kind == "grid" and f.classes for f in fields.values()):
+    if "grid" in kinds.values():
         return "grid_text"
     return "text"
 

@@ -45,15 +45,24 @@ class FieldInfo:
 
 
 class Encoder(nn.Module):
-    """Base class: subclasses set ``rep_dim`` and ``inputs`` (the field names they read) and
-    implement ``forward(obs, state=None, done=None) -> EncoderOutput``."""
+    """Base class: subclasses set ``rep_dim`` and ``inputs`` (the field names they read), optionally
+    a recurrent ``core`` (a :class:`Core`), and implement ``forward(obs, state=None, done=None) ->
+    EncoderOutput``, passing their fused features through ``self.recur``."""
 
     rep_dim: int
     inputs: tuple[str, ...] = ()
     cell_dim: int = 0                    # F of ``cells``; 0 when the encoder has no per-cell features
 
+    # no class-level ``core = None``: nn.Module keeps submodules in ``_modules``, which a class
+    # attribute would shadow
     def initial_state(self, batch_size: int, device=None) -> State:
-        return None
+        core = getattr(self, "core", None)
+        return core.initial_state(batch_size, device) if core is not None else None
+
+    def recur(self, h: torch.Tensor, state: State, done: torch.Tensor | None):
+        """Features [B, T, D] through the core (when there is one): (rep, next state)."""
+        core = getattr(self, "core", None)
+        return core(h, state, done) if core is not None else (h, state)
 
     def copy_source(self, obs: dict, target: str) -> torch.Tensor | None:
         """The current ids of the prediction target as this encoder sees them (-1 where hidden), for

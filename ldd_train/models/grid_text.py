@@ -75,9 +75,6 @@ class GridTextEncoder(Encoder):
         texts = [n for n, k in available.items() if k in ("text", "episode_text") and n not in ID_FIELDS]
         return grids[:1] + texts
 
-    def initial_state(self, batch_size: int, device=None):
-        return self.core.initial_state(batch_size, device) if self.core is not None else None
-
     def forward(self, obs: dict, state=None, done=None) -> EncoderOutput:
         g = obs[self.grid].long()
         B, T = g.shape[:2]
@@ -104,6 +101,5 @@ class GridTextEncoder(Encoder):
         for layer in self.layers:
             x, read = layer(x, text, mask)
         h = self.fuse(torch.cat([x.amax(dim=(2, 3)), read], -1)).view(B, T, -1)
-        if self.core is not None:
-            h, state = self.core(h, state, done)
+        h, state = self.recur(h, state, done)
         return EncoderOutput(h, state, x.view(B, T, *x.shape[1:]))

@@ -62,9 +62,6 @@ class NetHackEncoder(Encoder):
     def wants(available: dict[str, str]) -> list[str]:
         return [n for n in ("tty_chars", "tty_colors", "tty_cursor", "message", "status") if n in available]
 
-    def initial_state(self, batch_size: int, device=None):
-        return self.core.initial_state(batch_size, device) if self.core is not None else None
-
     def copy_source(self, obs: dict, target: str):
         if target != "tty_chars":
             return super().copy_source(obs, target)
@@ -99,8 +96,7 @@ class NetHackEncoder(Encoder):
         for n, enc in self.text.items():
             feats.append(encode_distinct(enc, obs[n].flatten(0, 1))[1])
         h = self.fuse(torch.cat(feats, -1)).view(B, T, -1)
-        if self.core is not None:
-            h, state = self.core(h, state, done)
+        h, state = self.recur(h, state, done)
         return EncoderOutput(h, state, cells.view(B, T, *cells.shape[1:]))
 
     def _crop(self, x: torch.Tensor, cursor: torch.Tensor) -> torch.Tensor:

@@ -37,9 +37,6 @@ class TextOnlyEncoder(Encoder):
         return [n for n, k in available.items()
                 if (n == "observation" or n in GOAL_FIELDS or n in COMMAND_FIELDS) and k in ("text", "episode_text")]
 
-    def initial_state(self, batch_size: int, device=None):
-        return self.core.initial_state(batch_size, device) if self.core is not None else None
-
     def forward(self, obs: dict, state=None, done=None) -> EncoderOutput:
         B, T = obs[self.observation].shape[:2]
         summaries, cells = [], None
@@ -49,6 +46,5 @@ class TextOnlyEncoder(Encoder):
             if n == self.observation:
                 cells = feats.transpose(1, 2)                             # [N, F, L]
         h = self.fuse(torch.cat(summaries, -1)).view(B, T, -1)
-        if self.core is not None:
-            h, state = self.core(h, state, done)
+        h, state = self.recur(h, state, done)
         return EncoderOutput(h, state, cells.reshape(B, T, *cells.shape[1:]))

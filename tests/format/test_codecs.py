@@ -94,7 +94,7 @@ def test_corrupt_lz4_chunk_is_named(tmp_path, rng, monkeypatch, decoder, threads
     ds.decode_ahead([(0, 2 * c)], ["tty_chars"])
     out = np.zeros((c, 24, 80), np.uint8)
     ds.read_into(0, c, {"tty_chars": out})
-    with pytest.raises(DatasetError, match=rf"arrays.zarr/tty_chars/c/0/0/0: chunk 1 does not decompress") as e:
+    with pytest.raises(DatasetError, match=r"arrays.zarr/tty_chars/c/0/0/0: chunk 1 does not decompress") as e:
         ds.read_into(c, c + 1, {"tty_chars": out[:1]})
     assert str(shard) in str(e.value)
     # a size header that disagrees with the chunk shape (crc fixed): named too

@@ -232,14 +232,10 @@ def test_pretrain_from_a_hub_repo_id(tiny, tmp_path):
     writes one; the Hub itself cannot be reached here)."""
     import ldd_data
     from ldd_data.hub import export_hf
+    from tests.conftest import hub_cache
     export_hf(ldd_data.open(tiny), tmp_path / "export")
-    commit = "89abcdef0123456789abcdef0123456789abcdef"
-    repo = tmp_path / "hub" / "datasets--ldd-test--synthetic"
-    (repo / "refs").mkdir(parents=True)
-    (repo / "refs" / "main").write_text(commit)
-    (repo / "snapshots").mkdir()
-    (tmp_path / "export").rename(repo / "snapshots" / commit)
-    env = dict(os.environ, PYTHONPATH=str(ROOT), HF_HUB_CACHE=str(tmp_path / "hub"), HF_HUB_OFFLINE="1")
+    cache = hub_cache(tmp_path, tmp_path / "export", "ldd-test/synthetic")
+    env = dict(os.environ, PYTHONPATH=str(ROOT), HF_HUB_CACHE=str(cache), HF_HUB_OFFLINE="1")
     r = subprocess.run([sys.executable, "-m", "ldd_train.cli", "pretrain", "--dataset", "ldd-test/synthetic",
                         "--out", str(tmp_path / "run"), "--steps", "3", "--log-every", "1", "--seq-len", "4",
                         "--holdout", "0.25", "--eval-batches", "1", "--no-progress", "--threads", "1"],
