@@ -107,3 +107,20 @@ def test_ingest_commands_pass_the_codec(tmp_path, monkeypatch, command):
         assert seen[-1] == want
     r = run(*args, "--codec", "snappy")
     assert r.exit_code == 2 and "snappy" in r.output
+
+
+def test_ingest_ttyrec_prefetch_flag_reaches_the_ingester(tmp_path, monkeypatch):
+    import ldd_data.sources.nethack.recordings as rec
+    seen = []
+
+    def fake(*a, **kw):
+        seen.append(kw["prefetch"])
+        return {"summary": {"games": 0, "ok": 0, "skipped": 0, "failed": 0, "frames": 0, "seconds": 0},
+                "problems": [], "sources": []}
+    monkeypatch.setattr(rec, "ingest_ttyrec", fake)
+    src = tmp_path / "src"
+    src.mkdir()
+    for extra, want in (([], True), (["--no-prefetch"], False), (["--prefetch"], True)):
+        r = run("ingest", "ttyrec", src, "--out", tmp_path / "ds", *extra)
+        assert r.exit_code == 0, r.output
+        assert seen[-1] is want

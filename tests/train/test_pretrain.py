@@ -258,3 +258,23 @@ def test_held_out_episodes_never_reach_training(tiny, tmp_path):
     assert seen and seen <= set(train["episodes"])
     with pytest.raises(KeyError, match="no episodes"):
         WindowStream(ds, 4, 5, episodes=[999])
+
+
+def test_evaluate_a_teacher_on_another_dataset(tiny, tmp_path):
+    """`ldd-train evaluate` scores a teacher on data it never saw, with the teacher's own vocabularies,
+    and refuses a dataset without the fields the model reads."""
+    pretrain(small(dataset=tiny, out=str(tmp_path / "run"), steps=60))
+    other = synthetic.make(tmp_path / "other", 8, 12, seed=5)
+    r = CliRunner().invoke(main, ["evaluate", "--model", str(tmp_path / "run" / "teacher.pt"), "--dataset", other,
+                                  "--batches", "4", "--batch-size", "8"])
+    assert r.exit_code == 0, r.output
+    ev = json.loads(r.output.strip().splitlines()[-1])
+    assert ev["cells"] == 4 * 8 * 4 * 36
+    assert ev["copy_acc"] == pytest.approx(34 / 36, abs=0.01)
+    assert ev["cell_acc"] > ev["copy_acc"]
+    from ldd_data import Episode, FieldSpec, TrajectoryWriter
+    with TrajectoryWriter(tmp_path / "bare", fields=[FieldSpec("grid", "uint8", (6, 6), "grid", "")]) as w:
+        w.add_episode(Episode(steps={"grid": synthetic.episode("up", (0, 0), 6, (1, 1)).steps["grid"]}, source="t"))
+    r = CliRunner().invoke(main, ["evaluate", "--model", str(tmp_path / "run" / "teacher.pt"),
+                                  "--dataset", str(tmp_path / "bare")])
+    assert r.exit_code == 2 and "note" in r.output and "does not have" in r.output
