@@ -14,7 +14,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from .._jit import HAVE_NUMBA, njit
+from ..jit import HAVE_NUMBA, njit
 from .schema import FieldSpec
 
 # Tokens for statistics (not the training tokenizer): lower-cased runs of word characters.

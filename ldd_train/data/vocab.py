@@ -20,7 +20,7 @@ from typing import Iterable
 
 import numpy as np
 
-from ldd_data._jit import HAVE_NUMBA, njit
+from ldd_data.jit import HAVE_NUMBA, njit
 
 VOCAB_VERSION = 1
 PAD, UNK = "<pad>", "<unk>"

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from ..._jit import njit
+from ...jit import njit
 from ...format.schema import FieldSpec
 
 ROWS, COLS = 24, 80
