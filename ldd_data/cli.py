@@ -1,13 +1,18 @@
-"""`ldd-data`: ingest, inspect, validate and export datasets. Thin: parse, call, print."""
+"""`ldd-data`: ingest, inspect, validate and export datasets. Thin: parse, call, print.
+
+The commands that need environments (``ingest rollouts``) are added by ``ldd_envs.commands``, whose
+``main`` (this group, completed) is the ``ldd-data`` console script: ldd_data never imports
+ldd_envs or ldd_train.
+"""
 from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import click
 
 from . import __version__
+from .sources.report import IngestReport
 
 
 def _open(path):
@@ -94,47 +99,27 @@ def export_hf(dataset, out):
                f"load with datasets.load_dataset({out!r}) or upload with huggingface_hub.upload_large_folder")
 
 
-def _codec_option(f):
-    """--codec, shared by every ingest command."""
+def codec_option(f):
+    """--codec, shared by every ingest command (``ldd_envs.commands`` uses it too)."""
     return click.option("--codec", type=click.Choice(["lz4", "zstd"]), default="lz4", show_default=True,
                         help="Chunk codec of the dense arrays: lz4 reads ~4x faster, zstd is ~2.5x smaller.")(f)
 
 
-@main.group()
+def report_and_exit(report: IngestReport, out: str) -> None:
+    """How every ingest command ends: problems and failed inputs on stderr, one line on stdout,
+    exit 1 when anything failed (after every good input was ingested)."""
+    for p in report.problems:
+        click.echo(f"problem: {p}", err=True)
+    for error in report.failures():
+        click.echo(f"failed: {error}", err=True)
+    click.echo(report.headline(out))
+    if report.failed:
+        sys.exit(1)
+
+
+@main.group()  # ldd_envs.commands adds `rollouts` (ldd_data may not import ldd_envs)
 def ingest():
     """Convert native sources into a dataset."""
-
-
-@ingest.command("rollouts")
-@click.option("--env", "env_id", required=True, help="Environment id (rtfm-*, messenger-*, nethack; see ldd_envs).")
-@click.option("--policy", default="expert", show_default=True,
-              help="expert (scripted oracle), random, a policy the environment offers (nethack: walk), "
-                   "or the path of an exported policy (torch.export).")
-@click.option("--episodes", type=int, required=True)
-@click.option("--split", default="train", show_default=True, help="Split of the environment's games / manuals.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--max-steps", type=int, default=None, help="Stop an episode after this many actions.")
-@click.option("--workers", type=int, default=1, show_default=True)
-@click.option("--action-free/--with-actions", default=True, show_default=True,
-              help="Leave the policy's actions out (the paper's demonstrations are action-free).")
-@click.option("--out", required=True, help="Dataset directory (created, or resumed).")
-@_codec_option
-def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, action_free, out, codec):
-    """Play a policy in an environment and write its episodes (resumable: written slots are skipped)."""
-    from ldd_envs.rollouts import REPORT, ingest_rollouts as run
-    try:
-        r = run(env_id, out, episodes, policy=policy, split=split, seed=seed, max_steps=max_steps,
-                action_free=action_free, workers=workers, progress=True, codec=codec)
-    except (KeyError, ValueError) as e:
-        raise click.ClickException(str(e.args[0] if e.args else e)) from None
-    s = r["summary"]
-    win = "-" if s["win_rate"] is None else f"{s['win_rate']:.3f}"
-    click.echo(f"{out}: {s['ok']} episodes written ({s['steps']} steps, win rate {win}), {s['skipped']} already there; "
-               f"report: {Path(out) / REPORT}")
-    if r["problems"]:
-        for p in r["problems"]:
-            click.echo(f"problem: {p}", err=True)
-        sys.exit(1)
 
 
 @ingest.command("ttyrec")
@@ -146,27 +131,16 @@ def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, a
 @click.option("--salt", default="ldd", show_default=True, help="Salt of the player-name pseudonyms.")
 @click.option("--prefetch/--no-prefetch", default=True, show_default=True,
               help="Each worker decompresses its next game on a second thread while converting the current one.")
-@_codec_option
+@codec_option
 def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, codec):
     """NetHack recordings (files or directories: public-server, NLE, loose) into a dataset.
 
     Writes OUT/ingest-report.json; exits 1 when any game failed, after ingesting every good one.
     Run it again to skip what is in and retry what failed.
     """
-    from .sources.nethack.recordings import REPORT, ingest_ttyrec as run
-    r = run(sources, out, workers=workers, engine=engine, split=split, salt=salt, progress=True, prefetch=prefetch,
-            codec=codec)
-    s = r["summary"]
-    for p in r["problems"]:
-        click.echo(f"problem: {p}", err=True)
-    for e in r["sources"]:
-        if e["status"] == "failed":
-            click.echo(f"failed: {e['error']}", err=True)
-    rate = s["frames"] / s["seconds"] if s["seconds"] else 0.0
-    click.echo(f"{out}: {s['games']} games: {s['ok']} ingested, {s['skipped']} already in, {s['failed']} failed; "
-               f"{s['frames']} frames in {s['seconds']:.1f} s ({rate:,.0f} frames/s); report: {Path(out) / REPORT}")
-    if s["failed"] or r["problems"]:
-        sys.exit(1)
+    from .sources.nethack import recordings
+    report_and_exit(recordings.ingest_ttyrec(sources, out, workers=workers, engine=engine, split=split, salt=salt,
+                                             progress=True, prefetch=prefetch, codec=codec), out)
 
 
 @ingest.command("alfworld")
@@ -174,15 +148,15 @@ def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, codec):
 @click.option("--out", required=True, help="Dataset directory (created, or resumed).")
 @click.option("--split", default=None, help="Override the split (default: ALFRED's folder, a trace's split, else train).")
 @click.option("--action-free", is_flag=True, help="Store no actions (the expert's commands / PDDL plan stay out of steps).")
-@_codec_option
+@codec_option
 def ingest_alfworld(roots, out, split, action_free, codec):
     """ALFRED traj_data.json trees and ALFWorld .jsonl traces into a dataset (docs/alfworld.md).
 
     Writes OUT/ingest-report.json; exits 1 when any file failed, after ingesting every good one.
     """
-    from .sources.alfworld import REPORT, ingest_alfworld as run
-    r = run(list(roots), out, split=split, action_free=action_free, progress=True, codec=codec)
-    _report_and_exit(r, out, REPORT, "steps")
+    from .sources import alfworld
+    report_and_exit(alfworld.ingest_alfworld(list(roots), out, split=split, action_free=action_free, progress=True,
+                                             codec=codec), out)
 
 
 @ingest.command("touchdown")
@@ -193,31 +167,16 @@ def ingest_alfworld(roots, out, split, action_free, codec):
               help="maj_ds_a10.npz-style maps (one 47x128 class map per panorama): adds views and captions.")
 @click.option("--split", default=None, help="Override the split (default: from each file name).")
 @click.option("--out", required=True, help="Dataset directory (created, or resumed).")
-@_codec_option
+@codec_option
 def ingest_touchdown(paths, graph_dir, segmentation, split, out, codec):
     """Touchdown routes (official JSON lines) into a dataset (docs/touchdown.md).
 
     Routes that name an unknown panorama or take an unlinked step are reported and skipped.
     Writes OUT/ingest-report.json; exits 1 when any route failed, after ingesting every good one.
     """
-    from .sources.touchdown import ingest_touchdown as run
-    from .sources.touchdown.ingest import REPORT
-    r = run(list(paths), graph_dir, out, segmentation=segmentation, split=split, progress=True, codec=codec)
-    _report_and_exit(r, out, REPORT, "steps")
-
-
-def _report_and_exit(r: dict, out: str, report_name: str, unit: str) -> None:
-    s = r["summary"]
-    for p in r.get("problems", []):
-        click.echo(f"problem: {p}", err=True)
-    for e in r["sources"]:
-        if e["status"] == "failed":
-            click.echo(f"failed: {e['error']}", err=True)
-    n = s.get(unit, 0)
-    click.echo(f"{out}: {s['ok']} ingested, {s['skipped']} already in, {s['failed']} failed; {n} {unit}; "
-               f"report: {Path(out) / report_name}")
-    if s["failed"] or r.get("problems"):
-        sys.exit(1)
+    from .sources import touchdown
+    report_and_exit(touchdown.ingest_touchdown(list(paths), graph_dir, out, segmentation=segmentation, split=split,
+                                               progress=True, codec=codec), out)
 
 
 @main.group()

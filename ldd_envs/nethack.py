@@ -14,9 +14,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from ldd_data.sources.nethack.kernels import window_candidates
 from ldd_data.sources.nethack.policy import CHARACTER, ENV_ID, WALK_KEYS, choose_action
-from ldd_data.sources.nethack.screen import (NETHACK_TTY_FIELDS, STAT_FIELDS, message_line, overlay_text,
-                                             parse_status, status_lines, window_candidates)
+from ldd_data.sources.nethack.screen import NETHACK_TTY_FIELDS, message_line, overlay_text, status_lines
+from ldd_data.sources.nethack.status import STAT_FIELDS, parse_status
+from ldd_data.sources.tty import COLS, ROWS
 
 from .base import LddEnv, Policy
 
@@ -31,8 +33,8 @@ class NetHackEnv(LddEnv):
         self.keys = [int(a) for a in self._env.unwrapped.actions]
         self.action_space = gym.spaces.Discrete(len(self.keys))
         self.observation_space = gym.spaces.Dict({
-            "tty_chars": gym.spaces.Box(0, 255, (24, 80), np.uint8),
-            "tty_colors": gym.spaces.Box(-127, 127, (24, 80), np.int8),
+            "tty_chars": gym.spaces.Box(0, 255, (ROWS, COLS), np.uint8),
+            "tty_colors": gym.spaces.Box(-127, 127, (ROWS, COLS), np.int8),
             "tty_cursor": gym.spaces.Box(0, 255, (2,), np.uint8)})
         self._mask = np.ones(len(self.keys), bool)
         self._status_cache: dict[str, dict] = {}

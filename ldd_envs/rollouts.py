@@ -13,20 +13,22 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import inspect
 import json
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
-from ldd_data import parallel
-from ldd_data.format.files import atomic_write_json
+from ldd_data import Episode, parallel
 from ldd_data.format.schema import Provenance, normalise_fields
+from ldd_data.sources.report import REPORT, IngestReport
 
-from . import make, make_policy
+from . import env_class, make, make_policy
 
-REPORT = "ingest-report.json"
+__all__ = ["REPORT", "ingest_rollouts", "play", "slot_key"]
 CONVERTER = "ldd.rollouts"
 CONVERTER_VERSION = "1"
 
@@ -93,7 +95,6 @@ def _convert(w, index: int, env_id: str, env_kwargs: dict, policy: str, split: s
 
 
 def _episode(cols, env_id, policy, split, lang, info, ep, seed, index, max_steps, key):
-    from ldd_data import Episode
     return Episode(
         steps=cols, source=f"rollout:{env_id}:{policy}", split=split, task=lang.get("task"),
         manual=lang.get("manual"), goal=lang.get("goal"), instruction=lang.get("instruction"),
@@ -111,11 +112,10 @@ def _env_cache(env_id: str, kwargs_json: str):
 
 def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "expert", split: str = "train",
                     seed: int = 0, max_steps: int | None = None, action_free: bool = True, workers: int = 1,
-                    env_kwargs: dict | None = None, progress: bool = True, codec: str = "lz4") -> dict[str, Any]:
-    """Play ``episodes`` episodes into dataset ``out``; writes ``out/ingest-report.json``.
-    ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller, slower to read)."""
-    from tqdm import tqdm
-
+                    env_kwargs: dict | None = None, progress: bool = True, codec: str = "lz4") -> IngestReport:
+    """Play ``episodes`` episodes into dataset ``out``; returns the report, also written to
+    ``out/ingest-report.json``. ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller,
+    slower to read)."""
     out = Path(out)
     env_kwargs = dict(env_kwargs or {})
     if "split" not in env_kwargs and _takes_split(env_id):
@@ -146,16 +146,12 @@ def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "
         bar.set_postfix(refresh=False, steps=steps, won=f"{wins / max(done, 1):.2f}")
     bar.close()
     ok = [e for e in entries if e["status"] == "ok"]
-    report = {"sources": entries, "problems": problems, "summary": {
-        "episodes": episodes, "ok": len(ok), "skipped": sum(e["status"] == "skipped" for e in entries), "failed": 0,
-        "steps": sum(e["steps"] for e in entries), "win_rate": float(np.mean([e["won"] for e in ok])) if ok else None,
-        "seconds": round(time.perf_counter() - t0, 3), "recovered_episodes": recovered, "workers": workers}}
-    atomic_write_json(out / REPORT, report)
-    return report
+    win_rate = float(np.mean([e["won"] for e in ok])) if ok else None
+    report = IngestReport({"episodes": episodes}, "steps", entries, problems, time.perf_counter() - t0,
+                          {"win_rate": win_rate, "recovered_episodes": recovered, "workers": workers},
+                          shown=("win_rate",))
+    return report.write(out)
 
 
 def _takes_split(env_id: str) -> bool:
-    import inspect
-
-    from . import env_class
     return "split" in inspect.signature(env_class(env_id)[0]).parameters

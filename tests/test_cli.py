@@ -9,8 +9,9 @@ from click.testing import CliRunner
 
 import ldd_data
 from ldd_data import Episode, TrajectoryWriter
-from ldd_data.cli import main
 from ldd_data.sources.nethack.screen import NETHACK_TTY_FIELDS
+from ldd_data.sources.report import IngestReport
+from ldd_envs.commands import main
 
 
 @pytest.fixture
@@ -93,8 +94,7 @@ def test_ingest_commands_pass_the_codec(tmp_path, monkeypatch, command):
 
     def fake(*a, **kw):
         seen.append(kw["codec"])
-        return {"summary": {"games": 0, "ok": 0, "skipped": 0, "failed": 0, "frames": 0, "seconds": 0, "steps": 0,
-                            "win_rate": None}, "problems": [], "sources": []}
+        return IngestReport({"inputs": 0})
     monkeypatch.setattr(importlib.import_module(target[0]), target[1], fake)
     src = tmp_path / "src"
     src.mkdir()
@@ -115,8 +115,7 @@ def test_ingest_ttyrec_prefetch_flag_reaches_the_ingester(tmp_path, monkeypatch)
 
     def fake(*a, **kw):
         seen.append(kw["prefetch"])
-        return {"summary": {"games": 0, "ok": 0, "skipped": 0, "failed": 0, "frames": 0, "seconds": 0},
-                "problems": [], "sources": []}
+        return IngestReport({"games": 0}, "frames")
     monkeypatch.setattr(rec, "ingest_ttyrec", fake)
     src = tmp_path / "src"
     src.mkdir()

@@ -4,7 +4,7 @@ from click.testing import CliRunner
 
 import ldd_data
 import ldd_envs
-from ldd_data.cli import main
+from ldd_envs.commands import main
 from ldd_data.sources.nethack.screen import NETHACK_TTY_FIELDS, language_fields
 from ldd_data.validate import validate
 from ldd_envs.rollouts import ingest_rollouts

@@ -164,8 +164,9 @@ def test_public_server_layout_multipart_game_with_xlogfile(tmp_path):
 
 def test_interrupted_parallel_run_is_recovered(recorded, tmp_path):
     from ldd_data.format.writer import TrajectoryWriter
+    from ldd_data.parallel import WORKERS_DIR
+    from ldd_data.sources.nethack.convert import convert_game
     from ldd_data.sources.nethack.layout import discover
-    from ldd_data.sources.nethack.recordings import WORKERS_DIR, convert_game
     from ldd_data.sources.nethack.screen import NETHACK_TTY_FIELDS
     out = tmp_path / "ds"
     games, _ = discover([recorded])

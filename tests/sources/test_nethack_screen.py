@@ -60,7 +60,7 @@ def test_language_fields_batch_equals_per_frame():
 
 
 def test_window_candidates_kernel_matches_a_plain_search():
-    from ldd_data.sources.nethack.screen import window_candidates
+    from ldd_data.sources.nethack.kernels import window_candidates
     markers = (b"(end)", b"--More--", b" of ")
     rng = np.random.default_rng(0)
     frames = np.stack([screen({r: (int(rng.integers(0, 60)), str(w))})
@@ -123,7 +123,7 @@ def _py(kernel):
 
 
 def test_screen_kernels_compiled_equal_python():
-    from ldd_data.sources.nethack import screen as sc
+    from ldd_data.sources.nethack import kernels as sc, status as st
     rng = np.random.default_rng(2)
     lines = _variants(rng, 60)
     frames = np.stack([screen({0: (0, "You see--More--"), 22: TOP, 23: (0, t), 5: (3, "(end)")}) for t in lines]
@@ -136,16 +136,16 @@ def test_screen_kernels_compiled_equal_python():
         a, b = sc._distinct_kernel(w), _py(sc._distinct_kernel)(w)
     assert (a[0] == b[0]).all() and (a[1] == b[1]).all()
     blocks = frames[:, 22:]
-    ta, tb = sc._status_texts(blocks, sc._SPACE), _py(sc._status_texts)(blocks, sc._SPACE)
+    ta, tb = sc.status_texts(blocks, sc.SPACE), _py(sc.status_texts)(blocks, sc.SPACE)
     assert all((x == y).all() for x, y in zip(ta, tb))
-    ma, mb = sc._message_texts(frames[:, 0], sc._SPACE), _py(sc._message_texts)(frames[:, 0], sc._SPACE)
+    ma, mb = sc.message_texts(frames[:, 0], sc.SPACE), _py(sc.message_texts)(frames[:, 0], sc.SPACE)
     assert all((x == y).all() for x, y in zip(ma, mb))
-    pa_, pb = sc._parse_bottoms(blocks, ta[2]), _py(sc._parse_bottoms)(blocks, ta[2])
+    pa_, pb = st.parse_bottoms(blocks, ta[2]), _py(st.parse_bottoms)(blocks, ta[2])
     assert all((x == y).all() for x, y in zip(pa_, pb)) and pa_[4].sum() > 10
 
 
 def test_distinct_blocks_match_numpy_unique():
-    from ldd_data.sources.nethack.screen import _distinct
+    from ldd_data.sources.nethack.kernels import distinct as _distinct
     rng = np.random.default_rng(3)
     for shape in ((500, 80), (500, 2, 80), (300, 13), (1, 80)):
         a = rng.integers(0, 3, shape, dtype=np.uint8)
@@ -157,7 +157,7 @@ def test_distinct_blocks_match_numpy_unique():
 
 
 def test_window_markers_at_every_column():
-    from ldd_data.sources.nethack.screen import window_candidates
+    from ldd_data.sources.nethack.kernels import window_candidates
     frames, want = [], []
     for marker in ("(end)", "--More--", "(1 of 2)", " of ", "(en)", "--Mor--", " o f "):
         for col in range(80):

@@ -6,8 +6,9 @@ step per text observation). ``record`` plays the real ALFWorld TextWorld games w
 expert to produce traces; ``ingest`` discovers files, writes, reports and resumes. docs/alfworld.md
 documents the conventions.
 """
+from ..report import REPORT
 from .fields import FIELDS
-from .ingest import REPORT, ingest_alfworld
+from .ingest import ingest_alfworld
 from .record import AlfworldUnavailable, record_alfworld
 
 __all__ = ["FIELDS", "REPORT", "AlfworldUnavailable", "ingest_alfworld", "record_alfworld"]

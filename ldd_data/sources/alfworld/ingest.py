@@ -13,12 +13,11 @@ import time
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
-from ...format.files import atomic_write_json
 from ...format.writer import TrajectoryWriter
+from ..report import IngestReport
 from . import alfred, traces
 from .fields import FIELDS
 
-REPORT = "ingest-report.json"
 TRAJ_NAME = "traj_data.json"
 TRACE_SUFFIX = ".jsonl"
 
@@ -92,7 +91,7 @@ def _convert(w: TrajectoryWriter, kind: str, data: bytes, rel: str, split: str |
 
 def ingest_alfworld(root_or_files: str | os.PathLike | Iterable[str | os.PathLike], out: str | os.PathLike,
                     split: str | None = None, action_free: bool = False, progress: bool = True,
-                    codec: str = "lz4") -> dict[str, Any]:
+                    codec: str = "lz4") -> IngestReport:
     """Ingest ALFRED ``traj_data.json`` trees and ALFWorld ``.jsonl`` traces into dataset ``out``.
 
     ``split``: override the split (default: ALFRED's split folder, a trace's ``split`` key, else
@@ -126,13 +125,8 @@ def ingest_alfworld(root_or_files: str | os.PathLike | Iterable[str | os.PathLik
                             failed=sum(e["status"] == "failed" for e in entries))
     bar.close()
     ok = [e for e in entries if e["status"] == "ok"]
-    report = {"sources": entries, "problems": problems,
-              "summary": {"files": len(files), "sources": len(entries), "ok": len(ok),
-                          "skipped": sum(e["status"] == "skipped" for e in entries),
-                          "failed": sum(e["status"] == "failed" for e in entries),
-                          "episodes": len(ok), "steps": sum(e["steps"] for e in ok),
-                          "alfred": sum(e["kind"] == "alfred" for e in ok),
-                          "traces": sum(e["kind"] == "trace" for e in ok),
-                          "action_free": bool(action_free), "seconds": round(time.perf_counter() - t0, 3)}}
-    atomic_write_json(out / REPORT, report)
-    return report
+    report = IngestReport({"files": len(files), "sources": len(entries)}, "steps", entries, problems,
+                          time.perf_counter() - t0,
+                          {"episodes": len(ok), "alfred": sum(e["kind"] == "alfred" for e in ok),
+                           "traces": sum(e["kind"] == "trace" for e in ok), "action_free": bool(action_free)})
+    return report.write(out)

@@ -1,4 +1,12 @@
-"""NetHack sources: tty screens from live NLE play (and, later, ttyrec recordings)."""
+"""NetHack sources: ttyrec recordings and the language read off the 24x80 tty screen.
+
+``screen`` (the fields, the per-screen readers, ``language_fields`` for a batch), with ``status``
+(the status-line parsers) and ``kernels`` (compiled passes over batches) beside it; ``layout``
+and ``xlogfile`` find games and their outcomes; ``convert`` turns one game into one episode;
+``recordings`` (local workers) and ``ray_engine`` (Ray Data) are the two ingest drivers;
+``record`` and ``policy`` play NLE to make recordings of our own. Live play as an environment is
+``ldd_envs.nethack``, which reads its screens with the same functions.
+"""
 from .screen import NETHACK_TTY_FIELDS, message_line, status_lines
 
 __all__ = ["NETHACK_TTY_FIELDS", "message_line", "status_lines"]

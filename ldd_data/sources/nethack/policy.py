@@ -9,7 +9,6 @@ import numpy as np
 
 ENV_ID = "NetHackChallenge-v0"
 CHARACTER = "mon-hum-neu-mal"  # the paper's human monk
-LICENCE = "NetHack General Public License"
 POLICIES = ("random", "walk")
 WALK_KEYS = [ord(c) for c in "hjklyubn"] + [ord("s"), ord(",")]
 RETURN, ESCAPE = 13, 27

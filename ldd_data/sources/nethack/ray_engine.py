@@ -16,7 +16,11 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from ... import parallel
+from ...format.writer import TrajectoryWriter
+from .convert import convert_game
 from .layout import GameFiles
+from .screen import NETHACK_TTY_FIELDS
 from .xlogfile import Game
 
 
@@ -34,12 +38,7 @@ def _from_row(r) -> GameFiles:
 
 def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: str,
             known: frozenset[str] = frozenset(), codec: str = "lz4") -> Iterator[dict[str, Any]]:
-    import ray
-
-    from ...format.writer import TrajectoryWriter
-    from ... import parallel
-    from .recordings import WORKERS_DIR, convert_game
-    from .screen import NETHACK_TTY_FIELDS
+    import ray  # optional (ldd[ray]): imported only when this engine runs
 
     if not games:
         return
@@ -51,7 +50,7 @@ def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: s
     try:
         ctx = ray.data.DataContext.get_current()
         ctx.enable_progress_bars = False
-        workdir = str(out / WORKERS_DIR)
+        workdir = str(out / parallel.WORKERS_DIR)
 
         def convert(batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             d = os.path.join(workdir, f"ray-{uuid.uuid4().hex[:12]}")

@@ -1,6 +1,7 @@
 """Touchdown sources: the street graph (distances for the reward) and the route ingester."""
+from ..report import REPORT
 from .graph import GraphError, TouchdownGraph, haversine_m
-from .ingest import REPORT, ingest_touchdown, split_from_name, touchdown_fields
+from .ingest import ingest_touchdown, split_from_name, touchdown_fields
 from .views import CLASS_NAMES, WINDOW, SegmentationMaps, caption, facing_column, view_window
 
 __all__ = ["CLASS_NAMES", "GraphError", "REPORT", "SegmentationMaps", "TouchdownGraph", "WINDOW", "caption",

@@ -25,9 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from ...format.files import atomic_write_json
 from ...format.schema import FieldSpec, Provenance
 from ...format.writer import SPLIT_RE, TrajectoryWriter
+from ..report import IngestReport
 from .graph import GraphError, TouchdownGraph
 from .views import WINDOW, SegmentationMaps, caption, view_window
 
@@ -35,7 +35,6 @@ CONVERTER = "ldd.touchdown"
 CONVERTER_VERSION = "1"
 LICENCE = "CC-BY-4.0"  # the Touchdown repository (routes and graph); panorama imagery is not included
 SOURCE = "touchdown"
-REPORT = "ingest-report.json"
 REQUIRED = ("route_id", "navigation_text", "route_panoids")
 SPLITS = ("train", "dev", "test")
 
@@ -174,7 +173,7 @@ def _read_lines(path: Path) -> list[tuple[int, str]]:
 
 def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.PathLike | TouchdownGraph,
                      out: str | os.PathLike, segmentation: str | os.PathLike | None = None,
-                     split: str | None = None, progress: bool = True, codec: str = "lz4") -> dict[str, Any]:
+                     split: str | None = None, progress: bool = True, codec: str = "lz4") -> IngestReport:
     """Ingest every route of the JSON-lines files ``paths`` into dataset ``out``; returns the report
     (also written to ``out/ingest-report.json``). ``graph_dir``: the directory of ``nodes.txt`` and
     ``links.txt`` (or a loaded TouchdownGraph). ``split``: for all files; default from each file name.
@@ -213,20 +212,12 @@ def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.Pat
     bar.close()
     if maps is not None:
         maps.close()
-    report = {
-        "sources": entries, "problems": [],
-        "summary": {"files": len(files), "routes": sum(len(x[2]) for x in files),
-                    "ok": sum(e["status"] == "ok" for e in entries),
-                    "skipped": sum(e["status"] == "skipped" for e in entries),
-                    "failed": sum(e["status"] == "failed" for e in entries),
-                    "steps": sum(e["steps"] for e in entries), "seconds": round(time.perf_counter() - t0, 3),
-                    "graph": {"path": graph.path, "sha256": graph.sha256, "panoramas": len(graph),
-                              "links": graph.num_links},
-                    "segmentation": None if maps is None else {"path": str(maps.path), "sha256": maps.sha256,
-                                                               "maps": len(maps), "shape": list(maps.shape)}},
-    }
-    atomic_write_json(out / REPORT, report)
-    return report
+    report = IngestReport(
+        {"files": len(files), "routes": sum(len(x[2]) for x in files)}, "steps", entries, [], time.perf_counter() - t0,
+        {"graph": {"path": graph.path, "sha256": graph.sha256, "panoramas": len(graph), "links": graph.num_links},
+         "segmentation": None if maps is None else {"path": str(maps.path), "sha256": maps.sha256,
+                                                    "maps": len(maps), "shape": list(maps.shape)}})
+    return report.write(out)
 
 
 def _convert(w: TrajectoryWriter, path: Path, no: int, line: str, split: str, graph: TouchdownGraph,

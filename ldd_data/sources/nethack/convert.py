@@ -1,0 +1,119 @@
+"""One NetHack game (its ordered ttyrec parts) into a writer: decode, read the language, write.
+
+Both ingest drivers call :func:`convert_game`: the local one (``recordings``: this process, or
+forked workers) and the Ray one (``ray_engine``). A game is one source and one episode; its source
+key is the sha256 of its files' sha256s, so a rerun skips games already in and a game whose file
+changed is new. A game that fails to decode leaves nothing behind and comes back as a failed entry.
+"""
+from __future__ import annotations
+
+import hashlib
+import itertools
+import time
+import traceback
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from ...format.files import sha256_file
+from ...format.schema import Provenance
+from ...format.writer import TrajectoryWriter
+from ..ttyrec import TtyrecError, decode, detect
+from .layout import GameFiles
+from .screen import language_fields
+from .xlogfile import episode_metadata
+
+CONVERTER = "ldd.ttyrec"
+CONVERTER_VERSION = "1"
+LICENCE = "NetHack General Public License"
+BATCH = 1024  # frames decoded, parsed and appended at a time
+
+
+def game_key(game: GameFiles) -> tuple[str, list[str]]:
+    """(source key, sha256 of each part)."""
+    shas = [sha256_file(p) for p in game.parts]
+    key = shas[0] if len(shas) == 1 else hashlib.sha256("\n".join(shas).encode()).hexdigest()
+    return key, shas
+
+
+def _episode_header(game: GameFiles, key: str, shas: list[str], salt: str, info=None) -> dict[str, Any]:
+    """``info``: the first part's TtyrecInfo when the decoder already read it."""
+    if info is None:
+        info = detect(game.parts[0])
+    meta: dict[str, Any] = {"layout": game.layout, "parts": game.rel, "part_sha256": shas,
+                            "ttyrec_version": info.version, "compression": info.compression,
+                            "decoder": f"{CONVERTER} {CONVERTER_VERSION}"}
+    won = score = death = None
+    if game.game is not None:
+        meta["xlogfile"] = episode_metadata(game.game, salt)
+        won, score, death = game.game.won, game.game.fields.get("points"), game.game.death
+    else:
+        meta["xlogfile"] = None
+    return {"meta": meta, "won": won, "score": None if score is None else float(score), "death": death,
+            "version": info.version}
+
+
+def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", salt: str = "ldd",
+                 known: frozenset[str] = frozenset()) -> dict[str, Any]:
+    """Decode one game into the writer; returns its report entry (never raises for bad input).
+    ``known``: source keys already in the target dataset (a worker's writer cannot see them)."""
+    rel = game.rel
+    entry: dict[str, Any] = {"source": rel[0] if len(rel) == 1 else rel, "layout": game.layout}
+    t0 = time.perf_counter()
+    try:
+        key, shas = game_key(game)
+    except OSError as e:
+        return {**entry, "status": "failed", "error": f"{game.parts[0]}: unreadable ({e.strerror or e})", "frames": 0}
+    entry["sha256"] = key
+    if key in known or w.has_source(key):
+        return {**entry, "status": "skipped", "frames": 0}
+    frames = 0
+    try:
+        infos: list = []
+        batches = decode(game.parts, batch_size=BATCH, info_out=infos)
+        first = next(batches, None)  # opens the first part: its format is known from here on
+        head = _episode_header(game, key, shas, salt, infos[0] if infos else None)
+        with w.source(key, path=rel[0], converter=CONVERTER, converter_version=CONVERTER_VERSION,
+                      licence=LICENCE, parts=rel):
+            h = w.begin_episode("ttyrec", split, task="play NetHack",
+                                provenance=Provenance(rel[0], key, CONVERTER, CONVERTER_VERSION, LICENCE),
+                                metadata=head["meta"])
+            last_score = None
+            for batch in itertools.chain([first] if first is not None else [], batches):
+                steps = _steps(batch, head["version"], last_score)
+                if len(batch.score):
+                    logged = batch.score[batch.score >= 0]
+                    last_score = int(logged[-1]) if len(logged) else last_score
+                h.append(steps)
+                frames += len(batch)
+            if frames == 0:
+                raise ValueError("no terminal output in the recording")
+            h.finish(won=head["won"], score=head["score"], death=head["death"])
+    except Exception as e:  # any failure of one game is reported, and the next game goes on
+        msg = str(e) if isinstance(e, (TtyrecError, ValueError, OSError)) else (
+            f"{type(e).__name__}: {e} ({traceback.format_exc(limit=3).splitlines()[-3].strip()})")
+        if not any(str(p) in msg for p in game.parts):
+            msg = f"{game.parts[0]}: {msg}"
+        return {**entry, "status": "failed", "error": msg, "frames": 0}
+    return {**entry, "status": "ok", "frames": frames, "xlogfile": game.game is not None,
+            "seconds": round(time.perf_counter() - t0, 3)}
+
+
+_SOURCES = pa.array(["none", "logged"], pa.string())
+
+
+def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
+    chars = batch.tty_chars
+    steps: dict[str, Any] = {"tty_chars": chars, "tty_colors": batch.tty_colors, "tty_cursor": batch.tty_cursor,
+                             "timestamp": batch.timestamp, **language_fields(chars, arrays=True)}
+    if version >= 2:  # keypresses are logged: the key pressed after each frame
+        act = batch.action.astype(np.int64)
+        steps["action"] = pa.array(act, pa.int64(), mask=act < 0)
+        steps["action_source"] = _SOURCES.take(pa.array((act >= 0).view(np.int8)))
+    if version >= 3:  # in-game score: its change is the reward, as in NLE's score task
+        score = batch.score.astype(np.float64)
+        prev = np.concatenate([[np.nan if last_score is None else last_score], score[:-1]])
+        scored = (score >= 0) & (prev >= 0)
+        steps["reward"] = pa.array(np.where(scored, score - prev, np.nan), pa.float64(), mask=~scored)
+    return steps

@@ -1,0 +1,201 @@
+"""Compiled passes over batches of screens [T, 24, 80]: distinct rows, window markers, text cuts.
+
+Most frames of a recording repeat the rows of the frame before, so these kernels compare rows as
+64-bit words and do the real work only where something changed; ``screen.language_fields`` then
+decodes each distinct message row and status block once. Each kernel also runs as plain Python
+(``ldd_data.jit``), and tests require the two to agree.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ...jit import njit
+
+# Python's str.isspace over latin-1: what rstrip() removes from a decoded row.
+SPACE = np.array([chr(i).isspace() for i in range(256)], np.bool_)
+
+
+@njit
+def _row_marker(row: np.ndarray) -> bool:
+    """Whether one screen row holds '(end)', '--More--' or ' of '. Keyed on the byte of each
+    marker that maps rarely show (')', 'M', 'f'), not on '-' or '(' (walls and items)."""
+    w = row.shape[0]
+    for c in range(1, w):
+        ch = row[c]
+        if ch == 41:  # (end)
+            if (c >= 4 and row[c - 4] == 40 and row[c - 3] == 101 and row[c - 2] == 110
+                    and row[c - 1] == 100):
+                return True
+        elif ch == 77:  # --More--
+            if (c >= 2 and c + 5 < w and row[c - 2] == 45 and row[c - 1] == 45 and row[c + 1] == 111
+                    and row[c + 2] == 114 and row[c + 3] == 101 and row[c + 4] == 45 and row[c + 5] == 45):
+                return True
+        elif ch == 102:  # ' of ' as in (2 of 3)
+            if c >= 2 and c + 1 < w and row[c - 2] == 32 and row[c - 1] == 111 and row[c + 1] == 32:
+                return True
+    return False
+
+
+def _words(block: np.ndarray) -> np.ndarray:
+    """Blocks [T, R, W] of bytes as [T, R, ceil(W / 8)] uint64 words (zero padded), for compares."""
+    block = np.ascontiguousarray(block, np.uint8)
+    w = block.shape[-1]
+    if w % 8:
+        pad = np.zeros(block.shape[:-1] + (8 - w % 8,), np.uint8)
+        block = np.concatenate([block, pad], axis=-1)
+    return block.view(np.uint64)
+
+
+@njit
+def _window_kernel(chars: np.ndarray, words: np.ndarray) -> np.ndarray:
+    n, h, _ = chars.shape
+    out = np.zeros(n, np.bool_)
+    rows = np.zeros(h, np.bool_)
+    for t in range(n):
+        found = False
+        for r in range(1, h):
+            if t > 0:
+                same = True
+                for c in range(words.shape[2]):
+                    if words[t, r, c] != words[t - 1, r, c]:
+                        same = False
+                        break
+                if same:
+                    found |= rows[r]
+                    continue
+            rows[r] = _row_marker(chars[t, r])
+            found |= rows[r]
+        out[t] = found
+    return out
+
+
+def window_candidates(chars: np.ndarray) -> np.ndarray:
+    """Frames [T, 24, 80] whose rows 1.. hold '(end)', '--More--' or ' of ' (a window's last line).
+
+    A row's answer depends on the row alone, and most rows repeat from the frame before, so only
+    the rows that changed are searched."""
+    chars = np.ascontiguousarray(chars, np.uint8)
+    return _window_kernel(chars, _words(chars))
+
+
+@njit
+def _distinct_kernel(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n, k = words.shape
+    inverse = np.empty(n, np.int64)
+    first = np.empty(n, np.int64)
+    size = 16
+    while size < 2 * n:
+        size *= 2
+    table = np.full(size, -1, np.int64)  # open addressing: slot -> distinct id
+    m = 0
+    for t in range(n):
+        if t > 0:
+            same = True
+            for c in range(k):
+                if words[t, c] != words[t - 1, c]:
+                    same = False
+                    break
+            if same:
+                inverse[t] = inverse[t - 1]
+                continue
+        h = np.uint64(1469598103934665603)
+        for c in range(k):
+            h = (h ^ words[t, c]) * np.uint64(1099511628211)
+        h ^= h >> np.uint64(29)
+        slot = np.int64(h & np.uint64(size - 1))
+        while True:
+            d = table[slot]
+            if d < 0:
+                table[slot] = m
+                first[m] = t
+                inverse[t] = m
+                m += 1
+                break
+            r = first[d]
+            same = True
+            for c in range(k):
+                if words[t, c] != words[r, c]:
+                    same = False
+                    break
+            if same:
+                inverse[t] = d
+                break
+            slot = (slot + 1) & (size - 1)
+    return first[:m].copy(), inverse
+
+
+def distinct(block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(first frame showing each distinct block, in order of appearance; inverse) for blocks
+    [T, ...] of bytes. Compiled: a frame equal to the one before costs one compare, the others a
+    hash lookup (with a full compare, so it is exact)."""
+    n = len(block)
+    flat = np.ascontiguousarray(block, np.uint8).reshape(n, 1, -1)
+    with np.errstate(over="ignore"):  # the hash wraps (what uncompiled numpy warns about)
+        return _distinct_kernel(_words(flat).reshape(n, -1))
+
+
+@njit
+def _rstrip_end(row: np.ndarray, end: int, space: np.ndarray) -> int:
+    while end > 0 and space[row[end - 1]]:
+        end -= 1
+    return end
+
+
+@njit
+def message_texts(rows: np.ndarray, space: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """message_line of each row [M, 80], as latin-1 bytes (buffer, offsets)."""
+    m, w = rows.shape
+    buf = np.empty(m * w, np.uint8)
+    off = np.zeros(m + 1, np.int64)
+    more = np.array([45, 45, 77, 111, 114, 101, 45, 45], np.uint8)  # --More--
+    p = 0
+    for i in range(m):
+        e = 0
+        if rows[i, 0] != 32:
+            e = _rstrip_end(rows[i], w, space)
+            if e >= 8:
+                tail = True
+                for j in range(8):
+                    if rows[i, e - 8 + j] != more[j]:
+                        tail = False
+                        break
+                if tail:
+                    e = _rstrip_end(rows[i], e - 8, space)
+        for c in range(e):
+            buf[p + c] = rows[i, c]
+        p += e
+        off[i + 1] = p
+    return buf[:p], off
+
+
+@njit
+def status_texts(blocks: np.ndarray, space: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """status_lines of each block [M, 2, 80], as latin-1 bytes (buffer, offsets), and the length
+    of each block's last line."""
+    m, _, w = blocks.shape
+    buf = np.empty(m * (2 * w + 1), np.uint8)
+    off = np.zeros(m + 1, np.int64)
+    last = np.zeros(m, np.int64)
+    p = 0
+    for i in range(m):
+        e0 = _rstrip_end(blocks[i, 0], w, space)
+        e1 = _rstrip_end(blocks[i, 1], w, space)
+        last[i] = e1
+        if e0 or e1:
+            for c in range(e0):
+                buf[p + c] = blocks[i, 0, c]
+            p += e0
+            buf[p] = 10
+            p += 1
+            for c in range(e1):
+                buf[p + c] = blocks[i, 1, c]
+            p += e1
+        off[i + 1] = p
+    return buf[:p], off, last
+
+
+def decode_texts(buf: np.ndarray, off: np.ndarray) -> list[str]:
+    big = buf.tobytes().decode("latin-1")
+    o = off.tolist()
+    return [big[a:b] for a, b in zip(o[:-1], o[1:])]
+

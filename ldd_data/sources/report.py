@@ -1,0 +1,91 @@
+"""What one ingest run did: the report every ingest command writes and the CLI prints.
+
+Every ingester (ttyrec recordings, Touchdown routes, ALFWorld files, environment rollouts) gives
+one entry per input it was handed (``source``, ``status`` ok / skipped / failed, ``error`` when
+failed, and what it wrote: ``steps`` or ``frames``) and collects problems that belong to no
+single input (a path that is not there, a worker that died). :class:`IngestReport` counts them
+the same way for all, writes ``<dataset>/ingest-report.json`` (``{"sources", "problems",
+"summary"}``) and makes the one line the CLI prints.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..format.files import atomic_write_json
+
+REPORT = "ingest-report.json"
+STATUSES = ("ok", "skipped", "failed")
+
+
+@dataclass
+class IngestReport:
+    """The entries and problems of one ingest run, and the summary counted from them."""
+
+    found: dict[str, int]
+    """What the run was given, counted in its own units, first in the summary: ``{"games": 7}``,
+    ``{"files": 2, "routes": 9}``."""
+    amount: str = "steps"
+    """The per-entry quantity summed into the summary (``steps``, or ``frames`` for recordings)."""
+    sources: list[dict[str, Any]] = field(default_factory=list)
+    """One entry per input, in the order they were done."""
+    problems: list[str] = field(default_factory=list)
+    """What went wrong outside any one input; a run with problems exits 1."""
+    seconds: float = 0.0
+    """Wall time of the run."""
+    details: dict[str, Any] = field(default_factory=dict)
+    """Source-specific summary entries, after the common ones (workers, engine, graph, ...)."""
+    shown: tuple[str, ...] = ()
+    """Keys of ``details`` that the printed line shows too (rollouts: the win rate)."""
+
+    def count(self, status: str) -> int:
+        """Entries with ``status`` (ok, skipped, failed)."""
+        return sum(e["status"] == status for e in self.sources)
+
+    @property
+    def total(self) -> int:
+        """``amount`` summed over the entries."""
+        return sum(e.get(self.amount, 0) for e in self.sources)
+
+    @property
+    def failed(self) -> bool:
+        """Whether any input failed or the run had a problem (the CLI then exits 1)."""
+        return bool(self.count("failed") or self.problems)
+
+    def summary(self) -> dict[str, Any]:
+        return {**self.found, **{s: self.count(s) for s in STATUSES}, self.amount: self.total,
+                "seconds": round(self.seconds, 3), **self.details}
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON of ``ingest-report.json``."""
+        return {"sources": self.sources, "problems": self.problems, "summary": self.summary()}
+
+    def __getitem__(self, key: str) -> Any:
+        """The JSON view, as ``ingest-report.json`` reads back: ``report["summary"]["ok"]``."""
+        return self.to_dict()[key]
+
+    def write(self, out: str | os.PathLike) -> IngestReport:
+        """Write ``out/ingest-report.json`` atomically; returns the report."""
+        atomic_write_json(Path(out) / REPORT, self.to_dict())
+        return self
+
+    def failures(self) -> list[str]:
+        """The error of every failed entry."""
+        return [e["error"] for e in self.sources if e["status"] == "failed"]
+
+    def headline(self, out: str | os.PathLike) -> str:
+        """One line: what was found, what became of it, how much was written and how fast."""
+        found = ", ".join(f"{n} {unit}" for unit, n in self.found.items())
+        rate = self.total / self.seconds if self.seconds else 0.0
+        shown = "".join(f", {k.replace('_', ' ')} {_show(self.details.get(k))}" for k in self.shown)
+        return (f"{out}: {found}: {self.count('ok')} ingested, {self.count('skipped')} already in, "
+                f"{self.count('failed')} failed; {self.total} {self.amount} in {self.seconds:.1f} s "
+                f"({rate:,.0f} {self.amount}/s){shown}; report: {Path(out) / REPORT}")
+
+
+def _show(v: Any) -> str:
+    if v is None:
+        return "-"
+    return f"{v:.3f}" if isinstance(v, float) else str(v)

@@ -1,0 +1,48 @@
+"""The ``ldd-data`` program: ``ldd_data``'s commands plus those that need environments.
+
+Packages import downwards only: ``ldd_data`` (format, sources) <- ``ldd_envs`` (environments,
+experts, the rollout recorder) <- ``ldd_train``. ``ingest rollouts`` plays an environment, so it
+lives here, in the package that owns environments, and is added to ``ldd_data.cli``'s ``ingest``
+group; the ``ldd-data`` console script is this module's ``main``. ``ldd_data.cli.main`` on its
+own has every other command.
+"""
+from __future__ import annotations
+
+import click
+
+from ldd_data import cli as data_cli
+
+from . import rollouts
+
+main = data_cli.main
+
+
+@click.command("rollouts")
+@click.option("--env", "env_id", required=True, help="Environment id (rtfm-*, messenger-*, nethack; see ldd_envs).")
+@click.option("--policy", default="expert", show_default=True,
+              help="expert (scripted oracle), random, a policy the environment offers (nethack: walk), "
+                   "or the path of an exported policy (torch.export).")
+@click.option("--episodes", type=int, required=True)
+@click.option("--split", default="train", show_default=True, help="Split of the environment's games / manuals.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--max-steps", type=int, default=None, help="Stop an episode after this many actions.")
+@click.option("--workers", type=int, default=1, show_default=True)
+@click.option("--action-free/--with-actions", default=True, show_default=True,
+              help="Leave the policy's actions out (the paper's demonstrations are action-free).")
+@click.option("--out", required=True, help="Dataset directory (created, or resumed).")
+@data_cli.codec_option
+def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, action_free, out, codec):
+    """Play a policy in an environment and write its episodes (resumable: written slots are skipped)."""
+    try:
+        report = rollouts.ingest_rollouts(env_id, out, episodes, policy=policy, split=split, seed=seed,
+                                          max_steps=max_steps, action_free=action_free, workers=workers,
+                                          progress=True, codec=codec)
+    except (KeyError, ValueError) as e:
+        raise click.ClickException(str(e.args[0] if e.args else e)) from None
+    data_cli.report_and_exit(report, out)
+
+
+data_cli.ingest.add_command(ingest_rollouts)
+
+if __name__ == "__main__":
+    main()
