@@ -1,9 +1,10 @@
 """ldd_data: demonstrations from their native formats into one action-free trajectory format."""
-__version__ = "0.1.0"
-
-from .format import (FORMAT_VERSION, DatasetError, Episode, FieldSpec, Provenance, SchemaError,  # noqa: E402
+from .backends import open_dataset as open  # noqa: A001 (the public name: ldd_data.open)
+from .format import (FORMAT_VERSION, DatasetError, Episode, FieldSpec, Provenance, SchemaError,
                      TrajectoryWriter, WriterError)
-from .format.reader import Dataset, LocalDataset, open_dataset as open  # noqa: E402,A001
+from .format.dataset import Dataset
+from .format.reader import LocalDataset
+from .version import __version__
 
 __all__ = ["FORMAT_VERSION", "Dataset", "DatasetError", "Episode", "FieldSpec", "LocalDataset", "Provenance",
            "SchemaError", "TrajectoryWriter", "WriterError", "open", "__version__"]

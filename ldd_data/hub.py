@@ -18,12 +18,15 @@ from typing import Any, Iterable
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
+from tqdm import tqdm
 
-from . import __version__
+from .format.cache import LRU
+from .format.dataset import Dataset
 from .format.files import DatasetError, atomic_write_json, read_json
-from .format.reader import LRU, Dataset
 from .format.schema import FieldSpec, episode_schema, step_schema
+from .version import __version__
 
 EXPORT_MANIFEST = "ldd_manifest.json"
 ROWS_PER_GROUP = 1024
@@ -32,7 +35,7 @@ REPO_ID_RE = re.compile(r"^[A-Za-z0-9][\w.\-]*/[\w.\-]+$")
 
 
 def hf_feature(spec: FieldSpec):
-    import datasets
+    import datasets  # optional and ~1.5 s to import: only when exporting
     value = "string" if spec.dtype == "string" else spec.dtype
     if not spec.shape:
         return datasets.Value(value)
@@ -91,7 +94,7 @@ def _split_bytes(root: Path, sub: str, split: str) -> int:
 
 
 def dataset_card(manifest: dict[str, Any], splits: list[str], rows: dict[str, int], root: Path) -> str:
-    import yaml
+    import yaml  # only for the card
 
     fields = [FieldSpec.from_json(f) for f in manifest["fields"]]
     spec = {f.name: f for f in fields}
@@ -137,8 +140,6 @@ def dataset_card(manifest: dict[str, Any], splits: list[str], rows: dict[str, in
 
 def export_hf(ds: Dataset, out: str | Path, chunk_steps: int = 4096, progress: bool = False) -> dict[str, Any]:
     """Write ``ds`` as a Hub-ready folder at ``out`` (replaced atomically); returns row counts per split."""
-    from tqdm import tqdm
-
     out = Path(out)
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -154,7 +155,7 @@ def export_hf(ds: Dataset, out: str | Path, chunk_steps: int = 4096, progress: b
     bar = tqdm(total=ds.num_steps, unit="step", desc="export", disable=not progress)
     ep_out_schema = episode_schema().append(pa.field("split_offset", pa.int64()))
     for split in splits:
-        sub = ep.filter(pa.compute.equal(ep["split"], split))
+        sub = ep.filter(pc.equal(ep["split"], split))
         (tmp / "steps" / split).mkdir(parents=True)
         (tmp / "episodes" / split).mkdir(parents=True)
         writer, part, in_file, row = None, 0, 0, 0
@@ -203,7 +204,7 @@ def resolve_repo(repo_id: str, revision: str | None = None) -> Path:
     """A Hub dataset repo id -> a local snapshot folder (the cache; honours HF_HUB_OFFLINE)."""
     if not REPO_ID_RE.match(repo_id):
         raise DatasetError(f"{repo_id}: no such dataset directory (and not a Hub repo id 'owner/name')")
-    from huggingface_hub import snapshot_download
+    from huggingface_hub import snapshot_download  # only for repo ids (~0.4 s to import)
     try:
         return Path(snapshot_download(repo_id=repo_id, repo_type="dataset", revision=revision))
     except Exception as e:  # offline without cache, not found, no network: all mean "cannot open"
@@ -221,7 +222,13 @@ def _read_group(pf: pq.ParquetFile, path: Path, g: int) -> pa.Table:
 
 
 class HubDataset(Dataset):
-    """An exported folder (local, or a Hub snapshot in the cache), read with pyarrow."""
+    """An exported folder (local, or a Hub snapshot in the cache), read with pyarrow.
+
+    It offers ``Dataset``'s public methods. Of the fast-reading ones it keeps the base's
+    fallbacks: ``direct_reads`` and ``decodes_ahead`` are False (every read goes through Arrow
+    row groups), ``set_chunk_cache`` is ignored (its cache is of row groups, ``cache_groups``),
+    ``decode_ahead`` does nothing and ``set_decode_threads`` refuses more than 0.
+    """
 
     def __init__(self, path: str | Path, cache_groups: int = 8):
         self.root = Path(path)

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .format.reader import Dataset
+from .format.dataset import Dataset
+from .format.schema import EPISODE_LANGUAGE
 
 
 def render_grid(a: np.ndarray, as_text: bool) -> list[str]:
@@ -32,7 +33,7 @@ def render_step(ds: Dataset, episode_id: int, t: int) -> str:
     table, _ = ds.read(offset, offset + 1, fields=[f.name for f in ds.fields if not f.dense])
     raw = {n: table[n][0].as_py() for n in table.column_names}
     L = [f"episode {episode_id} ({info['split']}, {info['source']}) step {t} of {info['length']}"]
-    for k in ("task", "instruction", "goal", "manual"):
+    for k in sorted(EPISODE_LANGUAGE, key=lambda k: k == "manual"):  # the long manual last
         if info.get(k):
             L.append(f"{k}: {info[k]}")
     for f in ds.fields:

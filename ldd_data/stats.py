@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from .format.reader import Dataset
+from .format.dataset import Dataset
 
 
 def _bytes_on_disk(ds: Dataset) -> dict[str, int]:

@@ -8,10 +8,12 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+from tqdm import tqdm
 
 from .format.files import DatasetError, read_json, sha256_file
 from .format.manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
 from .format.schema import ACTION_SOURCE_RE, FieldSpec, episode_schema, normalise_fields, step_schema
+from .hub import EXPORT_MANIFEST, HubDataset
 
 
 @dataclass
@@ -27,12 +29,9 @@ class Report:
 
 def validate(path: str | Path, checksums: bool = True, progress: bool = False) -> Report:
     """Every problem found, not just the first. ``checksums=False`` skips hashing the data files."""
-    from tqdm import tqdm
-
     root = Path(path)
     rep = Report()
     P = rep.problems.append
-    from .hub import EXPORT_MANIFEST
     if not (root / MANIFEST).exists() and (root / EXPORT_MANIFEST).exists():
         return validate_export(root, rep)
     try:
@@ -165,7 +164,6 @@ def validate(path: str | Path, checksums: bool = True, progress: bool = False) -
 
 def validate_export(root: Path, rep: Report) -> Report:
     """An exported Hub folder: every Parquet file readable, rows per split as the export says."""
-    from .hub import EXPORT_MANIFEST, HubDataset
     P = rep.problems.append
     try:
         m = read_json(root / EXPORT_MANIFEST)

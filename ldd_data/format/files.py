@@ -1,4 +1,4 @@
-"""Small file-system helpers: checksums, atomic writes, the writer lock, the dataset error."""
+"""Small file-system helpers: checksums, atomic writes, and the errors that name a file."""
 from __future__ import annotations
 
 import hashlib
@@ -10,6 +10,10 @@ from typing import Any
 
 class DatasetError(Exception):
     """A dataset that cannot be read or written as asked; the message names the file."""
+
+
+class WriterError(DatasetError):
+    """A write the writer refuses (wrong use, or a dataset it cannot add to)."""
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -62,45 +66,3 @@ def read_json(path: Path) -> Any:
         raise DatasetError(f"{path}: missing") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise DatasetError(f"{path}: not valid JSON ({e})") from None
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-class WriterLock:
-    """One writer per dataset directory; a lock left by a dead process is taken over."""
-
-    def __init__(self, root: Path):
-        self.path = root / ".writer.lock"
-        self.held = False
-
-    def acquire(self) -> None:
-        for _ in range(2):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                try:
-                    pid = int(self.path.read_text().strip() or 0)
-                except (OSError, ValueError):
-                    pid = 0
-                if pid and _pid_alive(pid):
-                    raise DatasetError(f"{self.path}: dataset is being written by process {pid}") from None
-                self.path.unlink(missing_ok=True)
-                continue
-            with os.fdopen(fd, "w") as f:
-                f.write(str(os.getpid()))
-            self.held = True
-            return
-        raise DatasetError(f"{self.path}: could not take the writer lock")
-
-    def release(self) -> None:
-        if self.held:
-            self.path.unlink(missing_ok=True)
-            self.held = False

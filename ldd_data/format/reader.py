@@ -1,16 +1,14 @@
-"""The reader: the only code that reads a native dataset directory.
-
-Step values come back as numpy arrays (dense fields ``[n, *shape]``, numeric columns ``[n]``) and
-lists of ``str | None`` (text). Null numeric values read as -1 (integers) or NaN (floats);
-``action_source`` says which actions are real.
+"""The reader of a native dataset directory (manifest.json + shards/): ``LocalDataset``, the
+only code that reads one. The interface it implements, and its value conventions, are
+``dataset.Dataset``'s; its dense arrays are read by ``zarr_read`` (our layout) or zarr-python.
 """
 from __future__ import annotations
 
 import bisect
-import json
-from collections import OrderedDict
+import os
+from concurrent.futures import ThreadPoolExecutor
+from enum import Enum
 from functools import cached_property
-from itertools import islice
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -18,185 +16,24 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from .cache import LRU
+from .dataset import Dataset, column_to_numpy
+from .decode_threads import Pending
 from .files import DatasetError, read_json
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
-from .zarr_shard import Pending, open_fast
 from .schema import STEP_RESERVED, FieldSpec, episode_schema, step_schema
+from .zarr_read import open_fast
 
 
-def column_to_numpy(col: pa.Array | pa.ChunkedArray, typ: pa.DataType):
-    """Step-table column -> numpy (numeric, nulls filled) or list (strings)."""
-    if pa.types.is_string(typ) or pa.types.is_large_string(typ):
-        return col.to_pylist()
-    if col.null_count:
-        fill = np.nan if pa.types.is_floating(typ) else (False if pa.types.is_boolean(typ) else -1)
-        col = col.fill_null(pa.scalar(fill, typ) if not isinstance(fill, float) else fill)
-    return np.asarray(col.to_numpy(zero_copy_only=False)).astype(typ.to_pandas_dtype(), copy=False)
+class PlanKind(Enum):
+    """Where ``read_into`` copies a field of one shard from (see ``LocalDataset._read_plan``)."""
+    COLUMN = "column"  # a converted step-table column, or a text field's ids: numpy, sliced
+    FAST = "fast"      # a dense array our reader opened: ``read_into`` straight into the batch
+    ZARR = "zarr"      # a dense array of another layout: read through zarr-python
 
 
-class LRU:
-    """A small least-recently-used cache of built values (decoded tables, converted columns)."""
-
-    def __init__(self, maxsize: int):
-        self.maxsize = maxsize
-        self._d: OrderedDict = OrderedDict()
-
-    def get(self, key, build):
-        v = self._d.get(key)
-        if v is None:
-            v = self._d[key] = build()
-            if len(self._d) > self.maxsize:
-                self._d.popitem(last=False)
-        else:
-            self._d.move_to_end(key)
-        return v
-
-    def peek(self, key):
-        """The cached value or None, without building or reordering."""
-        return self._d.get(key)
-
-
-class Dataset:
-    """What every dataset offers, wherever it is stored (native directory, exported folder, Hub)."""
-
-    manifest: dict[str, Any]
-    fields: list[FieldSpec]
-
-    # -- to provide
-    @property
-    def episodes(self) -> pa.Table:  # sorted by offset
-        raise NotImplementedError
-
-    def read(self, start: int, stop: int, fields: Iterable[str] | None = None
-             ) -> tuple[pa.Table, dict[str, np.ndarray]]:
-        """Steps ``[start, stop)`` as stored: the step-table columns (Arrow, nulls kept) and the
-        dense fields (numpy), in global order (episodes back to back, as the offsets say)."""
-        raise NotImplementedError
-
-    # -- shared
-    def steps(self, start: int, stop: int, fields: Iterable[str] | None = None) -> dict[str, Any]:
-        """Steps ``[start, stop)`` as numpy arrays and string lists (see the module docstring)."""
-        table, dense = self.read(start, stop, fields)
-        out: dict[str, Any] = {n: column_to_numpy(table[n], table.schema.field(n).type) for n in table.column_names}
-        out.update(dense)
-        return out
-
-    # Text as ids: each distinct string of a text field gets one id per Dataset object, so a
-    # consumer (a tokenizer) can work per distinct string instead of per step.
-    def text_values(self, name: str) -> list[str]:
-        """The distinct strings of text field ``name`` that ``text_codes`` ids refer to (so far;
-        the list grows as reads reach new strings; do not modify it)."""
-        return self._text_dict(name)[1]
-
-    def text_codes(self, start: int, stop: int, name: str) -> np.ndarray:
-        """Steps ``[start, stop)`` of text field ``name`` as int32 ids into ``text_values(name)``;
-        -1 where the value is null."""
-        return self._codes_of(name, self.steps(start, stop, [name])[name])
-
-    def _text_dict(self, name: str) -> tuple[dict[str, int], list[str]]:
-        d = self.__dict__.setdefault("_text_dicts", {})
-        if name not in d:
-            if name not in {f.name for f in self.fields if f.kind == "text"}:
-                raise KeyError(f"{self.name}: no text field {name!r}")
-            d[name] = ({}, [])
-        return d[name]
-
-    def _ids_of(self, name: str, values: list) -> np.ndarray:
-        """Ids of distinct ``values`` (strings), adding new ones to the field's dictionary."""
-        ids, vals = self._text_dict(name)
-        n0 = len(ids)
-        out = np.fromiter((ids.setdefault(v, len(ids)) for v in values), np.int32, len(values))
-        vals.extend(islice(ids, n0, None))  # the keys added, in id order (dicts keep insertion order)
-        return out
-
-    def _codes_of(self, name: str, texts: list) -> np.ndarray:
-        distinct = list(dict.fromkeys(t for t in texts if t is not None))
-        local = {v: i for v, i in zip(distinct, self._ids_of(name, distinct).tolist())}
-        return np.fromiter((-1 if t is None else local[t] for t in texts), np.int32, len(texts))
-
-    def read_into(self, start: int, stop: int, out: dict[str, np.ndarray]) -> None:
-        """Write steps ``[start, stop)`` into the caller's arrays (each ``[stop - start, ...]``,
-        e.g. views of a batch): dense fields and numeric step columns as ``steps`` gives them,
-        text fields as ``text_codes`` ids (int32)."""
-        text = {f.name for f in self.fields if f.kind == "text"}
-        data = self.steps(start, stop, [n for n in out if n not in STEP_RESERVED])  # one read
-        for n, a in out.items():
-            a[...] = self._codes_of(n, data[n]) if n in text else data[n]
-
-    direct_reads = False  # True where read_into of a few steps is cheap (no per-call table work)
-
-    def _check_range(self, start: int, stop: int) -> None:
-        if not 0 <= start <= stop <= self.num_steps:
-            raise IndexError(f"{self.name}: steps [{start}, {stop}) outside [0, {self.num_steps})")
-
-    def _column_names(self, cols: list[FieldSpec]) -> list[str]:
-        return ["episode_id", "t"] + [f.name for f in cols] + ["action_source", "reward", "done", "timestamp"]
-
-    @property
-    def name(self) -> str:
-        return self.manifest["name"]
-
-    @property
-    def num_steps(self) -> int:
-        return int(self.manifest["counts"]["steps"])
-
-    @property
-    def num_episodes(self) -> int:
-        return int(self.manifest["counts"]["episodes"])
-
-    @property
-    def field_names(self) -> list[str]:
-        return [f.name for f in self.fields]
-
-    @cached_property
-    def _index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[int, int]]:
-        ep = self.episodes
-        ids = ep["episode_id"].to_numpy()
-        offs = ep["offset"].to_numpy()
-        lens = ep["length"].to_numpy()
-        return ids, offs, lens, {int(e): i for i, e in enumerate(ids)}
-
-    def episode_ids(self, split: str | None = None) -> list[int]:
-        ep = self.episodes
-        if split is not None:
-            ep = ep.filter(pa.compute.equal(ep["split"], split))
-        return ep["episode_id"].to_pylist()
-
-    def episode_info(self, episode_id: int) -> dict[str, Any]:
-        """The episode's row: language, outcome, provenance, metadata (parsed)."""
-        i = self._row(episode_id)
-        row = self.episodes.slice(i, 1).to_pylist()[0]
-        row["metadata"] = json.loads(row["metadata"]) if row.get("metadata") else {}
-        return row
-
-    def _row(self, episode_id: int) -> int:
-        try:
-            return self._index[3][int(episode_id)]
-        except KeyError:
-            raise KeyError(f"{self.name}: no episode {episode_id}") from None
-
-    def episode(self, episode_id: int, fields: Iterable[str] | None = None) -> dict[str, Any]:
-        """All steps of one episode (a dict of arrays and string lists)."""
-        i = self._row(episode_id)
-        _, offs, lens, _ = self._index
-        return self.steps(int(offs[i]), int(offs[i] + lens[i]), fields)
-
-    def window(self, episode_id: int, t: int, length: int, fields: Iterable[str] | None = None) -> dict[str, Any]:
-        """Steps ``t .. t+length-1`` of one episode (clipped to its end)."""
-        i = self._row(episode_id)
-        _, offs, lens, _ = self._index
-        if not 0 <= t < lens[i]:
-            raise IndexError(f"episode {episode_id} has {lens[i]} steps; no step {t}")
-        return self.steps(int(offs[i] + t), int(offs[i] + min(lens[i], t + length)), fields)
-
-    def _select(self, fields: Iterable[str] | None) -> tuple[list[FieldSpec], list[FieldSpec]]:
-        spec = {f.name: f for f in self.fields}
-        names = list(spec) if fields is None else list(fields)
-        unknown = [n for n in names if n not in spec and n not in STEP_RESERVED]
-        if unknown:
-            raise KeyError(f"{self.name}: no fields {unknown}; it has {list(spec)}")
-        chosen = [spec[n] for n in names if n in spec]
-        return [f for f in chosen if f.dense], [f for f in chosen if not f.dense]
+# the members as module constants: read_into compares them per field and shard piece
+_COLUMN, _FAST, _ZARR = PlanKind.COLUMN, PlanKind.FAST, PlanKind.ZARR
 
 
 class LocalDataset(Dataset):
@@ -260,7 +97,7 @@ class LocalDataset(Dataset):
         the layout our writer makes, zarr-python otherwise (or with ``fast=False``)."""
         a = self._arrays.get((k, name, fast))
         if a is None:
-            import zarr
+            import zarr  # only here: ~0.5 s to import, and only arrays of another layout need it
             path = self.shard_path(self.shards[k]) / "arrays.zarr"
             if fast:
                 a = open_fast(path / name, self._chunk_cache_bytes, self._chunk_cache_chunks)
@@ -271,7 +108,8 @@ class LocalDataset(Dataset):
                 a = zarr.open_array(store=zarr.storage.LocalStore(path, read_only=True), path=name,
                                     zarr_format=3, mode="r")
             except Exception as e:  # zarr raises several types for a missing or broken array
-                raise DatasetError(f"{path / name}: cannot open Zarr array ({type(e).__name__}: {e})") from None
+                raise DatasetError(f"{path / name}: cannot open Zarr array "
+                                   f"({type(e).__name__}: {e})") from None
             self._arrays[(k, name, fast)] = a
         return a
 
@@ -290,8 +128,6 @@ class LocalDataset(Dataset):
         self._decode_threads = max(0, int(n))
 
     def _executor(self):
-        import os
-        from concurrent.futures import ThreadPoolExecutor
         key = (os.getpid(), self._decode_threads)
         if self._pool is None or self._pool[0] != key:
             if self._pool is not None and self._pool[0][0] == key[0]:
@@ -363,6 +199,7 @@ class LocalDataset(Dataset):
             k += 1
 
     direct_reads = True
+    decodes_ahead = True
 
     def text_codes(self, start: int, stop: int, name: str) -> np.ndarray:
         self._check_range(start, stop)
@@ -372,9 +209,10 @@ class LocalDataset(Dataset):
             out[at:at + hi - lo] = self._text_codes_shard(k, name)[lo:hi]
         return out
 
-    def _read_plan(self, k: int, names: tuple[str, ...]) -> list[tuple[str, int, Any]]:
-        """What ``read_into`` copies from for shard ``k``: (name, 0, numpy column or text ids) or
-        (name, 1, fast array) or (name, 2, field spec: a zarr-python array), looked up once."""
+    def _read_plan(self, k: int, names: tuple[str, ...]) -> list[tuple[str, PlanKind, Any]]:
+        """What ``read_into`` copies from for shard ``k``: (name, COLUMN, numpy column or text
+        ids) or (name, FAST, our array) or (name, ZARR, field spec: a zarr-python array), looked
+        up once."""
         def build():
             spec = {f.name: f for f in self.fields}
             unknown = [n for n in names if n not in spec and n not in STEP_RESERVED]
@@ -387,10 +225,10 @@ class LocalDataset(Dataset):
             for n in names:
                 f = spec.get(n)
                 if f is None or not f.dense:
-                    plan.append((n, 0, c[("codes", n)] if f is not None and f.kind == "text" else c[n]))
+                    plan.append((n, _COLUMN, c[("codes", n)] if f is not None and f.kind == "text" else c[n]))
                 else:
                     a = self.array(k, n)
-                    plan.append((n, 1, a) if hasattr(a, "read_into") else (n, 2, f))
+                    plan.append((n, _FAST, a) if hasattr(a, "read_into") else (n, _ZARR, f))
             return plan
         return self._plans.get((k, names), build)
 
@@ -400,9 +238,9 @@ class LocalDataset(Dataset):
         for k, lo, hi, at in self._pieces(start, stop):
             m = hi - lo
             for n, kind, a in self._read_plan(k, names):
-                if kind == 0:
+                if kind is _COLUMN:
                     out[n][at:at + m] = a[lo:hi]
-                elif kind == 2:
+                elif kind is _ZARR:
                     out[n][at:at + m] = self._read_dense(k, a, lo, hi)
                 else:
                     try:
@@ -411,7 +249,8 @@ class LocalDataset(Dataset):
                         raise
                     except Exception as e:  # checksum, decompression or missing-chunk errors
                         path = self.shard_path(self.shards[k]) / "arrays.zarr" / n
-                        raise DatasetError(f"{path}: corrupt or missing data ({type(e).__name__}: {e})") from None
+                        raise DatasetError(f"{path}: corrupt or missing data "
+                                           f"({type(e).__name__}: {e})") from None
 
     def steps(self, start: int, stop: int, fields: Iterable[str] | None = None) -> dict[str, Any]:
         self._check_range(start, stop)
@@ -470,16 +309,3 @@ class LocalDataset(Dataset):
             out[f.name] = (parts[0] if len(parts) == 1 else
                            np.concatenate(parts) if parts else np.zeros((0, *f.shape), f.np_dtype))
         return table, out
-
-
-def open_dataset(path_or_repo_id: str | Path, revision: str | None = None) -> Dataset:
-    """Open a native dataset directory, an exported Hub folder, or a Hub repo id."""
-    p = Path(path_or_repo_id)
-    if (p / MANIFEST).exists():
-        return LocalDataset(p)
-    from ..hub import EXPORT_MANIFEST, HubDataset, resolve_repo
-    if (p / EXPORT_MANIFEST).exists():
-        return HubDataset(p)
-    if p.exists():
-        raise DatasetError(f"{p}: neither a dataset ({MANIFEST}) nor an exported folder ({EXPORT_MANIFEST})")
-    return HubDataset(resolve_repo(str(path_or_repo_id), revision))

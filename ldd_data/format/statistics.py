@@ -15,7 +15,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from ..jit import HAVE_NUMBA, njit
-from .schema import FieldSpec
+from .schema import EPISODE_LANGUAGE, FieldSpec
 
 # Tokens for statistics (not the training tokenizer): lower-cased runs of word characters.
 TOKEN_RE = re.compile(r"\w+")
@@ -284,3 +284,22 @@ def summarise(d: dict, top: int = TOP_TOKENS) -> dict[str, Any]:
     if "histogram" in d:
         out["histogram"] = dict(sorted(d["histogram"].items(), key=lambda kv: int(kv[0])))
     return out
+
+
+# -- a dataset's statistics: {"steps": {field: stats}, "episodes": {language field: stats}}
+def empty_dataset_stats(fields: list[FieldSpec]) -> dict[str, Any]:
+    """Statistics of no steps: one entry per field, and per episode language field."""
+    steps = {f.name: new_field_stats(f) for f in fields}
+    eps = {n: new_field_stats(FieldSpec(n, "string", (), "text")) for n in EPISODE_LANGUAGE}
+    return {"steps": steps, "episodes": eps}
+
+
+def merge_dataset_stats(a: dict, b: dict) -> dict:
+    """``a`` and ``b`` together (entries only ``b`` has are dropped: ``a`` names the fields)."""
+    return {scope: {k: merge_field_stats(a[scope][k], b[scope][k]) if k in b[scope] else a[scope][k]
+                    for k in a[scope]} for scope in a}
+
+
+def summarise_dataset_stats(stats: dict) -> dict:
+    """The manifest's ``stats``: each entry summarised."""
+    return {scope: {k: summarise(v) for k, v in d.items()} for scope, d in stats.items()}

@@ -10,7 +10,7 @@ import pytest
 
 import ldd_data
 from ldd_data import DatasetError, TrajectoryWriter, WriterError
-from ldd_data.format import zarr_shard
+from ldd_data.format import zarr_read, zarr_write
 from ldd_data.format.schema import NUMERIC_DTYPES
 from ldd_data.validate import validate
 from tests.conftest import ALL_FIELDS, make_episode
@@ -43,7 +43,7 @@ def test_every_dtype_round_trips_and_zarr_python_agrees(tmp_path, codec, dtype, 
     for shape, chunk in (((1,), 1), ((67,), 10), ((50, 3), 7), ((21, 24, 80), 4), ((9, 3, 4, 2), 9)):
         data = _values(dtype, shape, rng)
         path = tmp_path / f"a{len(shape)}"
-        zarr_shard.write_array(path, data, chunk, codec=codec)
+        zarr_write.write_array(path, data, chunk, codec=codec)
         inner = json.loads((path / "zarr.json").read_text())["codecs"][0]["configuration"]["codecs"]
         assert inner[1] == ({"name": "numcodecs.lz4", "configuration": {"acceleration": 1}} if codec == "lz4"
                             else {"name": "zstd", "configuration": {"level": 3, "checksum": False}})
@@ -51,7 +51,7 @@ def test_every_dtype_round_trips_and_zarr_python_agrees(tmp_path, codec, dtype, 
         for decoder in ("lib", "numcodecs"):
             with monkeypatch.context() as m:
                 use_decoder(m, decoder)
-                a = zarr_shard.open_fast(path)
+                a = zarr_read.open_fast(path)
                 assert a is not None and a.codec == codec
                 np.testing.assert_array_equal(a[0:shape[0]], data)
                 np.testing.assert_array_equal(a[shape[0] // 3:shape[0] - 1], data[shape[0] // 3:shape[0] - 1])
@@ -63,15 +63,15 @@ def test_lz4_chunks_are_numcodecs_lz4(tmp_path):
     followed by its crc32c, so numcodecs decodes it alone."""
     from numcodecs import LZ4
     data = np.arange(3 * 100, dtype=np.int32).reshape(3, 100) % 7
-    zarr_shard.write_array(tmp_path / "a", data, 2, codec="lz4")
-    a = zarr_shard.open_fast(tmp_path / "a")
+    zarr_write.write_array(tmp_path / "a", data, 2, codec="lz4")
+    a = zarr_read.open_fast(tmp_path / "a")
     a._open()
     raw = a._raw(0)
     assert int.from_bytes(raw[:4], "little") == 2 * 100 * 4
     np.testing.assert_array_equal(np.frombuffer(LZ4().decode(raw[:-4]), np.int32).reshape(2, 100), data[:2])
     a.close()
     with pytest.raises(ValueError, match="codec 'snappy'"):
-        zarr_shard.write_array(tmp_path / "b", data, 2, codec="snappy")
+        zarr_write.write_array(tmp_path / "b", data, 2, codec="snappy")
     with pytest.raises(WriterError, match="codec 'snappy'"):
         TrajectoryWriter(tmp_path / "ds", fields=ALL_FIELDS, codec="snappy")
 

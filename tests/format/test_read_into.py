@@ -5,7 +5,7 @@ import pytest
 
 import ldd_data
 from ldd_data import DatasetError, TrajectoryWriter
-from ldd_data.format import zarr_shard
+from ldd_data.format import chunk_codecs, zarr_read, zarr_write
 from tests.conftest import ALL_FIELDS, make_episode
 
 
@@ -73,9 +73,9 @@ def test_base_read_into_matches_local(ds_path):
 def use_decoder(monkeypatch, decoder: str) -> None:
     """"lib": libzstd / liblz4 through ctypes (skip when missing); "numcodecs": its codecs."""
     if decoder == "numcodecs":
-        monkeypatch.setattr(zarr_shard, "_ZSTD", None)
-        monkeypatch.setattr(zarr_shard, "_LZ4", None)
-    elif zarr_shard._ZSTD is None or zarr_shard._LZ4 is None:
+        monkeypatch.setattr(chunk_codecs, "ZSTD", None)
+        monkeypatch.setattr(chunk_codecs, "LZ4", None)
+    elif chunk_codecs.ZSTD is None or chunk_codecs.LZ4 is None:
         pytest.skip("no libzstd or liblz4 here")
 
 
@@ -102,19 +102,19 @@ def test_short_chunk_is_named(tmp_path, monkeypatch, codec, lie):
     import google_crc32c
     from numcodecs import LZ4, Zstd
     data = np.arange(2 * 50, dtype=np.int16).reshape(2, 50)
-    zarr_shard.write_array(tmp_path / "a", data, chunk_frames=1, codec=codec)
+    zarr_write.write_array(tmp_path / "a", data, chunk_frames=1, codec=codec)
     blob = bytes((Zstd() if codec == "zstd" else LZ4()).encode(np.zeros(49, np.int16)))  # one value short
     if lie:
         blob = (100).to_bytes(4, "little") + blob[4:]
     blob += google_crc32c.value(blob).to_bytes(4, "little")
-    for zstd, lz4 in ((zarr_shard._ZSTD, zarr_shard._LZ4), (None, None)):
-        monkeypatch.setattr(zarr_shard, "_ZSTD", zstd)
-        monkeypatch.setattr(zarr_shard, "_LZ4", lz4)
-        a = zarr_shard.open_fast(tmp_path / "a")
+    for zstd, lz4 in ((chunk_codecs.ZSTD, chunk_codecs.LZ4), (None, None)):
+        monkeypatch.setattr(chunk_codecs, "ZSTD", zstd)
+        monkeypatch.setattr(chunk_codecs, "LZ4", lz4)
+        a = zarr_read.open_fast(tmp_path / "a")
         np.testing.assert_array_equal(a[0:2], data)
         a._cache.clear()
         with monkeypatch.context() as m:
-            m.setattr(zarr_shard.os, "pread", lambda fd, n, off: blob)
+            m.setattr(zarr_read.os, "pread", lambda fd, n, off: blob)
             with pytest.raises(DatasetError, match=f"{a.file}: chunk 0 "
                                + ("does not decompress" if lie and lz4 is None else
                                   "decompresses to 98 bytes, expected 100")):
