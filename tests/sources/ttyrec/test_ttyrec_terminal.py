@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from _ttyrec_build import records_nle, records_v1, screen_text, write
+from ldd_data.jit import HAVE_NUMBA
 from ldd_data.sources.ttyrec import decode, scan_geometry
-from ldd_data.sources.ttyrec.terminal import _numba_available
 
-ENGINES = ["python"] + (["numba"] if _numba_available() else [])
+ENGINES = ["python"] + (["numba"] if HAVE_NUMBA else [])
 
 
 @pytest.fixture(params=ENGINES)
