@@ -12,10 +12,10 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from ldd_data.sources.tty import COLS, ROWS, STATUS_ROW
+
 from .base import Core, Encoder, EncoderOutput, FieldInfo, TextEncoder, encode_distinct
 
-ROWS, COLS = 24, 80
-MAP_ROWS = slice(1, 22)
 SPACE = 32
 COLOR_CLASSES = 64   # NLE colours 0..15, +8 bright, +16 reverse; int8 values clamped into range
 
@@ -69,14 +69,14 @@ class NetHackEncoder(Encoder):
         if "message" not in self.text_fields:   # what the model may not read, it may not copy either
             ids[..., 0, :] = -1
         if "status" not in self.text_fields:
-            ids[..., 22:, :] = -1
+            ids[..., STATUS_ROW:, :] = -1
         return ids
 
     def embed(self, obs: dict) -> torch.Tensor:
         chars = obs["tty_chars"].long()
         chars = chars.clone()
         chars[..., 0, :] = SPACE
-        chars[..., 22:, :] = SPACE
+        chars[..., STATUS_ROW:, :] = SPACE
         x = self.char_emb(chars)
         if self.use_colors:
             colors = obs["tty_colors"].long().clamp(0, COLOR_CLASSES - 1)
