@@ -121,3 +121,20 @@ def test_validate_an_exported_folder(exported, tmp_path):
     victim.write_bytes(victim.read_bytes()[:100])
     rep = validate(copy)
     assert any(str(victim) in p and "unreadable Parquet" in p for p in rep.problems), rep.problems
+
+
+def test_hub_backend_declares_what_it_cannot_do(exported):
+    """The fast-reading contract of `Dataset`: the Hub reader keeps the base's fallbacks and says so."""
+    path, out, _ = exported
+    local, hub = ldd_data.open(path), ldd_data.open(out)
+    assert (local.direct_reads, local.decodes_ahead) == (True, True)
+    assert (hub.direct_reads, hub.decodes_ahead) == (False, False)
+    hub.set_chunk_cache(4)  # no chunk cache: ignored
+    hub.set_decode_threads(0)
+    with pytest.raises(ValueError, match=f"{hub.name}: HubDataset cannot decode ahead"):
+        hub.set_decode_threads(2)
+    hub.decode_ahead([(0, 5)], [f.name for f in hub.fields])  # a hint: nothing happens
+    want, got = local.steps(0, 5), hub.steps(0, 5)
+    assert set(want) == set(got)
+    for k in want:  # the same values either way (NaN rewards compare equal here)
+        np.testing.assert_equal(np.asarray(got[k]), np.asarray(want[k]), err_msg=k)
