@@ -18,14 +18,15 @@ Memory stays bounded whatever the file size: the decompressed stream is read in 
 parsed into blocks of records (``iter_blocks``; headers are parsed by the compiled twin of
 ``_parse_py`` when Numba is installed); ``iter_records`` yields them one by one. A record may not
 claim more than ``max_record_bytes`` (16 MiB by default; real records are a few KiB), so a
-corrupt header claiming 2 GiB is an error, never an allocation. Damage raises
+corrupt header claiming 2 GiB is an error, never an allocation. Decompressing ahead in a second
+thread (``prefetch``) holds at most ``PREFETCH_MAX_HELD`` decompressed bytes, so a tiny archive that
+expands to gigabytes is read in bounded memory too. Damage raises
 :class:`TtyrecError` at the point where it is found, after every record before it.
 """
 from __future__ import annotations
 
 import bz2
 import gzip
-import io
 import lzma
 import os
 import struct
@@ -108,46 +109,105 @@ def open_decompressed(path) -> tuple[IO[bytes], str]:
     path = os.fspath(path)
     ahead = _take_prefetched(path)
     if ahead is not None:
-        return io.BytesIO(ahead[1]), ahead[0]
+        kind, chunks, rest = ahead
+        return _AheadStream(chunks, rest), kind
     try:
         with open(path, "rb") as f:
             head = f.read(6)
     except OSError as e:
         raise TtyrecError(path, f"cannot open: {e.strerror or e}") from e
     kind = _compression_of(head)
-    opener = {"bz2": bz2.open, "gzip": gzip.open, "xz": lzma.open, "none": open}[kind]
-    return opener(path, "rb"), kind
+    return _OPENERS[kind](path, "rb"), kind
+
+
+_OPENERS = {"bz2": bz2.open, "gzip": gzip.open, "xz": lzma.open, "none": open}
 
 
 _DECOMPRESS_ERRORS = (OSError, EOFError, zlib.error, lzma.LZMAError, ValueError)
 
 # ---- decompressing ahead ---------------------------------------------------------------------------
-# bz2 decompression releases the GIL, so a second thread can decompress the next files while this
-# one decodes: ``prefetch(paths)`` queues them, and ``open_decompressed`` takes the result. The
-# thread decompresses a whole file in one call (bz2.decompress reads concatenated streams and
-# ignores trailing junk, as BZ2File does), so it seldom needs the GIL. A file that fails to
-# decompress, is not bz2 or is larger than the limits is read the usual way instead, so the bytes
-# and any error are exactly what they would be without the prefetch.
-PREFETCH_MAX_COMPRESSED = 8 << 20  # per prefetch call; bz2 packs ttyrecs ~10x: ~80 MiB held
-_prefetched: dict[str, Any] = {}  # path -> Future of (compression, bytes) or None
+# bz2, zlib and lzma release the GIL while they decompress, so a second thread can decompress the next
+# files while this one decodes: ``prefetch(paths)`` queues them, and ``open_decompressed`` takes the
+# result. The thread reads each file through the same stream class the foreground would use
+# (BZ2File, GzipFile, LZMAFile: concatenated streams, trailing junk and errors handled the same way),
+# in pieces, and stops once it holds PREFETCH_MAX_HELD decompressed bytes: the foreground then serves
+# those and reads on from the same open stream, so a small bz2 that expands to gigabytes costs at
+# most that much memory. A file that fails to decompress before the cap is read again the usual way,
+# so the bytes and any error are exactly what they would be without the prefetch.
+PREFETCH_MAX_COMPRESSED = 8 << 20  # compressed bytes queued per prefetch call (files past it: foreground)
+PREFETCH_MAX_HELD = 64 << 20  # decompressed bytes the thread holds per prefetch call, whatever the ratio
+AHEAD_CHUNK = 1 << 20
+_prefetched: dict[str, Any] = {}  # path -> Future of (compression, chunks, rest stream or None) or None
 _prefetch_pool: list = [None, None]  # (pid, executor): a forked worker starts its own thread
 
 
-def _decompress_whole(path: str):
+def _decompress_ahead(path: str, room: list[int]):
+    """(compression, decompressed chunks, the open stream when ``room`` ran out before its end) or None.
+
+    ``room``: decompressed bytes this prefetch call may still hold (shared by its files)."""
     try:
         with open(path, "rb") as f:
-            raw = f.read()
-        if _compression_of(raw[:6]) != "bz2":
+            kind = _compression_of(f.read(6))
+        if kind == "none":  # nothing to do ahead
             return None
-        return "bz2", bz2.decompress(raw)
+        stream = _OPENERS[kind](path, "rb")
+        try:
+            chunks = []
+            while room[0] > 0:
+                b = stream.read(min(AHEAD_CHUNK, room[0]))
+                if not b:
+                    stream.close()
+                    return kind, chunks, None
+                chunks.append(b)
+                room[0] -= len(b)
+            return kind, chunks, stream
+        except BaseException:
+            stream.close()
+            raise
     except Exception:  # read it again in the foreground, which reports the problem
         return None
 
 
+class _AheadStream:
+    """The bytes the prefetch thread decompressed, then the rest of the file from the stream it had open."""
+
+    def __init__(self, chunks: list[bytes], rest):
+        self._chunks, self._i, self._off, self._rest = chunks, 0, 0, rest
+
+    def read(self, n: int = -1) -> bytes:
+        out, want = [], n if n >= 0 else 1 << 62
+        while want > 0 and self._i < len(self._chunks):
+            c = self._chunks[self._i]
+            take = min(want, len(c) - self._off)
+            out.append(c if take == len(c) else memoryview(c)[self._off:self._off + take])
+            self._off += take
+            want -= take
+            if self._off == len(c):
+                self._chunks[self._i] = b""  # served: let it go
+                self._i, self._off = self._i + 1, 0
+        if want > 0 and self._rest is not None:
+            out.append(self._rest.read(want if n >= 0 else -1))
+        if len(out) == 1 and isinstance(out[0], bytes):
+            return out[0]
+        return b"".join(out)
+
+    def close(self) -> None:
+        self._chunks = []
+        if self._rest is not None:
+            self._rest.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 def prefetch(paths: Iterable) -> None:
     """Start decompressing ``paths`` in a background thread (one per process), for a later
-    ``open_decompressed`` of each; those past PREFETCH_MAX_COMPRESSED bytes in all are left to be
-    read as usual. Uses a second thread: call it only where that is wanted."""
+    ``open_decompressed`` of each; those past PREFETCH_MAX_COMPRESSED compressed bytes in all are left
+    to be read as usual, and the thread holds at most PREFETCH_MAX_HELD decompressed bytes of them.
+    Uses a second thread: call it only where that is wanted."""
     from concurrent.futures import ThreadPoolExecutor
     pid, pool = _prefetch_pool
     if pool is None or pid != os.getpid():
@@ -155,6 +215,7 @@ def prefetch(paths: Iterable) -> None:
         _prefetch_pool[:] = [os.getpid(), pool]
         _prefetched.clear()  # futures inherited over a fork never complete here
     room = PREFETCH_MAX_COMPRESSED
+    held = [PREFETCH_MAX_HELD]
     for p in map(os.fspath, paths):
         try:
             room -= os.path.getsize(p)
@@ -163,7 +224,7 @@ def prefetch(paths: Iterable) -> None:
         if room < 0:
             return
         if p not in _prefetched:
-            _prefetched[p] = pool.submit(_decompress_whole, p)
+            _prefetched[p] = pool.submit(_decompress_ahead, p, held)
 
 
 def _take_prefetched(path: str):
@@ -171,12 +232,20 @@ def _take_prefetched(path: str):
     return None if fut is None else fut.result()
 
 
+def _close_ahead(fut) -> None:
+    if fut.cancelled():
+        return
+    ahead = fut.result()
+    if ahead is not None and ahead[2] is not None:
+        ahead[2].close()
+
+
 def forget_prefetched(paths: Iterable | None = None) -> None:
     """Drop what was prefetched for ``paths`` (default: everything) and not used."""
     for p in list(_prefetched) if paths is None else map(os.fspath, paths):
         fut = _prefetched.pop(p, None)
-        if fut is not None:
-            fut.cancel()
+        if fut is not None and not fut.cancel():
+            fut.add_done_callback(_close_ahead)  # a stream left open at the cap is closed
 
 
 class _Reader:

@@ -231,7 +231,7 @@ def test_prefetched_files_read_the_same_and_fail_the_same(tmp_path):
     want = {p: [b.tty_chars for b in decode(p)] for p in (good, plain)}
     errors = {p: (str(_err(p)[0]), _err(p)[1]) for p in (bad, cut)}
     container.prefetch([good, bad, cut, plain])
-    assert container._prefetched[str(good)].result()[1] == bz2.decompress(good.read_bytes())
+    assert b"".join(container._prefetched[str(good)].result()[1]) == bz2.decompress(good.read_bytes())
     assert container._prefetched[str(bad)].result() is None  # read again in the foreground
     for p, frames in want.items():
         got = [b.tty_chars for b in decode(p)]
