@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import random
 import sys
 import time
 from pathlib import Path
@@ -29,13 +28,16 @@ from ..data import WindowStream
 from ..models import ENCODERS, DynamicsModel, FieldInfo, default_encoder, save_teacher
 from ..objectives import dynamics_terms, valid_transitions
 from ..registry import resolve
-from ..runs import Metrics, RunDir
+from ..runs import Metrics, RunDir, rng_state, set_rng_state
 
+CHECKPOINT_VERSION = 2  # 2: plain data only (RNG states as tensors and lists), vocabularies included
 EVAL_SPLITS = ("valid", "validation", "eval", "test")
 EPISODE_TEXT = ("task", "instruction", "manual", "goal")
 # settings a resumed run may change; anything else must match the saved config
 RESUMABLE_CHANGES = {"steps", "eval_every", "checkpoint_every", "log_every", "progress", "threads", "prefetch",
                      "device", "keep_checkpoints"}
+METRIC_COLUMNS = ["loss", "cell_acc", "changed_acc", "copy_acc", "cells", "changed", "frames_per_s",
+                  "data_wait_frac", "elapsed_s"]
 SUMS = ("loss_sum", "right", "changed_right", "copy_right", "cells", "changed", "frames", "data_s", "total_s")
 
 
@@ -120,16 +122,6 @@ def distributed() -> tuple[int, int]:
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("gloo" if not torch.cuda.is_available() else "nccl")
     return (dist.get_rank(), dist.get_world_size()) if world > 1 else (0, 1)
-
-
-def rng_state() -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
-
-
-def set_rng_state(s: dict) -> None:
-    torch.set_rng_state(s["torch"])
-    np.random.set_state(s["numpy"])
-    random.setstate(s["python"])
 
 
 def resolve_config(cfg: PretrainConfig, changed: set[str], resume: bool) -> tuple[PretrainConfig, RunDir, int | None]:
@@ -250,6 +242,9 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
     step, acc = 0, dict.fromkeys(SUMS, 0.0)
     if start is not None:
         ck = run.load(start)
+        if ck.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"{run.path}: checkpoint {start} has format {ck.get('version')}, this ldd reads "
+                             f"format {CHECKPOINT_VERSION}")
         if len(ck["streams"]) != world:
             raise ValueError(f"{run.path}: checkpoint {start} was written by {len(ck['streams'])} processes; "
                              f"resume it with the same number (this run has {world})")
@@ -266,7 +261,8 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
                         "eval": {k: (len(v) if k == "episodes" else v) for k, v in eval_sel.items()}},
             "world_size": world, "ldd_version": __version__, "torch": torch.__version__,
             "command": " ".join(sys.argv)})
-        metrics = Metrics(run, resume_step=start if start is not None else (-1 if resume else None))
+        metrics = Metrics(run, METRIC_COLUMNS,
+                          resume_step=start if start is not None else (-1 if resume else None))
     if start is not None and rank == 0:
         print(f"resuming {run.path} from step {start}", file=sys.stderr)
 
@@ -336,9 +332,12 @@ def save_checkpoint(run: RunDir, cfg, model, opt, train: WindowStream, acc: dict
     else:
         every = [mine]
     if rank == 0:
-        run.save(step, {"version": 1, "step": step, "spec": model.spec(), "model": model.state_dict(),
-                        "optimizer": opt.state_dict(), "streams": [e["stream"] for e in every],
-                        "rng": [e["rng"] for e in every], "acc": [e["acc"] for e in every],
-                        "config": to_dict(cfg)}, keep=cfg.keep_checkpoints)
+        run.save(step, {"version": CHECKPOINT_VERSION, "step": step, "spec": model.spec(),
+                        "model": model.state_dict(), "optimizer": opt.state_dict(),
+                        "streams": [e["stream"] for e in every], "rng": [e["rng"] for e in every],
+                        "acc": [e["acc"] for e in every], "config": to_dict(cfg),
+                        # `evaluate --model CHECKPOINT` reads the data with the run's vocabularies
+                        "vocabs": {n: v.to_json() for n, v in train.vocabs.items()}},
+                 keep=cfg.keep_checkpoints)
     if world > 1:
         dist.barrier()
