@@ -11,7 +11,8 @@ whole or not at all, so a failed or interrupted source leaves nothing behind and
 ``TrajectoryWriter`` is the facade; its parts live beside it: ``step_batch`` (checking and
 converting incoming steps), ``shard_write`` (one shard's files), ``merge`` (absorbing worker
 datasets), ``recovery`` (the writer lock, and cleaning up after a dead writer). What stays here
-is the buffer of the open unit (marks, rollback), and the commits that list finished shards.
+is the buffer of the open unit (marks, rollback), and the commits that list finished shards:
+one state machine over the same few fields, which is why this file stays ~450 lines.
 """
 from __future__ import annotations
 
