@@ -239,8 +239,8 @@ def check_archive(path: str | Path, data: bytes) -> None:
             try:
                 torch.load(io.BytesIO(reader.get_record("data/sample_inputs/model.pt")), weights_only=True)
             except Exception as e:
-                raise _Refused("the sample inputs are not plain tensors (torch would unpickle them without "
-                               f"restriction): {type(e).__name__}: {str(e)[:120]}") from None
+                raise _Refused("data/sample_inputs/model.pt is not plain tensors: the safe unpickler rejects it "
+                               f"({type(e).__name__}), and torch would retry it unrestricted") from None
         try:
             program = json.loads(reader.get_record("models/model.json"))
         except ValueError as e:
