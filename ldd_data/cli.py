@@ -43,7 +43,7 @@ def info(dataset):
         click.echo(f"  split {s:<12} {c['episodes']:>8} episodes {c['steps']:>12} steps")
     click.echo("fields:")
     for f in ds.fields:
-        click.echo(f"  {f.name:<16} {f.kind:<7} {f.dtype:<8} {str(list(f.shape)):<10} {f.description}")
+        click.echo(f"  {f.name:<16} {f.kind:<7} {f.dtype:<8} {list(f.shape)!s:<10} {f.description}")
 
 
 @main.command()
@@ -95,14 +95,16 @@ def export_hf(dataset, out):
     from .hub import export_hf as run
     ds = _open(dataset)
     rows = run(ds, out, progress=True)
-    click.echo(f"exported {sum(rows.values())} steps ({', '.join(f'{k} {v}' for k, v in rows.items())}) to {out}; "
+    parts = ", ".join(f"{k} {v}" for k, v in rows.items())
+    click.echo(f"exported {sum(rows.values())} steps ({parts}) to {out}; "
                f"load with datasets.load_dataset({out!r}) or upload with huggingface_hub.upload_large_folder")
 
 
 def codec_option(f):
     """--codec, shared by every ingest command (``ldd_envs.commands`` uses it too)."""
     return click.option("--codec", type=click.Choice(["lz4", "zstd"]), default="lz4", show_default=True,
-                        help="Chunk codec of the dense arrays: lz4 reads ~4x faster, zstd is ~2.5x smaller.")(f)
+                        help="Chunk codec of the dense arrays: lz4 reads ~4x faster, "
+                             "zstd is ~2.5x smaller.")(f)
 
 
 def report_and_exit(report: IngestReport, out: str) -> None:
@@ -113,7 +115,7 @@ def report_and_exit(report: IngestReport, out: str) -> None:
     for error in report.failures():
         click.echo(f"failed: {error}", err=True)
     click.echo(report.headline(out))
-    if report.failed:
+    if report.any_failed:
         sys.exit(1)
 
 
@@ -130,7 +132,8 @@ def ingest():
 @click.option("--split", default="train", show_default=True)
 @click.option("--salt", default="ldd", show_default=True, help="Salt of the player-name pseudonyms.")
 @click.option("--prefetch/--no-prefetch", default=True, show_default=True,
-              help="Each worker decompresses its next game on a second thread while converting the current one.")
+              help="Each worker decompresses its next game on a second thread while converting the "
+                   "current one.")
 @codec_option
 def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, codec):
     """NetHack recordings (files or directories: public-server, NLE, loose) into a dataset.
@@ -139,15 +142,18 @@ def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, codec):
     Run it again to skip what is in and retry what failed.
     """
     from .sources.nethack import recordings
-    report_and_exit(recordings.ingest_ttyrec(sources, out, workers=workers, engine=engine, split=split, salt=salt,
-                                             progress=True, prefetch=prefetch, codec=codec), out)
+    report = recordings.ingest_ttyrec(sources, out, workers=workers, engine=engine, split=split, salt=salt,
+                                      progress=True, prefetch=prefetch, codec=codec)
+    report_and_exit(report, out)
 
 
 @ingest.command("alfworld")
 @click.argument("roots", nargs=-1, required=True, type=click.Path(exists=True))
 @click.option("--out", required=True, help="Dataset directory (created, or resumed).")
-@click.option("--split", default=None, help="Override the split (default: ALFRED's folder, a trace's split, else train).")
-@click.option("--action-free", is_flag=True, help="Store no actions (the expert's commands / PDDL plan stay out of steps).")
+@click.option("--split", default=None,
+              help="Override the split (default: ALFRED's folder, a trace's split, else train).")
+@click.option("--action-free", is_flag=True,
+              help="Store no actions (the expert's commands / PDDL plan stay out of steps).")
 @codec_option
 def ingest_alfworld(roots, out, split, action_free, codec):
     """ALFRED traj_data.json trees and ALFWorld .jsonl traces into a dataset (docs/alfworld.md).
@@ -155,8 +161,9 @@ def ingest_alfworld(roots, out, split, action_free, codec):
     Writes OUT/ingest-report.json; exits 1 when any file failed, after ingesting every good one.
     """
     from .sources import alfworld
-    report_and_exit(alfworld.ingest_alfworld(list(roots), out, split=split, action_free=action_free, progress=True,
-                                             codec=codec), out)
+    report = alfworld.ingest_alfworld(list(roots), out, split=split, action_free=action_free, progress=True,
+                                      codec=codec)
+    report_and_exit(report, out)
 
 
 @ingest.command("touchdown")
@@ -175,8 +182,9 @@ def ingest_touchdown(paths, graph_dir, segmentation, split, out, codec):
     Writes OUT/ingest-report.json; exits 1 when any route failed, after ingesting every good one.
     """
     from .sources import touchdown
-    report_and_exit(touchdown.ingest_touchdown(list(paths), graph_dir, out, segmentation=segmentation, split=split,
-                                               progress=True, codec=codec), out)
+    report = touchdown.ingest_touchdown(list(paths), graph_dir, out, segmentation=segmentation, split=split,
+                                        progress=True, codec=codec)
+    report_and_exit(report, out)
 
 
 @main.group()
@@ -190,13 +198,15 @@ def record():
 @click.option("--policy", type=click.Choice(["random", "walk"]), default="walk", show_default=True)
 @click.option("--max-steps", type=int, default=1000, show_default=True,
               help="Stop a game after this many steps (it still gets an xlogfile row).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the policy (NetHackChallenge refuses game seeds).")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seeds the policy (NetHackChallenge refuses game seeds).")
 def record_nethack(episodes, out, policy, max_steps, seed):
     """Play NetHackChallenge-v0 (human monk) and save ttyrec3 + xlogfile, every game listed."""
     from .sources.nethack.record import record as run
     games = run(out, episodes, policy, seed, max_steps, progress=True)
     ended = sum(g["ended"] for g in games)
-    click.echo(f"{out}: {len(games)} games recorded ({ended} ended by the game, {len(games) - ended} stopped at "
+    stopped = len(games) - ended
+    click.echo(f"{out}: {len(games)} games recorded ({ended} ended by the game, {stopped} stopped at "
                f"{max_steps} steps), {sum(g['steps'] for g in games)} steps")
 
 
@@ -208,7 +218,8 @@ def record_nethack(episodes, out, policy, max_steps, seed):
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--max-steps", type=int, default=50, show_default=True)
 def record_alfworld(episodes, out, data, split, seed, max_steps):
-    """Play ALFWorld text games with the handcoded expert and write traces (needs ldd[alfworld] and the game files)."""
+    """Play ALFWorld text games with the handcoded expert and write traces (needs ldd[alfworld] and
+    the game files)."""
     from .sources.alfworld import AlfworldUnavailable, record_alfworld as run
     try:
         games = run(episodes, out, data=data, split=split, seed=seed, max_steps=max_steps, progress=True)

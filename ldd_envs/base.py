@@ -3,14 +3,15 @@
 An environment is a ``gymnasium.Env`` whose observation is a dict of the same fields a dataset of
 that game has (symbol grids, step text), plus ``action_mask``; ``info`` carries ``won`` / ``lost``.
 It also declares those dataset fields (``fields``), how an observation becomes one dataset step
-(``step_values``), and the episode-level language (``episode_values``), so the rollout recorder in
-``ldd_data`` needs no knowledge of the game. Environments live in their own package (``ldd_envs``:
-numpy and gymnasium only) because both ``ldd_data`` (recording rollouts) and ``ldd_train`` (RL) use
-them, and ``ldd_data`` must not depend on ``ldd_train``.
+(``step_values``), and the episode-level language (``episode_values``), so the rollout recorder
+(``ldd_envs.rollouts``, run by ``ldd-data ingest rollouts``) needs no knowledge of the game.
+Packages import downwards only: ``ldd_data`` (format, sources) <- ``ldd_envs`` (environments,
+experts, rollouts: they write datasets with ``ldd_data``'s writer and read NetHack screens with
+its parsers) <- ``ldd_train`` (models and RL, which play these environments).
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -21,8 +22,8 @@ class LddEnv(gym.Env):
 
     env_id: str = ""
     #: ldd_data.FieldSpec list: the per-step fields of a dataset recorded from this environment
-    fields: list = []
-    metadata = {"render_modes": ["ansi"]}
+    fields: ClassVar[list] = []
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["ansi"]}
 
     def step_values(self, obs: dict[str, Any]) -> dict[str, Any]:
         """One dataset step from one observation: {field name: value} for the declared fields."""

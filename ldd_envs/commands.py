@@ -18,12 +18,14 @@ main = data_cli.main
 
 
 @click.command("rollouts")
-@click.option("--env", "env_id", required=True, help="Environment id (rtfm-*, messenger-*, nethack; see ldd_envs).")
+@click.option("--env", "env_id", required=True,
+              help="Environment id (rtfm-*, messenger-*, nethack; see ldd_envs).")
 @click.option("--policy", default="expert", show_default=True,
               help="expert (scripted oracle), random, a policy the environment offers (nethack: walk), "
                    "or the path of an exported policy (torch.export).")
 @click.option("--episodes", type=int, required=True)
-@click.option("--split", default="train", show_default=True, help="Split of the environment's games / manuals.")
+@click.option("--split", default="train", show_default=True,
+              help="Split of the environment's games / manuals.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--max-steps", type=int, default=None, help="Stop an episode after this many actions.")
 @click.option("--workers", type=int, default=1, show_default=True)

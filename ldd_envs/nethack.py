@@ -28,7 +28,8 @@ class NetHackEnv(LddEnv):
 
     def __init__(self, max_episode_steps: int = 10_000, **nle_kwargs):
         import nle  # noqa: F401  (registers the environments)
-        self._env = gym.make(ENV_ID, character=CHARACTER, observation_keys=("tty_chars", "tty_colors", "tty_cursor"),
+        self._env = gym.make(ENV_ID, character=CHARACTER,
+                             observation_keys=("tty_chars", "tty_colors", "tty_cursor"),
                              max_episode_steps=max_episode_steps, **nle_kwargs)
         self.keys = [int(a) for a in self._env.unwrapped.actions]
         self.action_space = gym.spaces.Discrete(len(self.keys))

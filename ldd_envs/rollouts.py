@@ -1,4 +1,5 @@
-"""Rollouts of a policy in an ldd environment, written as a dataset (``ldd-data ingest rollouts``).
+"""Rollouts of a policy in an ldd environment, written as a dataset (``ldd-data ingest rollouts``,
+defined in ``ldd_envs.commands``).
 
 Episode ``i`` of a run is fully named by (env id, env arguments, policy, split, seed, i): that slot's
 hash is its source key, so a rerun skips episodes already written and a longer run extends a
@@ -67,7 +68,8 @@ def play(env, policy, seed: int, index: int, max_steps: int | None = None) -> di
 
 
 def _convert(w, index: int, env_id: str, env_kwargs: dict, policy: str, split: str, seed: int,
-             max_steps: int | None, action_free: bool, known: frozenset[str], codec: str = "lz4") -> dict[str, Any]:
+             max_steps: int | None, action_free: bool, known: frozenset[str],
+             codec: str = "lz4") -> dict[str, Any]:
     w.set_codec(codec)  # the writer is the worker's own (parallel.run makes it)
     key = slot_key(env_id, env_kwargs, policy, split, seed, index)
     entry = {"source": f"rollout:{env_id}:{policy}/{split}/seed={seed}/{index}", "sha256": key}
@@ -98,7 +100,8 @@ def _episode(cols, env_id, policy, split, lang, info, ep, seed, index, max_steps
     return Episode(
         steps=cols, source=f"rollout:{env_id}:{policy}", split=split, task=lang.get("task"),
         manual=lang.get("manual"), goal=lang.get("goal"), instruction=lang.get("instruction"),
-        won=bool(info.get("won")), score=float(sum(ep["rewards"])), death=info.get("reason") if info.get("lost") else None,
+        won=bool(info.get("won")), score=float(sum(ep["rewards"])),
+        death=info.get("reason") if info.get("lost") else None,
         provenance=Provenance(None, key, CONVERTER, CONVERTER_VERSION, lang.get("licence")),
         metadata={"env": env_id, "policy": policy, "seed": seed, "index": index, "env_seed": ep["env_seed"],
                   "max_steps": max_steps, "end": ep["end"], "lost": bool(info.get("lost")),
@@ -112,7 +115,8 @@ def _env_cache(env_id: str, kwargs_json: str):
 
 def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "expert", split: str = "train",
                     seed: int = 0, max_steps: int | None = None, action_free: bool = True, workers: int = 1,
-                    env_kwargs: dict | None = None, progress: bool = True, codec: str = "lz4") -> IngestReport:
+                    env_kwargs: dict | None = None, progress: bool = True,
+                    codec: str = "lz4") -> IngestReport:
     """Play ``episodes`` episodes into dataset ``out``; returns the report, also written to
     ``out/ingest-report.json``. ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller,
     slower to read)."""
@@ -129,8 +133,9 @@ def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "
     out.mkdir(parents=True, exist_ok=True)
     recovered = parallel.recover(out, fields)
     known = parallel.known_sources(out)
-    convert = functools.partial(_convert, env_id=env_id, env_kwargs=env_kwargs, policy=policy, split=split, seed=seed,
-                                max_steps=max_steps, action_free=action_free, known=known, codec=codec)
+    convert = functools.partial(_convert, env_id=env_id, env_kwargs=env_kwargs, policy=policy, split=split,
+                                seed=seed, max_steps=max_steps, action_free=action_free, known=known,
+                                codec=codec)
     idx = list(range(episodes))
     chunks = [idx[i::max(1, workers)] for i in range(max(1, workers))]
     entries, problems = [], []

@@ -37,8 +37,8 @@ def test_show_prints_the_screen_and_language(screens):
     r = run("show", screens, "--episode", 0, "--step", 1)
     assert r.exit_code == 0, r.output
     lines = r.output.splitlines()
-    screen = [l for l in lines if l.startswith("|") and l.endswith("|")]
-    assert len(screen) == 24 and all(len(l) == 82 for l in screen)
+    screen = [line for line in lines if line.startswith("|") and line.endswith("|")]
+    assert len(screen) == 24 and all(len(row) == 82 for row in screen)
     assert screen[0].startswith("|Hello ") and screen[10][41] == "@"
     assert "message: 'Hello'" in r.output and "task: find the stairs" in r.output
     assert "action: None (source: none)" in r.output
@@ -60,14 +60,14 @@ def test_info_validate_and_export(screens, tmp_path):
 
 def test_validate_exits_nonzero_listing_every_problem(screens):
     m = json.loads((screens / "manifest.json").read_text())
-    victims = [r for r in m["files"] if r.endswith("steps.parquet") or r.endswith("stats.json")]
+    victims = [r for r in m["files"] if r.endswith(("steps.parquet", "stats.json"))]
     for rel in victims:
         (screens / rel).write_bytes(b"garbage")
     r = run("validate", screens)
     assert r.exit_code == 1
     for rel in victims:
         assert rel in r.output
-    assert f"{len([l for l in r.output.splitlines() if l.startswith('problem:')])} problems" in r.output
+    assert f"{len([x for x in r.output.splitlines() if x.startswith('problem:')])} problems" in r.output
 
 
 def test_missing_dataset_is_a_clear_error(tmp_path):
@@ -78,7 +78,7 @@ def test_missing_dataset_is_a_clear_error(tmp_path):
 def test_console_scripts_are_installed():
     for cmd in ("ldd-data", "ldd-train"):
         exe = __import__("pathlib").Path(sys.executable).with_name(cmd)
-        r = subprocess.run([str(exe), "--version"], capture_output=True, text=True)
+        r = subprocess.run([str(exe), "--version"], capture_output=True, text=True, check=False)
         assert r.returncode == 0 and "0.1.0" in r.stdout
 
 

@@ -19,10 +19,10 @@ def run(*args, env=None):
 def test_ingest_touchdown_command(tmp_path):
     from ldd_data.sources.touchdown import TouchdownGraph
     g = TouchdownGraph.load(GRAPH)
-    start = next(iter(l.split(",")[0] for l in (GRAPH / "links.txt").read_text().splitlines()[1:3]))
+    start = next(iter(x.split(",")[0] for x in (GRAPH / "links.txt").read_text().splitlines()[1:3]))
     route, cur = [start], start
     for _ in range(5):
-        nxt = sorted(g.neighbours(cur))[0]
+        nxt = min(g.neighbours(cur))
         route.append(nxt)
         cur = nxt
     good = {"route_id": 1, "navigation_text": "Go ahead past the café.", "route_panoids": route,

@@ -50,7 +50,7 @@ class IngestReport:
         return sum(e.get(self.amount, 0) for e in self.sources)
 
     @property
-    def failed(self) -> bool:
+    def any_failed(self) -> bool:
         """Whether any input failed or the run had a problem (the CLI then exits 1)."""
         return bool(self.count("failed") or self.problems)
 

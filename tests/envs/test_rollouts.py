@@ -34,7 +34,7 @@ def test_random_rollouts_win_less_and_workers_agree(tmp_path):
     b = ingest_rollouts("rtfm-s1-v0", tmp_path / "two", 60, policy="random", workers=2, progress=False)["summary"]
     assert a["win_rate"] < 0.4 and a["steps"] == b["steps"] and a["win_rate"] == b["win_rate"]
     x, y = ldd_data.open(tmp_path / "one"), ldd_data.open(tmp_path / "two")
-    key = lambda ds: sorted((ds.episode_info(e)["source_sha256"], ds.episode_info(e)["length"]) for e in ds.episode_ids())  # noqa: E731
+    key = lambda ds: sorted((ds.episode_info(e)["source_sha256"], ds.episode_info(e)["length"]) for e in ds.episode_ids())
     assert key(x) == key(y) and validate(tmp_path / "two").ok
 
 

@@ -288,7 +288,7 @@ def test_package_imports_without_the_optional_extra():
     import subprocess
     code = ("import sys; import ldd_data.sources.alfworld as a; "
             "assert not any(m.split('.')[0] in ('alfworld', 'textworld') for m in sys.modules), sorted(sys.modules)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False,
                        env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])})
     assert r.returncode == 0, r.stderr
 

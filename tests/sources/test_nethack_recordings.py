@@ -101,7 +101,7 @@ def test_two_workers_give_the_same_dataset(recorded, tmp_path):
     assert two["summary"]["ok"] == 4 and not (tmp_path / "two" / "_workers").exists()
     a, b = ldd_data.open(tmp_path / "one"), ldd_data.open(tmp_path / "two")
     assert a.num_steps == b.num_steps and validate(tmp_path / "two").ok
-    by_path = lambda ds: {ds.episode_info(e)["source_path"]: e for e in ds.episode_ids()}  # noqa: E731
+    by_path = lambda ds: {ds.episode_info(e)["source_path"]: e for e in ds.episode_ids()}
     pa, pb = by_path(a), by_path(b)
     assert set(pa) == set(pb)
     for path in pa:

@@ -11,7 +11,8 @@ import hashlib
 import os
 import time
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any
+from collections.abc import Iterable, Iterator
 
 from ...format.writer import TrajectoryWriter
 from ..report import IngestReport
@@ -84,7 +85,7 @@ def _convert(w: TrajectoryWriter, kind: str, data: bytes, rel: str, split: str |
         return _write(w, key, rel, ep, traces.CONVERTER, traces.LICENCE, entry)
     except (alfred.AlfredError, traces.TraceError) as e:
         reason = str(e)
-    except Exception as e:  # a writer or schema refusal: this source only
+    except Exception as e:  # noqa: BLE001 - a writer or schema refusal: this source only
         reason = f"{type(e).__name__}: {e}"
     return {**entry, "status": "failed", "error": f"{rel}: {reason}", "reason": reason}
 

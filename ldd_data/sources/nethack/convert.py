@@ -64,7 +64,8 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
     try:
         key, shas = game_key(game)
     except OSError as e:
-        return {**entry, "status": "failed", "error": f"{game.parts[0]}: unreadable ({e.strerror or e})", "frames": 0}
+        return {**entry, "status": "failed", "error": f"{game.parts[0]}: unreadable ({e.strerror or e})",
+                "frames": 0}
     entry["sha256"] = key
     if key in known or w.has_source(key):
         return {**entry, "status": "skipped", "frames": 0}
@@ -90,7 +91,7 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
             if frames == 0:
                 raise ValueError("no terminal output in the recording")
             h.finish(won=head["won"], score=head["score"], death=head["death"])
-    except Exception as e:  # any failure of one game is reported, and the next game goes on
+    except Exception as e:  # noqa: BLE001 - any failure of one game is reported, the next goes on
         msg = str(e) if isinstance(e, (TtyrecError, ValueError, OSError)) else (
             f"{type(e).__name__}: {e} ({traceback.format_exc(limit=3).splitlines()[-3].strip()})")
         if not any(str(p) in msg for p in game.parts):
@@ -105,8 +106,9 @@ _SOURCES = pa.array(["none", "logged"], pa.string())
 
 def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
     chars = batch.tty_chars
-    steps: dict[str, Any] = {"tty_chars": chars, "tty_colors": batch.tty_colors, "tty_cursor": batch.tty_cursor,
-                             "timestamp": batch.timestamp, **language_fields(chars, arrays=True)}
+    steps: dict[str, Any] = {"tty_chars": chars, "tty_colors": batch.tty_colors,
+                             "tty_cursor": batch.tty_cursor, "timestamp": batch.timestamp,
+                             **language_fields(chars, arrays=True)}
     if version >= 2:  # keypresses are logged: the key pressed after each frame
         act = batch.action.astype(np.int64)
         steps["action"] = pa.array(act, pa.int64(), mask=act < 0)

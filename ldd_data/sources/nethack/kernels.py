@@ -7,6 +7,8 @@ decodes each distinct message row and status block once. Each kernel also runs a
 """
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from ...jit import njit
@@ -30,7 +32,7 @@ def _row_marker(row: np.ndarray) -> bool:
             if (c >= 2 and c + 5 < w and row[c - 2] == 45 and row[c - 1] == 45 and row[c + 1] == 111
                     and row[c + 2] == 114 and row[c + 3] == 101 and row[c + 4] == 45 and row[c + 5] == 45):
                 return True
-        elif ch == 102:  # ' of ' as in (2 of 3)
+        elif ch == 102:  # noqa: SIM102 - ' of ' as in (2 of 3); one branch per marker, as above
             if c >= 2 and c + 1 < w and row[c - 2] == 32 and row[c - 1] == 111 and row[c + 1] == 32:
                 return True
     return False
@@ -197,5 +199,5 @@ def status_texts(blocks: np.ndarray, space: np.ndarray) -> tuple[np.ndarray, np.
 def decode_texts(buf: np.ndarray, off: np.ndarray) -> list[str]:
     big = buf.tobytes().decode("latin-1")
     o = off.tolist()
-    return [big[a:b] for a, b in zip(o[:-1], o[1:])]
+    return [big[a:b] for a, b in itertools.pairwise(o)]
 

@@ -39,7 +39,8 @@ class GameFiles:
 
     @property
     def rel(self) -> list[str]:
-        return [p.relative_to(self.root).as_posix() if p.is_relative_to(self.root) else p.name for p in self.parts]
+        return [p.relative_to(self.root).as_posix() if p.is_relative_to(self.root) else p.name
+                for p in self.parts]
 
 
 def altorg_time(name: str) -> float | None:
@@ -47,7 +48,7 @@ def altorg_time(name: str) -> float | None:
     if not m:
         return None
     d, hh, mm, ss = m.group(1), m.group(2), m.group(3), m.group(4)
-    return dt.datetime.fromisoformat(f"{d}T{hh}:{mm}:{ss}").replace(tzinfo=dt.timezone.utc).timestamp()
+    return dt.datetime.fromisoformat(f"{d}T{hh}:{mm}:{ss}").replace(tzinfo=dt.UTC).timestamp()
 
 
 def _is_ttyrec(p: Path) -> bool:
@@ -118,7 +119,8 @@ def _altorg_dir(root: Path, problems: list[str]) -> list[GameFiles]:
                 continue
             t = altorg_time(p.name)
             if t is None:
-                problems.append(f"{p}: name is not <YYYY-MM-DD.HH:MM:SS>.ttyrec[.bz2|.gz]; taken as a game of its own")
+                problems.append(f"{p}: name is not <YYYY-MM-DD.HH:MM:SS>.ttyrec[.bz2|.gz]; "
+                                "taken as a game of its own")
                 out.append(GameFiles(root, [p], "altorg"))
                 continue
             files.append((t, p))

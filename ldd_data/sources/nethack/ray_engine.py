@@ -12,7 +12,8 @@ import json
 import os
 import uuid
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -62,7 +63,8 @@ def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: s
             return {"entry": np.array(entries, dtype=object)}
 
         per_task = max(1, len(games) // (4 * workers))
-        ds = ray.data.from_items([_to_row(g) for g in games], override_num_blocks=max(1, len(games) // per_task))
+        ds = ray.data.from_items([_to_row(g) for g in games],
+                                 override_num_blocks=max(1, len(games) // per_task))
         results = ds.map_batches(convert, batch_size=per_task, batch_format="numpy", concurrency=workers)
         for row in results.iter_rows():
             yield json.loads(row["entry"])

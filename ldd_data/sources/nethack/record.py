@@ -69,6 +69,5 @@ def record(out: str | Path, episodes: int, policy: str = "walk", seed: int = 0, 
         env.close()
     xlog = out / f"nle.{os.getpid()}.xlogfile"
     with open(xlog, "a") as f:
-        for row in stopped_rows:
-            f.write(write_line(row))
+        f.writelines(write_line(row) for row in stopped_rows)
     return summaries

@@ -12,10 +12,12 @@ interrupted run's worker directories are absorbed first when the command is run 
 from __future__ import annotations
 
 import functools
+import itertools
 import os
 import time
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
+from collections.abc import Iterable
 
 from tqdm import tqdm
 
@@ -78,7 +80,7 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     else:
         sizes = [sum(p.stat().st_size for p in g.parts if p.exists()) for g in games]
         chunks = parallel.split_by_size(games, sizes, max(1, workers))
-        following = {tuple(a.parts): b.parts for c in chunks for a, b in zip(c, c[1:])} if prefetch else None
+        following = {tuple(a.parts): b.parts for c in chunks for a, b in itertools.pairwise(c)} if prefetch else None
         convert = functools.partial(_convert, split=split, salt=salt, known=known, following=following,
                                     codec=codec)
         try:

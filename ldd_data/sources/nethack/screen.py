@@ -18,8 +18,8 @@ from ..tty import COLS, MESSAGE_ROW, ROWS, STATUS_ROW
 from .kernels import SPACE, decode_texts, distinct, message_texts, status_texts, window_candidates
 from .status import BOTTOM_KEYS, STAT_FIELDS, parse_distinct, parse_status
 
-__all__ = ["NETHACK_TTY_FIELDS", "STAT_FIELDS", "language_fields", "message_line", "overlay_text", "parse_status",
-           "status_lines", "window_candidates"]
+__all__ = ["NETHACK_TTY_FIELDS", "STAT_FIELDS", "language_fields", "message_line", "overlay_text",
+           "parse_status", "status_lines", "window_candidates"]
 
 MORE = "--More--"
 
@@ -29,7 +29,8 @@ NETHACK_TTY_FIELDS = [
     FieldSpec("tty_cursor", "uint8", (2,), "scalar", "cursor row, column"),
     FieldSpec("message", "string", (), "text", "message line (row 0), without a trailing --More--"),
     FieldSpec("status", "string", (), "text", "bottom status lines (rows 22-23), newline-joined"),
-    FieldSpec("overlay", "string", (), "text", "text of a menu or window covering the map, when one is shown"),
+    FieldSpec("overlay", "string", (), "text",
+              "text of a menu or window covering the map, when one is shown"),
     FieldSpec("dlvl", "int16", (), "scalar", "dungeon level, parsed from the status line"),
     FieldSpec("gold", "int32", (), "scalar", "gold ($), parsed"),
     FieldSpec("hp", "int32", (), "scalar", "hit points, parsed"),
@@ -39,7 +40,8 @@ NETHACK_TTY_FIELDS = [
     FieldSpec("ac", "int16", (), "scalar", "armour class, parsed"),
     FieldSpec("xp_level", "int16", (), "scalar", "experience level, parsed"),
     FieldSpec("turn", "int64", (), "scalar", "game turn (T:), parsed when shown"),
-    FieldSpec("hunger", "string", (), "text", "hunger state when shown (Satiated, Hungry, Weak, Fainting, Fainted)"),
+    FieldSpec("hunger", "string", (), "text",
+              "hunger state when shown (Satiated, Hungry, Weak, Fainting, Fainted)"),
     FieldSpec("encumbrance", "string", (), "text", "encumbrance when shown (Burdened .. Overloaded)"),
     FieldSpec("action", "int64", (), "action", "keypress byte, when logged"),
 ]
@@ -89,7 +91,7 @@ def overlay_text(chars: np.ndarray) -> str | None:
         col = m.start()
         if col and row[:col].strip():  # text left of the marker: part of the map, not a window edge
             continue
-        lines = [chars[i, col:].tobytes().decode("latin-1").rstrip() for i in range(0, r)]
+        lines = [chars[i, col:].tobytes().decode("latin-1").rstrip() for i in range(r)]
         while lines and not lines[0]:
             lines.pop(0)
         text = "\n".join(lines).strip("\n")

@@ -14,7 +14,8 @@ import numpy as np
 
 from ...jit import njit
 
-STAT_FIELDS = ("dlvl", "gold", "hp", "hp_max", "pw", "pw_max", "ac", "xp_level", "turn", "hunger", "encumbrance")
+STAT_FIELDS = ("dlvl", "gold", "hp", "hp_max", "pw", "pw_max", "ac", "xp_level", "turn", "hunger",
+               "encumbrance")
 NUMERIC_STATS = tuple(k for k in STAT_FIELDS if k not in ("hunger", "encumbrance"))
 
 HUNGER = ("Satiated", "Hungry", "Weak", "Fainting", "Fainted")
@@ -66,7 +67,8 @@ def parse_status(status: str) -> dict[str, Any]:
 BOTTOM_KEYS = ("dlvl", "gold", "hp", "hp_max", "pw", "pw_max", "ac", "xp_level", "turn")
 _MAX_DIGITS = 18  # longer digit runs would overflow int64: such lines are left to Python
 _NO, _LONG = -1, -2  # no match here; a number too long (the whole line goes to parse_status)
-_L_DLVL, _L_GOLD, _L_HP, _L_PW, _L_AC = (np.frombuffer(w, np.uint8) for w in (b"Dlvl:", b"$:", b"HP:", b"Pw:", b"AC:"))
+_L_DLVL, _L_GOLD, _L_HP, _L_PW, _L_AC = (np.frombuffer(w, np.uint8)
+                                          for w in (b"Dlvl:", b"$:", b"HP:", b"Pw:", b"AC:"))
 _L_XP, _L_EXP, _L_HD, _L_T = (np.frombuffer(w, np.uint8) for w in (b"Xp:", b"Exp:", b"HD:", b"T:"))
 _WORDS = np.zeros((len(HUNGER + ENCUMBRANCE), 16), np.uint8)
 _WORD_LEN = np.array([len(w) for w in HUNGER + ENCUMBRANCE], np.int64)

@@ -9,13 +9,14 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
+from collections.abc import Iterator
 
 INT_FIELDS = ("points", "deathdnum", "deathlev", "maxlvl", "hp", "maxhp", "deaths", "deathdate", "birthdate",
               "uid", "turns", "realtime", "starttime", "endtime")
 # What an episode row keeps (name pseudonymised): the fields the issue asks for, and the rest as-is.
-EPISODE_KEYS = ("version", "role", "race", "gender", "align", "points", "turns", "death", "maxlvl", "deathlev",
-                "starttime", "endtime", "realtime", "conduct", "achieve", "ttyrecname")
+EPISODE_KEYS = ("version", "role", "race", "gender", "align", "points", "turns", "death", "maxlvl",
+                "deathlev", "starttime", "endtime", "realtime", "conduct", "achieve", "ttyrecname")
 
 
 class XlogfileError(ValueError):

@@ -4,6 +4,18 @@ from .graph import GraphError, TouchdownGraph, haversine_m
 from .ingest import ingest_touchdown, split_from_name, touchdown_fields
 from .views import CLASS_NAMES, WINDOW, SegmentationMaps, caption, facing_column, view_window
 
-__all__ = ["CLASS_NAMES", "GraphError", "REPORT", "SegmentationMaps", "TouchdownGraph", "WINDOW", "caption",
-           "facing_column", "haversine_m", "ingest_touchdown", "split_from_name", "touchdown_fields",
-           "view_window"]
+__all__ = [
+           "CLASS_NAMES",
+           "REPORT",
+           "WINDOW",
+           "GraphError",
+           "SegmentationMaps",
+           "TouchdownGraph",
+           "caption",
+           "facing_column",
+           "haversine_m",
+           "ingest_touchdown",
+           "split_from_name",
+           "touchdown_fields",
+           "view_window",
+]

@@ -142,7 +142,8 @@ def route_steps(route: dict[str, Any], graph: TouchdownGraph,
     }
     if maps is not None:
         if np.ma.is_masked(heading):
-            raise RouteError("no heading at the last step (no end_heading, start_heading or link) to face a view")
+            raise RouteError("no heading at the last step (no end_heading, start_heading or link) "
+                             "to face a view")
         views, caps = [], []
         for t, p in enumerate(pans):
             try:
@@ -194,7 +195,8 @@ def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.Pat
         sp = split or split_from_name(p)
         if sp is None:
             entries.append({"source": str(p), "status": "failed", "steps": 0,
-                            "error": f"{p}: cannot tell the split (train/dev/test) from the file name; give split"})
+                            "error": f"{p}: cannot tell the split (train/dev/test) from the file name; "
+                                     "give split"})
             continue
         try:
             files.append((p, sp, _read_lines(p)))
@@ -203,7 +205,8 @@ def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.Pat
                             "error": f"{p}: unreadable ({getattr(e, 'strerror', None) or e})"})
 
     out.mkdir(parents=True, exist_ok=True)
-    bar = tqdm(total=sum(len(x[2]) for x in files), desc="ingest touchdown", unit="route", disable=not progress)
+    bar = tqdm(total=sum(len(x[2]) for x in files), desc="ingest touchdown", unit="route",
+               disable=not progress)
     with TrajectoryWriter(out, fields=fields, name=out.name, codec=codec) as w:
         for path, sp, lines in files:
             for no, line in lines:
@@ -212,11 +215,13 @@ def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.Pat
     bar.close()
     if maps is not None:
         maps.close()
-    report = IngestReport(
-        {"files": len(files), "routes": sum(len(x[2]) for x in files)}, "steps", entries, [], time.perf_counter() - t0,
-        {"graph": {"path": graph.path, "sha256": graph.sha256, "panoramas": len(graph), "links": graph.num_links},
-         "segmentation": None if maps is None else {"path": str(maps.path), "sha256": maps.sha256,
-                                                    "maps": len(maps), "shape": list(maps.shape)}})
+    found = {"files": len(files), "routes": sum(len(x[2]) for x in files)}
+    details = {
+        "graph": {"path": graph.path, "sha256": graph.sha256, "panoramas": len(graph),
+                  "links": graph.num_links},
+        "segmentation": None if maps is None else {"path": str(maps.path), "sha256": maps.sha256,
+                                                   "maps": len(maps), "shape": list(maps.shape)}}
+    report = IngestReport(found, "steps", entries, [], time.perf_counter() - t0, details)
     return report.write(out)
 
 
@@ -228,7 +233,8 @@ def _convert(w: TrajectoryWriter, path: Path, no: int, line: str, split: str, gr
         route = json.loads(line)
     except json.JSONDecodeError as e:
         why = e.msg.removesuffix(" at")
-        return {**entry, "status": "failed", "steps": 0, "error": f"{path}:{no}: malformed JSON ({why} at column {e.colno})"}
+        return {**entry, "status": "failed", "steps": 0,
+                "error": f"{path}:{no}: malformed JSON ({why} at column {e.colno})"}
     if not isinstance(route, dict):
         return {**entry, "status": "failed", "steps": 0,
                 "error": f"{path}:{no}: a route is a JSON object, got {type(route).__name__}"}

@@ -19,7 +19,25 @@ from .frames import KEY_DTYPE, SCORE_DTYPE, FrameBatch
 from .geometry import Geometry, scan_geometry
 from .terminal import Terminal
 
-__all__ = ["TtyrecError", "TtyrecInfo", "Record", "RecordBlock", "detect", "iter_records",
-           "iter_parts", "iter_blocks", "open_decompressed", "MAX_RECORD_BYTES", "Terminal",
-           "Geometry", "FrameBatch", "KEY_DTYPE", "SCORE_DTYPE", "scan_geometry", "decode",
-           "decode_records", "ROWS", "COLS"]
+__all__ = [
+                        "COLS",
+                        "KEY_DTYPE",
+                        "MAX_RECORD_BYTES",
+                        "ROWS",
+                        "SCORE_DTYPE",
+                        "FrameBatch",
+                        "Geometry",
+                        "Record",
+                        "RecordBlock",
+                        "Terminal",
+                        "TtyrecError",
+                        "TtyrecInfo",
+                        "decode",
+                        "decode_records",
+                        "detect",
+                        "iter_blocks",
+                        "iter_parts",
+                        "iter_records",
+                        "open_decompressed",
+                        "scan_geometry",
+]

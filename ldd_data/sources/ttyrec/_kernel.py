@@ -3,7 +3,8 @@
 Why one file of ~850 lines: it is one state machine (``feed``) whose helpers Numba compiles and
 inlines together; they share the state-vector layout below, and the file mirrors
 ``terminal.Terminal`` function for function, which is how a reader checks one against the other.
-The geometry scan, a separate machine, is in ``_scan_kernel``.
+The geometry scan, a separate machine, is in ``_scan_kernel``; the compiled parser of record
+headers (``parse_records``, used by ``container``) is at the end.
 
 Why: the pure-Python emulator pays per escape sequence (a NetHack frame has 30 or more), which
 keeps it below NLE's C converter. The same semantics compiled by Numba run a whole batch of
@@ -843,3 +844,46 @@ def run(scr, st, data, starts, ends, tb, out_ch, out_fg, out_bg, out_cur, k0, wa
         x = st[X] + (1 if st[WP] else 0)
         out_cur[k, 0] = min(st[Y], R)
         out_cur[k, 1] = min(x, C)
+
+
+# ---- container headers ---------------------------------------------------------------------------
+
+@njit(inline="always")
+def _i32(buf, p):
+    v = np.int64(buf[p]) | (np.int64(buf[p + 1]) << 8) | (np.int64(buf[p + 2]) << 16) \
+        | (np.int64(buf[p + 3]) << 24)
+    return v - (1 << 32) if v >= (1 << 31) else v
+
+
+@njit(cache=True)
+def parse_records(buf, pos, nle, max_record, cap, sec, usec, ch, start, end):
+    """The compiled twin of container._parse_py (same outputs, same problem codes)."""
+    hs = 13 if nle else 12
+    size = buf.shape[0]
+    n = 0
+    while n < cap and size - pos >= hs:
+        s = _i32(buf, pos)
+        u = _i32(buf, pos + 4)
+        ln = _i32(buf, pos + 8)
+        c = buf[pos + 12] if nle else 0
+        if ln < 0:
+            return n, pos, 1
+        if ln > max_record:
+            return n, pos, 2
+        if u < 0 or u >= 1000000:
+            return n, pos, 3
+        if c > 2:
+            return n, pos, 4
+        if (c == 1 and ln != 1) or (c == 2 and ln != 4):
+            return n, pos, 5
+        e = pos + hs + ln
+        if e > size:
+            break
+        sec[n] = s
+        usec[n] = u
+        ch[n] = c
+        start[n] = pos + hs
+        end[n] = e
+        pos = e
+        n += 1
+    return n, pos, 0

@@ -31,10 +31,11 @@ UTF-8 recordings: each character takes one cell. Code points that are the CP437 
 above (U+2502 │, U+2500 ─, U+250C ┌, ..., U+00B7 ·, U+25A0 ■, U+2261 ≡, U+00B1 ±, U+2591 ░,
 U+2592 ▒, U+2320 ⌠, U+2248 ≈) fold like those bytes; the Unicode images of DEC glyphs that CP437
 lacks fold like DEC (U+25C6 ◆ and U+2666 ♦ -> }, U+22C5 ⋅ -> ., U+23BA ⎺ / U+23BD ⎽ -> -,
-U+2264 ≤ -> <, U+2265 ≥ -> >, U+03C0 π -> #). ▒ is both CP437's lit corridor and DEC's ``a``; in UTF-8 text we read it as the
-corridor (``#``), which is what NetHack's Enhanced symset means by it. Any other code point below
-256 is stored as its Latin-1 byte; anything else as ``0x1A`` (ASCII SUB, "character not
-representable"), never as a printable byte that NetHack uses for a symbol.
+U+2264 ≤ -> <, U+2265 ≥ -> >, U+03C0 π -> #). ▒ is both CP437's lit corridor and DEC's ``a``;
+in UTF-8 text we read it as the corridor (``#``), which is what NetHack's Enhanced symset means
+by it. Any other code point below 256 is stored as its Latin-1 byte; anything else as ``0x1A``
+(ASCII SUB, "character not representable"), never as a printable byte that NetHack uses for a
+symbol.
 """
 from __future__ import annotations
 

@@ -58,7 +58,7 @@ whether to keep or drop a partial game. ``err.frames`` says how many frames were
 from __future__ import annotations
 
 import os
-from typing import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
 

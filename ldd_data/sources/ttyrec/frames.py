@@ -10,7 +10,7 @@ import numpy as np
 
 from ..tty import COLS, ROWS
 
-__all__ = ["Batch", "FrameBatch", "KEY_DTYPE", "SCORE_DTYPE"]
+__all__ = ["KEY_DTYPE", "SCORE_DTYPE", "Batch", "FrameBatch"]
 
 KEY_DTYPE = np.dtype([("frame", np.int64), ("key", np.uint8), ("timestamp", np.float64),
                       ("score", np.int32)])

@@ -18,7 +18,7 @@ from ...jit import HAVE_NUMBA
 from ..tty import COLS, ROWS
 from .container import CH_OUTPUT, MAX_RECORD_BYTES, RecordBlock, TtyrecError, iter_blocks
 
-__all__ = ["Geometry", "MAX_COLS", "MAX_ROWS", "scan_geometry", "scan_part"]
+__all__ = ["MAX_COLS", "MAX_ROWS", "Geometry", "scan_geometry", "scan_part"]
 
 MAX_COLS, MAX_ROWS = 1024, 512  # a file addressing further than this is emulated at this size
 

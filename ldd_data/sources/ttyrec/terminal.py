@@ -36,9 +36,9 @@ _TOKEN = re.compile(
     rb"|(\x1b(?:\[[0-?]*[ -/]*|[\]P_^X][^\x07\x1b]*\x1b?|[ -/]*))\Z"
     rb"|(\x1b\[[0-?]*[ -/]*|\x1b[ -/]+)"
     rb"|([\x00-\x1f\x7f])",
-    re.S,
+    re.DOTALL,
 )
-_STRING_BODY = re.compile(rb"(\x1b[\]P_^X])[^\x07\x1b]*(\x1b?)\Z", re.S)
+_STRING_BODY = re.compile(rb"(\x1b[\]P_^X])[^\x07\x1b]*(\x1b?)\Z", re.DOTALL)
 
 _BLANK = 0x20
 # Colour bytes for a run in the default foreground: blank -> 0, anything else -> 7 (+16 reverse).

@@ -17,7 +17,7 @@ def nle_tests_dir() -> Path:
     spec = importlib.util.find_spec("nle")
     if spec is None or not spec.submodule_search_locations:
         pytest.skip("nle is not installed: its shipped recordings are the expected-screen suite")
-    d = Path(list(spec.submodule_search_locations)[0]) / "tests"
+    d = Path(next(iter(spec.submodule_search_locations))) / "tests"
     if not (d / "2020-10-03.17_27_10.ttyrec.bz2").exists():
         pytest.skip(f"nle's test recordings are not in {d} (this nle build does not ship them)")
     return d

@@ -295,3 +295,15 @@ def test_agrees_with_pyte_on_plain_screens(tmp_path, engine):
     theirs = [line.rstrip() for line in screen.display]
     assert screen_text(b.tty_chars[0]) == theirs
     assert b.tty_cursor[0].tolist() == [screen.cursor.y, screen.cursor.x]
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="Numba is not installed: every part runs as Python")
+def test_compiled_parts_are_found_where_their_users_import_them():
+    """With Numba, the container's record parser and both engines are the compiled ones: a kernel
+    moved out of the module its user imports would silently fall back to Python."""
+    from ldd_data.sources.ttyrec import container
+    from ldd_data.sources.ttyrec.engines import NumbaEngine, engine_class
+    from ldd_data.sources.ttyrec.geometry import _Scanner
+    assert container._parser() is not container._parse_py
+    assert engine_class("auto") is NumbaEngine
+    assert _Scanner(extent=True, compiled=True).k.__name__.endswith("_scan_kernel")
