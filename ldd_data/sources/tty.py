@@ -7,7 +7,6 @@ from __future__ import annotations
 
 ROWS, COLS = 24, 80
 MESSAGE_ROW = 0       # the message line
-STATUS_ROW = 22       # the first of the two status lines (rows 22-23, the bottom of the screen)
-MAP_ROWS = slice(MESSAGE_ROW + 1, STATUS_ROW)  # rows 1-21: the map, or a window drawn over it
+STATUS_ROW = 22       # the first of the two status lines (rows 22-23); the map is in between
 
-__all__ = ["COLS", "MAP_ROWS", "MESSAGE_ROW", "ROWS", "STATUS_ROW"]
+__all__ = ["COLS", "MESSAGE_ROW", "ROWS", "STATUS_ROW"]
