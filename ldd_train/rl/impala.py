@@ -1,0 +1,339 @@
+"""IMPALA (Espeholt et al. 2018): actors act, a learner learns from their unrolls with V-trace.
+
+Reads top to bottom: set up (config, teacher, agent, optimiser, run directory), start the actors,
+then the loop: take ``B`` unrolls -> replay them through the agent (and the frozen teacher) from
+the recurrent states they started in -> V-trace targets -> policy-gradient + baseline + entropy
+(+ ``alpha_d`` x distillation) -> optimiser step, gradient clip -> weights back to the actors; with
+metrics, held-out evaluations and checkpoints on the way, and ``policy.pt2`` at the end.
+
+Actors (``--actors N``): forked processes, one thread each, each stepping ``--envs-per-actor``
+environments with batched inference on a CPU copy of the agent that shares memory with the
+learner's copy, writing ``T + 1``-step unrolls (``acting.py``) into shared-memory buffers handed out
+by a free and a full queue (the monobeast design). An actor watches its parent and exits when the
+learner is gone; an actor that fails sends its traceback and the learner stops the run with it.
+
+``--actors 0``: one vector of environments acts and the learner learns in turn, in this process:
+deterministic for a seed, and a resumed run equals an uninterrupted one (at every checkpoint all
+environments start new episodes with seeds named by the update count, so nothing but the
+checkpoint is needed to continue; the cut episodes count as truncated).
+
+Loss reduction: sums over the unroll's steps, TorchBeast's convention, which the learning rates of
+the paper's table assume; the distillation term is a per-step mean times the number of steps it
+covers, so ``alpha_d`` weighs one step's distance against one step's policy loss.
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import os
+import queue
+import time
+import traceback
+from typing import Any
+
+import numpy as np
+import torch
+import torch.multiprocessing as mp
+
+from ..objectives import (LossTerms, baseline_loss, bootstrap_truncated, distillation_loss, entropy_loss,
+                          episode_discounts, policy_gradient_loss, shaped_reward, vtrace)
+from ..runs import Metrics, rng_state, set_rng_state
+from .acting import AgentActor, Unroller, buffer_specs, new_buffer, state_leaves, with_leaves
+from .config import RLConfig
+from .envs import EnvVector, episode_seed
+from .experiment import TRAIN_COLUMNS, Setup, Tally, lr_at, make_optimizer, prepare, write_config
+from .export import export_policy
+from .evaluation import EVAL_COLUMNS, evaluate
+
+log = logging.getLogger(__name__)
+
+
+# --------------------------------------------------------------------------- the learner step
+def learn(agent, teacher, opt, batch: dict[str, torch.Tensor], cfg: RLConfig, obs_keys: list[str],
+          n_state: int, n_tstate: int, device) -> dict[str, float]:
+    """One optimiser step on a batch of unrolls ([T + 1, B, ...], see ``acting.py``)."""
+    batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+    B = batch["reward"].shape[1]
+    obs = {k: batch[k] for k in obs_keys}
+    term, trunc = batch["terminated"], batch["truncated"]
+    done = term | trunc
+    state = with_leaves(agent.initial_state(B, device), [batch[f"state/{i}"] for i in range(n_state)])
+    out = agent(obs, state, done)
+    logits, values, bootstrap = out.logits[:-1], out.value[:-1], out.value[-1]
+    actions = batch["action"][:-1]
+    rewards = batch["reward"][:-1]
+    if cfg.reward_clip:
+        rewards = rewards.clamp(-cfg.reward_clip, cfg.reward_clip)
+    discounts = episode_discounts(term[:-1], trunc[:-1], cfg.gamma)
+    rewards, discounts = bootstrap_truncated(rewards, discounts, trunc[:-1], batch["final_value"][:-1], cfg.gamma)
+    distill = torch.zeros((), device=device)
+    shaping = 0.0
+    if teacher is not None and (cfg.alpha_d > 0 or cfg.shaping_beta > 0):
+        tstate = with_leaves(teacher.initial_state(B, device), [batch[f"teacher_state/{i}"] for i in range(n_tstate)])
+        t_out = teacher(obs, tstate, done)
+        if cfg.shaping_beta > 0:
+            shaped = shaped_reward(rewards, t_out.prediction[:-1], obs[teacher.target][1:], cfg.shaping_beta,
+                                   valid=~done[:-1])
+            shaping = float((rewards - shaped).mean())
+            rewards = shaped
+        if cfg.alpha_d > 0:
+            steps = (logits.shape[0] if cfg.distill_steps == "all" else 1) * B
+            distill = distillation_loss(out.rep[:-1], t_out.rep[:-1], cfg.distill_loss, cfg.distill_steps) * steps
+    vt = vtrace.from_logits(batch["logits"][:-1], logits, actions, discounts, rewards, values, bootstrap)
+    terms = LossTerms(policy_gradient_loss(logits, actions, vt.pg_advantages, reduction="sum"),
+                      baseline_loss(values, vt.vs, reduction="sum"), entropy_loss(logits, reduction="sum"), distill)
+    loss = terms.total(cfg.baseline_cost, cfg.entropy_cost, cfg.alpha_d)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if cfg.grad_clip:
+        torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.grad_clip)
+    opt.step()
+    f = terms.as_floats()
+    return {"loss": float(loss.detach()), "policy_loss": f["policy"], "baseline_loss": f["baseline"],
+            "entropy": -f["entropy"] / max(logits.shape[0] * B, 1), "distill_loss": f["distill"], "shaping": shaping}
+
+
+# --------------------------------------------------------------------------- actor processes
+def _actor(idx: int, setup: Setup, model, teacher, T: int, buffers: list, free_q, full_q, err_q,
+           parent: int) -> None:
+    try:
+        torch.set_num_threads(1)
+        cfg = setup.cfg
+        gen = torch.Generator().manual_seed(episode_seed(cfg.seed, 1 + idx, 0xAC7))
+        envs = EnvVector(cfg.env, cfg.envs_per_actor, cfg.train_split, cfg.env_args, cfg.seed, stream=1 + idx)
+        unroller = Unroller(AgentActor(model, setup.convert, teacher, gen), envs, T)
+        unroller.start(segment=setup.start or 0)
+        while os.getppid() == parent:
+            try:
+                b = free_q.get(timeout=1.0)
+            except queue.Empty:
+                continue
+            if b is None:
+                break
+            t0 = time.perf_counter()
+            finished = unroller.unroll(buffers[b])
+            full_q.put((b, [(e.ret, e.length, e.won, e.truncated) for e in finished], time.perf_counter() - t0))
+    except KeyboardInterrupt:
+        pass
+    except BaseException:  # noqa: BLE001  (the learner ends the run with this traceback)
+        err_q.put((idx, traceback.format_exc()))
+
+
+class ActorError(RuntimeError):
+    """An actor process failed or died; the message holds its traceback."""
+
+
+class _Finished:
+    def __init__(self, ret, length, won, truncated):
+        self.ret, self.length, self.won, self.truncated = ret, length, won, truncated
+
+
+class ActorPool:
+    """The actor processes and their buffers; ``get(n)`` returns n full buffers' indices."""
+
+    def __init__(self, setup: Setup, model, teacher, specs: dict, T: int):
+        cfg = setup.cfg
+        self.ctx = mp.get_context("fork")
+        n_buffers = max(2 * cfg.actors, cfg.batch_size // cfg.envs_per_actor + cfg.actors)
+        self.buffers = [new_buffer(specs, T, cfg.envs_per_actor, shared=True) for _ in range(n_buffers)]
+        self.free_q, self.full_q, self.err_q = self.ctx.Queue(), self.ctx.Queue(), self.ctx.Queue()
+        for b in range(n_buffers):
+            self.free_q.put(b)
+        self.procs = []
+        for i in range(cfg.actors):
+            p = self.ctx.Process(target=_actor, args=(i, setup, model, teacher, T, self.buffers, self.free_q,
+                                                       self.full_q, self.err_q, os.getpid()), daemon=True)
+            p.start()
+            self.procs.append(p)
+
+    def _check(self) -> None:
+        try:
+            idx, tb = self.err_q.get_nowait()
+        except queue.Empty:
+            dead = [i for i, p in enumerate(self.procs) if not p.is_alive()]
+            if dead:
+                raise ActorError(f"actor {dead[0]} died (exit code {self.procs[dead[0]].exitcode}) without "
+                                   f"an error message")
+            return
+        raise ActorError(f"actor {idx} failed:\n{tb.rstrip()}")
+
+    def get(self, n: int) -> list[tuple[int, list, float]]:
+        got = []
+        while len(got) < n:
+            try:
+                got.append(self.full_q.get(timeout=1.0))
+            except queue.Empty:
+                self._check()
+        return got
+
+    def release(self, indices) -> None:
+        for b in indices:
+            self.free_q.put(b)
+
+    def close(self) -> None:
+        for _ in self.procs:
+            self.free_q.put(None)
+        for p in self.procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.kill()
+
+
+def stack(buffers: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """Unrolls [T + 1, E, ...] side by side: [T + 1, sum E, ...] (states [sum E, ...])."""
+    if len(buffers) == 1:
+        return {k: v.clone() for k, v in buffers[0].items()}
+    out = {}
+    for k in buffers[0]:
+        dim = 0 if k.startswith(("state/", "teacher_state/")) else 1
+        out[k] = torch.cat([b[k] for b in buffers], dim)
+    return out
+
+
+# --------------------------------------------------------------------------- the loop
+def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) -> dict[str, Any]:
+    setup = prepare(cfg, resume, changed)
+    cfg, run = setup.cfg, setup.run
+    device = torch.device(cfg.device)
+    T, E = cfg.unroll, cfg.envs_per_actor
+    sync = cfg.actors == 0
+    B = E if sync else (cfg.batch_size or E)
+    if B % E:
+        raise ValueError(f"--batch-size {B} is not a multiple of --envs-per-actor {E}")
+    agent = setup.new_agent().to(device)
+    opt = make_optimizer(cfg, agent.parameters())
+    # the acting copy: the learner's own agent when it is on the CPU and acts in turn
+    acting = agent if (sync and device.type == "cpu") else copy.deepcopy(agent).to("cpu")
+    teacher = setup.teacher
+    learner_teacher = copy.deepcopy(teacher).to(device) if teacher is not None and device.type != "cpu" else teacher
+    track_teacher = teacher is not None and (cfg.alpha_d > 0 or cfg.shaping_beta > 0)
+    gen = torch.Generator().manual_seed(episode_seed(cfg.seed, 1, 0xAC7))
+
+    frames = updates = 0
+    next_eval = cfg.eval_every or None
+    tally = Tally()
+    if setup.start is not None:
+        ck = run.load(setup.start)
+        agent.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        gen.set_state(ck["generator"])
+        set_rng_state(ck["rng"])
+        frames, updates, next_eval = ck["frames"], ck["updates"], ck["next_eval"]
+        tally = Tally(ck["tally"])
+        if acting is not agent:
+            acting.load_state_dict(agent.state_dict())
+    write_config(setup, agent, {"algo": "impala", "batch": B, "synchronous": sync})
+    metrics = Metrics(run, TRAIN_COLUMNS, resume_step=setup.start if setup.start is not None else None)
+    evals = Metrics(run, EVAL_COLUMNS, resume_step=setup.start if setup.start is not None else None,
+                    tensorboard=False, file="eval.csv")
+
+    probe_actor = AgentActor(acting, setup.convert, teacher if track_teacher else None)
+    probe_env = EnvVector(cfg.env, 1, cfg.train_split, cfg.env_args, cfg.seed, stream=0)
+    probe_actor.start(1)
+    probe_obs = setup.convert(probe_env.reset(0))
+    specs = buffer_specs(probe_obs, setup.n_actions, acting.initial_state(E),
+                         teacher.initial_state(E) if track_teacher else None)
+    probe_env.close()
+    obs_keys = list(probe_obs)
+    n_state = len(state_leaves(acting.initial_state(1)))
+    n_tstate = len(state_leaves(teacher.initial_state(1))) if track_teacher else 0
+
+    pool = unroller = buf = None
+    if sync:
+        envs = EnvVector(cfg.env, E, cfg.train_split, cfg.env_args, cfg.seed, stream=1)
+        unroller = Unroller(AgentActor(acting, setup.convert, teacher if track_teacher else None, gen), envs, T)
+        unroller.start(segment=updates)
+        buf = new_buffer(specs, T, E)
+    else:
+        acting.share_memory()
+        pool = ActorPool(setup, acting, teacher if track_teacher else None, specs, T)
+
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.frames, initial=frames, desc=f"rl {cfg.env} {cfg.method}", unit="frame",
+                   dynamic_ncols=True)
+    t_start = t_row = time.perf_counter()
+    last_eval: dict = {}
+    try:
+        while frames < cfg.frames:
+            t0 = time.perf_counter()
+            if sync:
+                finished = unroller.unroll(buf)
+                batch = buf
+                t_act = time.perf_counter() - t0
+            else:
+                got = pool.get(B // E)
+                batch = stack([pool.buffers[b] for b, _, _ in got])
+                pool.release([b for b, _, _ in got])
+                finished = [_Finished(*e) for _, eps, _ in got for e in eps]
+                t_act = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            for g in opt.param_groups:
+                g["lr"] = lr_at(cfg, frames)
+            terms = learn(agent, learner_teacher, opt, batch, cfg, obs_keys, n_state, n_tstate, device)
+            if acting is not agent:
+                with torch.no_grad():
+                    for p, q in zip(acting.parameters(), agent.parameters()):
+                        p.copy_(q.detach().to("cpu"))
+            updates += 1
+            frames += T * B
+            tally.episodes(finished)
+            tally.losses(terms)
+            tally.d["frames"] += T * B
+            tally.d["learner_s"] += time.perf_counter() - t1
+            tally.d["actor_wait_s"] += t_act
+            if bar is not None:
+                bar.update(T * B)
+            if updates % cfg.log_every == 0 or frames >= cfg.frames:
+                now = time.perf_counter()
+                row = tally.row(now - t_row)
+                metrics.log(updates, "train", {**row, "frames": frames, "updates": updates,
+                                               "episodes_total": tally.d["episodes"], "lr": lr_at(cfg, frames),
+                                               "elapsed_s": now - t_start})
+                if bar is not None and "win_rate" in row:
+                    bar.set_postfix(ret=f"{row['return']:.2f}", win=f"{row['win_rate']:.2f}")
+                tally.reset()
+                t_row = now
+            if next_eval is not None and frames >= next_eval or frames >= cfg.frames:
+                last_eval = run_eval(setup, acting, evals, metrics, frames, updates)
+                while next_eval is not None and next_eval <= frames:
+                    next_eval += cfg.eval_every
+            if (cfg.checkpoint_every and updates % cfg.checkpoint_every == 0) or frames >= cfg.frames:
+                run.save(updates, {"version": 1, "updates": updates, "frames": frames, "next_eval": next_eval,
+                                   "model": agent.state_dict(), "optimizer": opt.state_dict(),
+                                   "generator": gen.get_state(), "rng": rng_state(), "tally": dict(tally.d),
+                                   "algo": "impala"}, keep=cfg.keep_checkpoints)
+                if sync:  # the next segment: new seeded episodes, so the checkpoint alone continues the run
+                    unroller.start(segment=updates)
+    finally:
+        if pool is not None:
+            pool.close()
+        if bar is not None:
+            bar.close()
+        metrics.close()
+        evals.close()
+    export_policy(acting, setup, run.path / "policy.pt2")
+    result = {"run": str(run.path), "frames": frames, "updates": updates, "eval": last_eval,
+              "policy": str(run.path / "policy.pt2")}
+    run.write_json("result.json", result)
+    return result
+
+
+def run_eval(setup: Setup, acting, evals: Metrics, metrics: Metrics, frames: int, updates: int) -> dict:
+    """Held-out evaluation with its own generator (it never moves the training RNG)."""
+    cfg = setup.cfg
+    if cfg.eval_episodes <= 0:
+        return {}
+    was = acting.training
+    acting.eval()
+    chooser = AgentActor(acting, setup.convert, None, torch.Generator().manual_seed(cfg.seed + 7919))
+    res = evaluate(chooser, cfg.env, cfg.eval_split, cfg.eval_episodes, seed=cfg.seed, n_envs=cfg.eval_envs,
+                   env_args=cfg.env_args)
+    acting.train(was)
+    for mode, r in res.items():
+        evals.log(updates, "eval", {"frames": frames, "mode": mode, **r})
+        if metrics.tb is not None:
+            for k in ("win_rate", "mean_return", "mean_length"):
+                metrics.tb.add_scalar(f"eval_{mode}/{k}", r[k], frames)
+    return res
