@@ -1,7 +1,16 @@
 """Streaming ``[B, T]`` windows of ldd datasets for dynamics pretraining."""
 from .stream import WindowStream, shard_index
-from .vocab import (PAD_ID, UNK_ID, VOCAB_VERSION, Vocab, build_vocab, cache_name, load_vocab, manifest_fingerprint,
-                    tokenize)
+from .vocab import (
+    PAD_ID,
+    UNK_ID,
+    VOCAB_VERSION,
+    Vocab,
+    build_vocab,
+    cache_name,
+    load_vocab,
+    manifest_fingerprint,
+    tokenize,
+)
 
-__all__ = ["WindowStream", "shard_index", "Vocab", "build_vocab", "load_vocab", "cache_name", "tokenize",
-           "manifest_fingerprint", "PAD_ID", "UNK_ID", "VOCAB_VERSION"]
+__all__ = ["PAD_ID", "UNK_ID", "VOCAB_VERSION", "Vocab", "WindowStream", "build_vocab", "cache_name",
+           "load_vocab", "manifest_fingerprint", "shard_index", "tokenize"]

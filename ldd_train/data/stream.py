@@ -13,15 +13,16 @@
 Vocabularies are the dataset's own (``load_vocab``, cached per setting): ``vocab_min_count`` and
 ``vocab_max_size`` choose them, ``vocabs`` gives them outright.
 
-Reading: on a local dataset each lane segment is copied straight from the reader's decoded-chunk
-cache into the batch (``Dataset.read_into``; the stream limits that cache to the few chunks per
-array its rows need, ``set_chunk_cache``, also on a dataset object passed in), and ``episode_id``,
-``t`` and ``done`` come from the episodes table (what a valid dataset stores); other datasets are
-read ``readahead`` steps per lane at a time. With ``decode_threads=N > 0`` (default 0) the next batch
-is planned one batch ahead and its chunks are decoded on N threads of the reader
-(``LocalDataset.decode_ahead``) while this batch is copied; batches, cursors and errors are exactly
-those of N = 0. It pays for zstd-compressed datasets (+1..20% on 2 cores); with lz4 (the default
-codec since format 1.1) decoding is cheap and the hand-off costs more than it saves, so it is off. Step text comes as per-distinct-string ids
+Reading: where the dataset has ``direct_reads`` (a local one) each lane segment is copied straight
+from the reader's decoded-chunk cache into the batch (``Dataset.read_into``; the stream limits that
+cache to the few chunks per array its rows need, ``set_chunk_cache``, also on a dataset object passed
+in), and ``episode_id``, ``t`` and ``done`` come from the episodes table (what a valid dataset
+stores); other datasets are read ``readahead`` steps per lane at a time. With ``decode_threads=N > 0``
+(default 0) on a dataset that ``decodes_ahead``, the next batch is planned one batch ahead and its
+chunks are decoded on N threads of the reader (``Dataset.decode_ahead``) while this batch is copied;
+batches, cursors and errors are exactly those of N = 0. It pays for zstd-compressed datasets
+(+1..20% on 2 cores); with lz4 (the default codec since format 1.1) decoding is cheap and the
+hand-off costs more than it saves, so it is off. Step text comes as per-distinct-string ids
 (``Dataset.text_codes``), each distinct string is tokenised once per stream (``Vocab.encode_table``),
 and a batch's text is one gather from that token table.
 
@@ -45,7 +46,8 @@ import copy
 import hashlib
 import queue
 import threading
-from typing import Any, Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -130,6 +132,11 @@ class WindowStream(torch.utils.data.IterableDataset):
         self._ep_text = {n: ep[n].to_pylist() for n in self.episode_text}
         self._state: dict | None = None
         self._fingerprint = manifest_fingerprint(self.ds)
+
+    @property
+    def num_episodes(self) -> int:
+        """Episodes of the selection (``split``, ``episodes``) over all shards."""
+        return len(self._rows)
 
     # -- sharding and order
     def shard(self) -> tuple[int, int]:
@@ -249,7 +256,8 @@ class WindowStream(torch.utils.data.IterableDataset):
             dt = np.uint16 if len(v) <= 1 << 16 else np.int32  # small: one row per distinct string
             have = 0 if tab is None else len(tab) - 1
             new = v.encode_table(values[have:], self.text_len, dt)
-            tab = tables[name] = np.concatenate([np.zeros((1, self.text_len), dt) if tab is None else tab, new])
+            head = np.zeros((1, self.text_len), dt) if tab is None else tab
+            tab = tables[name] = np.concatenate([head, new])
         return tab
 
     def _produce(self, st: dict):
@@ -259,15 +267,15 @@ class WindowStream(torch.utils.data.IterableDataset):
         cum = np.cumsum(np.maximum(1, self._lens[rows] - self.T + 1)) if len(rows) else None
         read_fields = [n for n in self.fields if n not in self.text_fields]
         step_fields = ["episode_id", "t", "done"] + read_fields
-        direct = bool(getattr(self.ds, "direct_reads", False))
+        direct = self.ds.direct_reads
         bufs: dict[int, tuple[int, int, dict]] = {}
         ep_enc: dict[tuple[str, int], np.ndarray] = {}
         tables: dict[str, np.ndarray] = {}
         lanes = self.mode == "lanes"
-        if direct and hasattr(self.ds, "set_chunk_cache"):
+        if direct:
             # a row reads at most two chunks per array and batch (lanes go on where they stopped)
             self.ds.set_chunk_cache(4 * self.B + 4)
-        ahead = direct and self.decode_threads > 0 and hasattr(self.ds, "decode_ahead")
+        ahead = direct and self.decode_threads > 0 and self.ds.decodes_ahead
         if ahead:
             self.ds.set_decode_threads(self.decode_threads)
         steps = np.arange(max(self._lens.max(initial=0), 1), dtype=np.int64)
@@ -336,7 +344,8 @@ class WindowStream(torch.utils.data.IterableDataset):
         shard, num_shards = self.shard()
         st = copy.deepcopy(self._state) if self._state is not None else self._fresh_state(shard, num_shards)
         if (st["config"]["shard"], st["config"]["num_shards"]) != (shard, num_shards):
-            raise ValueError(f"stream state is for shard {st['config']['shard']}/{st['config']['num_shards']},"
+            raise ValueError(f"stream state is for shard {st['config']['shard']}/{st['config']['num_shards']}"
+                             ","
                              f" this iterator is shard {shard}/{num_shards}")
         gen = self._produce(st)
         if self.prefetch <= 0:
@@ -360,7 +369,7 @@ class WindowStream(torch.utils.data.IterableDataset):
                     if stop.is_set():
                         return
                 q.put(END)
-            except BaseException as e:  # hand the error to the consumer
+            except BaseException as e:  # noqa: BLE001 (any error, KeyboardInterrupt too, goes to the consumer)
                 q.put(e)
 
         th = threading.Thread(target=work, daemon=True, name="ldd-prefetch")

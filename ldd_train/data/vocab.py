@@ -11,15 +11,17 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import re
 import tempfile
 from collections import Counter
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
+from ldd_data.format.schema import EPISODE_LANGUAGE
 from ldd_data.jit import HAVE_NUMBA, njit
 
 VOCAB_VERSION = 1
@@ -29,7 +31,9 @@ PATTERN = r"\w+"
 _WORD = re.compile(PATTERN)
 _ASCII_TOKEN = re.compile(r"[0-9a-z_]+")  # what \w+ of lower-cased ASCII text yields
 
-EPISODE_TEXT = ("task", "instruction", "manual", "goal")
+log = logging.getLogger(__name__)
+
+EPISODE_TEXT = EPISODE_LANGUAGE  # the episode text fields (their home: ldd_data.format.schema)
 
 
 # -- the compiled ASCII tokenizer: \w+ of lower-cased ASCII is [0-9a-z_]+ after mapping A-Z to a-z.
@@ -198,7 +202,7 @@ class Vocab:
                 "tokens": self.itos[2:]}
 
     @classmethod
-    def from_json(cls, d: dict) -> "Vocab":
+    def from_json(cls, d: dict) -> Vocab:
         return cls(d["tokens"], d.get("field", ""), d.get("manifest_sha256", ""),
                    d.get("min_count", 1), d.get("max_size"))
 
@@ -295,4 +299,7 @@ def load_vocab(ds, field: str, min_count: int = 1, max_size: int | None = None,
             break
         except OSError:
             continue
+    else:
+        log.warning("%s: the vocabulary of %r could not be cached (tried %s); it is rebuilt next time",
+                    ds.name, field, ", ".join(map(str, paths)))
     return v

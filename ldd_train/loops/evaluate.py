@@ -9,12 +9,13 @@ import torch
 import ldd_data
 
 from ..data import Vocab, WindowStream
+from ..evaluation import evaluate
 from ..models import load_teacher
 from ..registry import resolve
-from .pretrain import evaluate
 
 
-def evaluate_teacher(model_path: str, dataset: str, batches: int = 16, batch_size: int = 16, seq_len: int | None = None,
+def evaluate_teacher(model_path: str, dataset: str, batches: int = 16, batch_size: int = 16,
+                     seq_len: int | None = None,
                      loss_steps: int | None = None, split: str | None = None, seed: int = 1,
                      device: str = "cpu") -> dict[str, Any]:
     model, extra = load_teacher(model_path, map_location=device)

@@ -10,6 +10,7 @@ one process or under ``torchrun`` (DDP; gloo on CPU). ``resume=True`` continues 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 import sys
 import time
@@ -21,24 +22,25 @@ import torch
 import torch.distributed as dist
 
 import ldd_data
+from ldd_data.format.schema import EPISODE_LANGUAGE
 
 from .. import __version__
 from ..config import PretrainConfig, from_dict, to_dict
 from ..data import WindowStream
+from ..evaluation import accumulate, batch_terms, evaluate, new_sums, reduce_sums, summarise
 from ..models import ENCODERS, DynamicsModel, FieldInfo, default_encoder, save_teacher
-from ..objectives import dynamics_terms, valid_transitions
 from ..registry import resolve
 from ..runs import Metrics, RunDir, rng_state, set_rng_state
 
+log = logging.getLogger(__name__)
+
 CHECKPOINT_VERSION = 2  # 2: plain data only (RNG states as tensors and lists), vocabularies included
 EVAL_SPLITS = ("valid", "validation", "eval", "test")
-EPISODE_TEXT = ("task", "instruction", "manual", "goal")
 # settings a resumed run may change; anything else must match the saved config
-RESUMABLE_CHANGES = {"steps", "eval_every", "checkpoint_every", "log_every", "progress", "threads", "prefetch",
-                     "device", "keep_checkpoints"}
+RESUMABLE_CHANGES = {"steps", "eval_every", "checkpoint_every", "log_every", "progress", "threads",
+                     "prefetch", "device", "keep_checkpoints"}
 METRIC_COLUMNS = ["loss", "cell_acc", "changed_acc", "copy_acc", "cells", "changed", "frames_per_s",
                   "data_wait_frac", "elapsed_s"]
-SUMS = ("loss_sum", "right", "changed_right", "copy_right", "cells", "changed", "frames", "data_s", "total_s")
 
 
 # --------------------------------------------------------------------------- setup
@@ -52,7 +54,7 @@ def episode_sets(ds, cfg: PretrainConfig) -> tuple[dict, dict]:
         return {"split": "train"}, {"split": held[0]}
     ids = np.asarray(ds.episode_ids())
     rng = np.random.default_rng([cfg.seed, 7])
-    n_eval = int(round(len(ids) * cfg.holdout)) if len(ids) > 1 else 0
+    n_eval = round(len(ids) * cfg.holdout) if len(ids) > 1 else 0
     n_eval = min(max(n_eval, 1 if cfg.holdout > 0 and len(ids) > 1 else 0), len(ids) - 1)
     perm = rng.permutation(ids)
     return {"episodes": sorted(perm[n_eval:].tolist())}, {"episodes": sorted(perm[:n_eval].tolist())}
@@ -62,7 +64,7 @@ def available_fields(ds) -> dict[str, str]:
     """name -> kind of the step fields, plus the episode text fields that hold any text."""
     out = {f.name: f.kind for f in ds.fields}
     ep = ds.episodes
-    for n in EPISODE_TEXT:
+    for n in EPISODE_LANGUAGE:
         if n in ep.column_names and ep[n].null_count < ep.num_rows:
             out[n] = "episode_text"
     return out
@@ -108,11 +110,13 @@ def field_infos(stream: WindowStream, episode_text: list[str]) -> dict[str, Fiel
         if n in stream.text_fields:
             infos[n] = FieldInfo("text", "int64", (stream.text_len,), vocab_size=len(stream.vocabs[n]))
         elif spec.kind == "grid" and np.issubdtype(spec.np_dtype, np.integer):
-            infos[n] = FieldInfo("grid", spec.dtype, tuple(spec.shape), classes=grid_classes(stream.ds, n, spec.dtype))
+            infos[n] = FieldInfo("grid", spec.dtype, tuple(spec.shape),
+                                 classes=grid_classes(stream.ds, n, spec.dtype))
         else:
             infos[n] = FieldInfo(spec.kind, spec.dtype, tuple(spec.shape))
     for n in episode_text:
-        infos[n] = FieldInfo("episode_text", "int64", (stream.episode_text_len,), vocab_size=len(stream.vocabs[n]))
+        infos[n] = FieldInfo("episode_text", "int64", (stream.episode_text_len,),
+                             vocab_size=len(stream.vocabs[n]))
     return infos
 
 
@@ -124,7 +128,8 @@ def distributed() -> tuple[int, int]:
     return (dist.get_rank(), dist.get_world_size()) if world > 1 else (0, 1)
 
 
-def resolve_config(cfg: PretrainConfig, changed: set[str], resume: bool) -> tuple[PretrainConfig, RunDir, int | None]:
+def resolve_config(cfg: PretrainConfig, changed: set[str], resume: bool
+                   ) -> tuple[PretrainConfig, RunDir, int | None]:
     name = Path(cfg.dataset.rstrip("/")).name or "dataset"
     out = cfg.out or f"runs/pretrain-{name}"
     cfg = dataclasses.replace(cfg, out=out)
@@ -143,62 +148,6 @@ def resolve_config(cfg: PretrainConfig, changed: set[str], resume: bool) -> tupl
     return cfg, run, step if resume else None
 
 
-# --------------------------------------------------------------------------- evaluation
-@torch.no_grad()
-def evaluate(model: DynamicsModel, stream: WindowStream | None, target: str, inputs: tuple[str, ...],
-             loss_steps: int, ignore: int | None, device) -> dict[str, float]:
-    if stream is None:
-        return {}
-    model.eval()
-    acc = dict.fromkeys(SUMS, 0.0)
-    for batch in stream:
-        accumulate(acc, step_terms(model, batch, target, inputs, loss_steps, ignore, device))
-    model.train()
-    return summarise(acc)
-
-
-def step_terms(model, batch, target, inputs, loss_steps, ignore, device) -> dict[str, torch.Tensor]:
-    batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-    obs = {k: batch[k][:, :-1] for k in inputs}
-    valid = valid_transitions(batch["mask"], batch["done"])
-    done = batch["done"][:, :-1]
-    nxt, prev = batch[target][:, 1:], batch[target][:, :-1]
-    if loss_steps:
-        nxt, prev, valid = nxt[:, -loss_steps:], prev[:, -loss_steps:], valid[:, -loss_steps:]
-    logits, _ = model(obs, None, done, last=loss_steps)
-    return dynamics_terms(logits, nxt, prev, valid, ignore_index=ignore)
-
-
-def accumulate(acc: dict, terms: dict) -> None:
-    n, c = float(terms["cells"]), float(terms["changed"])
-    acc["loss_sum"] += float(terms["loss"].detach()) * n
-    acc["right"] += float(terms["cell_acc"]) * n
-    acc["changed_right"] += float(terms["changed_acc"]) * c
-    acc["copy_right"] += float(terms["copy_acc"]) * n
-    acc["cells"] += n
-    acc["changed"] += c
-
-
-def summarise(acc: dict) -> dict[str, float]:
-    n, c = max(acc["cells"], 1.0), max(acc["changed"], 1.0)
-    out = {"loss": acc["loss_sum"] / n, "cell_acc": acc["right"] / n, "changed_acc": acc["changed_right"] / c,
-           "copy_acc": acc["copy_right"] / n, "cells": acc["cells"], "changed": acc["changed"]}
-    if acc["total_s"]:
-        out["frames_per_s"] = acc["frames"] / acc["total_s"]
-        out["data_wait_frac"] = acc["data_s"] / acc["total_s"]
-    return out
-
-
-def reduce_sums(acc: dict, world: int) -> dict:
-    if world == 1:
-        return dict(acc)
-    t = torch.tensor([acc[k] for k in SUMS], dtype=torch.float64)
-    dist.all_reduce(t)
-    out = dict(zip(SUMS, t.tolist()))
-    out["total_s"], out["data_s"] = out["total_s"] / world, out["data_s"] / world  # wall time, not summed
-    return out
-
-
 # --------------------------------------------------------------------------- the loop
 def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None = None) -> dict[str, Any]:
     rank, world = distributed()
@@ -214,14 +163,15 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
     train_sel, eval_sel = episode_sets(ds, cfg)
 
     def stream(sel: dict, **kw) -> WindowStream:
-        s = WindowStream(ds, batch_size=kw.pop("batch_size", cfg.batch_size // world), seq_len=cfg.seq_len + 1,
-                         fields=step_fields, text_len=cfg.text_len, episode_text=episode_text,
-                         episode_text_len=cfg.episode_text_len, split=sel.get("split"), episodes=sel.get("episodes"),
-                         **kw)
+        s = WindowStream(ds, batch_size=kw.pop("batch_size", cfg.batch_size // world),
+                         seq_len=cfg.seq_len + 1, fields=step_fields, text_len=cfg.text_len,
+                         episode_text=episode_text, episode_text_len=cfg.episode_text_len,
+                         split=sel.get("split"), episodes=sel.get("episodes"), **kw)
         return s
 
-    train = stream(train_sel, mode=cfg.mode, seed=cfg.seed, rank=rank, world_size=world, prefetch=cfg.prefetch)
-    if len(train._rows) == 0:
+    train = stream(train_sel, mode=cfg.mode, seed=cfg.seed, rank=rank, world_size=world,
+                   prefetch=cfg.prefetch)
+    if train.num_episodes == 0:
         raise ValueError(f"{ds.name}: no training episodes (selection {train_sel})")
 
     def eval_stream() -> WindowStream | None:
@@ -229,7 +179,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
             return None
         s = stream(eval_sel, batch_size=cfg.batch_size, mode="random", seed=cfg.seed + 1, vocabs=train.vocabs,
                    num_batches=cfg.eval_batches, prefetch=0)
-        return s if len(s._rows) else None
+        return s if s.num_episodes else None
 
     torch.manual_seed(cfg.seed)
     infos = field_infos(train, episode_text)
@@ -239,7 +189,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
 
-    step, acc = 0, dict.fromkeys(SUMS, 0.0)
+    step, acc = 0, new_sums()
     if start is not None:
         ck = run.load(start)
         if ck.get("version") != CHECKPOINT_VERSION:
@@ -256,7 +206,8 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
     if rank == 0:
         run.write_json("config.json", {
             "config": to_dict(cfg), "model": model.spec(), "parameters": model.parameter_counts(),
-            "dataset": {"source": source, "name": ds.name, "fields": step_fields, "episode_text": episode_text,
+            "dataset": {"source": source, "name": ds.name, "fields": step_fields,
+                        "episode_text": episode_text,
                         "train": {k: (len(v) if k == "episodes" else v) for k, v in train_sel.items()},
                         "eval": {k: (len(v) if k == "episodes" else v) for k, v in eval_sel.items()}},
             "world_size": world, "ldd_version": __version__, "torch": torch.__version__,
@@ -264,7 +215,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
         metrics = Metrics(run, METRIC_COLUMNS,
                           resume_step=start if start is not None else (-1 if resume else None))
     if start is not None and rank == 0:
-        print(f"resuming {run.path} from step {start}", file=sys.stderr)
+        log.info("resuming %s from step %d", run.path, start)
 
     bar = None
     if rank == 0 and cfg.progress:
@@ -280,7 +231,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
         except StopIteration:  # a finite stream (epochs set) ran out
             break
         t1 = time.perf_counter()
-        terms = step_terms(net, batch, target, inputs, cfg.loss_steps, ignore, device)
+        terms = batch_terms(net, batch, target, inputs, cfg.loss_steps, ignore, device)
         opt.zero_grad(set_to_none=True)
         terms["loss"].backward()
         if cfg.grad_clip:
@@ -293,7 +244,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
         acc["total_s"] += time.perf_counter() - t0
         if step % cfg.log_every == 0 or step == cfg.steps:
             summary = summarise(reduce_sums(acc, world))
-            acc = dict.fromkeys(SUMS, 0.0)
+            acc = new_sums()
             if rank == 0:
                 metrics.log(step, "train", {**summary, "elapsed_s": time.perf_counter() - t_start})
                 if bar is not None:
