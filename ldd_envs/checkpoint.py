@@ -54,9 +54,9 @@ _NAME_RE = re.compile(r"[A-Za-z0-9_]*(?:\.[A-Za-z0-9_]+)*")  # no quotes, bracke
 _SPECIAL_FLOATS = {"Infinity", "-Infinity", "NaN"}
 
 # symbolic-shape operators the serializer writes as plain Python names
-_SYM_TARGETS = {f"_operator.{n}" for n in ("getitem", "add", "sub", "mul", "floordiv", "truediv", "mod", "pow",
-                                            "neg", "pos", "eq", "ne", "lt", "le", "gt", "ge", "and_", "or_",
-                                            "not_")} \
+_SYM_TARGETS = {f"_operator.{n}" for n in ("getitem", "add", "sub", "mul", "floordiv", "truediv", "mod",
+                                            "pow", "neg", "pos", "eq", "ne", "lt", "le", "gt", "ge", "and_",
+                                            "or_", "not_")} \
     | {f"torch.{n}" for n in ("sym_float", "sym_int", "sym_max", "sym_min", "sym_not", "sym_ite", "sym_sqrt",
                               "sym_sum")} \
     | {f"math.{n}" for n in ("trunc", "ceil", "floor", "sqrt")}
@@ -67,12 +67,14 @@ _OP_RE = re.compile(r"torch\.ops\.(aten|prims)\.(\w+)\.(\w+)")
 _FILE_ARGS = {"filename", "file", "path", "f"}  # aten::from_file, aten::save: files, not tensors
 
 # shape expressions (sympified by torch): numbers, symbols s0/u3/..., operators, these functions
-_SYMPY_NAMES = {"FloorDiv", "ModularIndexing", "Where", "PythonMod", "Mod", "CleanDiv", "CeilToInt", "FloorToInt",
-                "CeilDiv", "LShift", "RShift", "PowByNatural", "FloatPow", "FloatTrueDiv", "IntTrueDiv",
-                "IsNonOverlappingAndDenseIndicator", "TruncToFloat", "TruncToInt", "RoundToInt", "RoundDecimal",
-                "ToFloat", "Identity", "Max", "Min", "Abs", "Eq", "Ne", "Lt", "Le", "Gt", "Ge", "And", "Or",
-                "Not", "True", "False", "oo"}
-_EXPR_TOKEN = re.compile(r"\s*(?:(\d+(?:\.\d+)?(?:e[+-]?\d+)?)|([A-Za-z_]\w*)|(\*\*|//|==|!=|<=|>=|[-+*/%(),<>]))")
+_SYMPY_NAMES = {"FloorDiv", "ModularIndexing", "Where", "PythonMod", "Mod", "CleanDiv", "CeilToInt",
+                "FloorToInt", "CeilDiv", "LShift", "RShift", "PowByNatural", "FloatPow", "FloatTrueDiv",
+                "IntTrueDiv", "IsNonOverlappingAndDenseIndicator", "TruncToFloat", "TruncToInt", "RoundToInt",
+                "RoundDecimal", "ToFloat", "Identity", "Max", "Min", "Abs", "Eq", "Ne", "Lt", "Le", "Gt",
+                "Ge", "And", "Or", "Not", "True", "False", "oo"}
+_EXPR_TOKEN = re.compile(r"\s*(?:(\d+(?:\.\d+)?(?:e[+-]?\d+)?)"  # a number
+                         r"|([A-Za-z_]\w*)"  # a name
+                         r"|(\*\*|//|==|!=|<=|>=|[-+*/%(),<>]))")  # an operator
 _SYMBOL_RE = re.compile(r"[a-z]{1,4}\d+")
 
 _SPEC_TYPES = {None, "builtins.tuple", "builtins.list", "builtins.dict", "collections.OrderedDict"}
@@ -128,7 +130,7 @@ def _expr(s: Any) -> None:
 def _spec(s: Any, what: str) -> None:
     """A pytree spec (JSON in a string): only builtin containers, and no enum keys (torch imports those)."""
     try:
-        protocol, tree = json.loads(s)
+        _protocol, tree = json.loads(s)
     except (TypeError, ValueError) as e:
         raise _Refused(f"{what} is not a pytree spec ({e})") from None
 
@@ -220,8 +222,8 @@ def check_archive(path: str | Path, data: bytes) -> None:
         raise UnsafeCheckpointError(path, "refused: a TorchScript file (torch.jit.load would compile and run "
                                           "the code it carries); export the policy with torch.export.save")
     if "models/model.json" not in names or "archive_format" not in names:
-        raise UnsafeCheckpointError(path, "not an exported policy (no models/model.json: not a torch.export.save "
-                                          "archive)")
+        raise UnsafeCheckpointError(path, "not an exported policy (no models/model.json: not a "
+                                          "torch.export.save archive)")
     try:
         if reader.get_record("archive_format") != b"pt2":
             raise _Refused("archive_format is not pt2")
@@ -231,7 +233,8 @@ def check_archive(path: str | Path, data: bytes) -> None:
             why = ("compiled AOTInductor code" if n.startswith("data/aotinductor/") else
                    "a pickled object" if "obj_" in n or n.endswith((".pt", ".pkl")) else "an unknown member")
             raise _Refused(f"member {n[:120]!r} is {why}")
-        _payload_config(reader, "data/weights/model_weights_config.json", names, "data/weights/", r"weight_\d+")
+        _payload_config(reader, "data/weights/model_weights_config.json", names, "data/weights/",
+                        r"weight_\d+")
         _payload_config(reader, "data/constants/model_constants_config.json", names, "data/constants/",
                         r"tensor_\d+")
         if "data/sample_inputs/model.pt" in names:
@@ -239,8 +242,9 @@ def check_archive(path: str | Path, data: bytes) -> None:
             try:
                 torch.load(io.BytesIO(reader.get_record("data/sample_inputs/model.pt")), weights_only=True)
             except Exception as e:
-                raise _Refused("data/sample_inputs/model.pt is not plain tensors: the safe unpickler rejects it "
-                               f"({type(e).__name__}), and torch would retry it unrestricted") from None
+                raise _Refused("data/sample_inputs/model.pt is not plain tensors: the safe unpickler "
+                               f"rejects it ({type(e).__name__}), and torch would retry it unrestricted") \
+                    from None
         try:
             program = json.loads(reader.get_record("models/model.json"))
         except ValueError as e:
@@ -277,6 +281,8 @@ class CheckpointPolicy(Policy):
         if not self.path.is_file():
             raise ValueError(f"policy {path!r}: no such checkpoint file (expected torch.export.save output)")
         self.module = load_exported(self.path)
+        self.sidecar = _sidecar(self.path)
+        self._start = True
         self.name = f"checkpoint:{self.path.name}"
         self.sample = sample
         self.rng = np.random.default_rng(seed)
@@ -286,6 +292,10 @@ class CheckpointPolicy(Policy):
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         self._names = [f.name for f in env.fields if f.dense]
+        if self.sidecar is not None:  # the program's own inputs (text and episode_start come separately)
+            extra = set(self.sidecar["text"]) | {"episode_start"}
+            self._names = [n for n in self.sidecar["inputs"] if n not in extra]
+        self._start = True
 
     def act(self, obs: dict[str, Any], env: LddEnv) -> int:
         torch = self._torch
@@ -294,6 +304,13 @@ class CheckpointPolicy(Policy):
             a = np.asarray(obs[n])
             t = torch.from_numpy(a.astype(np.float32 if a.dtype.kind == "f" else np.int64))
             inputs[n] = t.unsqueeze(0)
+        if self.sidecar is not None:
+            for n, spec in self.sidecar["text"].items():
+                text = obs[n] if isinstance(obs.get(n), str) else (env.episode_values() or {}).get(n)
+                inputs[n] = torch.from_numpy(_token_ids(text, spec)).unsqueeze(0)
+            if self.sidecar.get("episode_start"):
+                inputs["episode_start"] = torch.tensor([self._start])
+            self._start = False
         mask = torch.from_numpy(np.asarray(obs["action_mask"], bool)).unsqueeze(0)
         with torch.no_grad():
             logits = self.module(inputs, mask)[0].double().numpy()
@@ -302,3 +319,30 @@ class CheckpointPolicy(Policy):
             return int(np.argmax(logits))
         p = np.exp(logits - logits.max())
         return int(self.rng.choice(len(p), p=p / p.sum()))
+
+
+# Text cannot enter an exported program, so ldd's RL export writes ``<policy>.json`` beside it: the
+# program's input names, each text field's vocabulary (lower-cased \w+ words; 0 padding, 1 unknown)
+# and whether the program wants ``episode_start`` (bool [1], True at an episode's first step: it
+# clears the recurrent state the program keeps in its buffers). Plain JSON, never code.
+def _sidecar(path: Path) -> dict | None:
+    side = path.with_name(path.name + ".json")
+    if not side.is_file():
+        return None
+    try:
+        d = json.loads(side.read_text())
+        if d.get("format") != "ldd-policy" or not isinstance(d.get("inputs"), dict):
+            raise ValueError("not an ldd-policy sidecar")
+        d["text"] = {n: {"index": {t: i for i, t in enumerate(v["tokens"])}, "max_len": int(v["max_len"])}
+                     for n, v in (d.get("text") or {}).items()}
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise UnsafeCheckpointError(side, f"not a policy sidecar ({type(e).__name__}: {e})") from None
+    return d
+
+
+def _token_ids(text: str | None, spec: dict) -> np.ndarray:
+    ids = [spec["index"].get(w, 1) for w in re.findall(r"\w+", text.lower())] if text else []
+    out = np.zeros(spec["max_len"], np.int64)
+    ids = ids[:spec["max_len"]]
+    out[:len(ids)] = ids
+    return out

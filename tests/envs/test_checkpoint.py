@@ -38,8 +38,11 @@ class Stay(torch.nn.Module):
 
 def _example(env):
     obs, _ = env.reset(seed=0)
-    dense = {f.name: torch.from_numpy(obs[f.name].astype("int64" if obs[f.name].dtype.kind != "f" else "float32"))[None]
-             for f in env.fields if f.dense}
+    dense = {}
+    for f in env.fields:
+        if f.dense:
+            a = obs[f.name]
+            dense[f.name] = torch.from_numpy(a.astype("float32" if a.dtype.kind == "f" else "int64"))[None]
     return dense, torch.from_numpy(obs["action_mask"])[None]
 
 
@@ -174,8 +177,8 @@ def guard_code(recs, marker):
 def shape_expression(recs, marker):
     def edit(m):
         tv = m["graph_module"]["graph"]["tensor_values"]
-        tv[next(iter(tv))]["sizes"][0] = {"as_expr": {"expr_str": f"__import__('builtins').open({marker!r}, 'w') "
-                                                                  "and 1", "hint": {"as_int": 1}}}
+        expr = f"__import__('builtins').open({marker!r}, 'w') and 1"
+        tv[next(iter(tv))]["sizes"][0] = {"as_expr": {"expr_str": expr, "hint": {"as_int": 1}}}
     _json(recs, "models/model.json", edit)
 
 
@@ -201,7 +204,8 @@ def python_callable(recs, marker):
     def edit(m):
         m["graph_module"]["graph"]["nodes"].insert(0, {
             "target": "torch.os.mkdir", "inputs": [{"name": "p", "arg": {"as_string": marker}, "kind": 1}],
-            "outputs": [{"as_none": True}], "metadata": {}, "is_hop_single_tensor_return": None, "name": "evil"})
+            "outputs": [{"as_none": True}], "metadata": {}, "is_hop_single_tensor_return": None,
+            "name": "evil"})
     _json(recs, "models/model.json", edit)
 
 
@@ -244,7 +248,7 @@ def test_a_crafted_archive_is_refused_and_runs_nothing(exported, tmp_path, monke
     if control:  # the vector is real: torch's own loader runs it
         sys.modules.pop("ldd_marker_module", None)
         _torch_runs_it(path, example)
-        assert marker.exists(), f"{vector}: torch.export.load did not run the payload (the test proves nothing)"
+        assert marker.exists(), f"{vector}: torch.export.load did not run it (the test would prove nothing)"
 
 
 def test_torchscript_is_refused(tmp_path):

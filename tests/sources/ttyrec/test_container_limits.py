@@ -14,8 +14,8 @@ import textwrap
 from pathlib import Path
 
 import pytest
-
 from _ttyrec_build import records_v1, write
+
 from ldd_data.sources.ttyrec import TtyrecError, container, decode, iter_records
 
 COMPRESS = {"bz2": bz2.compress, "gzip": gzip.compress, "xz": lzma.compress}
@@ -66,7 +66,8 @@ BOUND = 200 << 20      # its peak RSS may grow this much while it reads the bomb
 
 
 def _run_child(job: str, args: dict) -> dict:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    path = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
+    env = dict(os.environ, PYTHONPATH=path)
     p = subprocess.run([sys.executable, "-c", CHILD, job, json.dumps({**args, "headroom": HEADROOM})],
                        capture_output=True, text=True, env=env, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
@@ -100,7 +101,8 @@ def test_a_bomb_of_valid_records_is_read_to_the_end_in_bounded_memory(tmp_path):
     unit = bz2.compress(rec + bytes(payload))
     path.write_bytes(unit * 16)
     good, good2 = (str(write(tmp_path / f"good{i}.ttyrec.bz2", _game(i), "bz2")) for i in (1, 2))
-    res = _run_child("read", {"good": good, "good2": good2, "bombs": [str(path)], "out": str(tmp_path / "ds")})
+    res = _run_child("read", {"good": good, "good2": good2, "bombs": [str(path)],
+                              "out": str(tmp_path / "ds")})
     assert res[str(path)] == [16, 16 * payload]
     assert res["growth"] < BOUND, f"peak RSS grew by {res['growth'] >> 20} MiB reading a 256 MiB bomb"
 
@@ -130,7 +132,8 @@ def _prefetched_outcome(path):
 def test_prefetch_past_its_cap_reads_the_same_bytes(tmp_path, monkeypatch, kind):
     data = records_v1([b"\x1b[H" + bytes([65 + i % 26]) * (i % 300) for i in range(4000)])
     path = tmp_path / f"game.ttyrec.{kind}"
-    path.write_bytes(COMPRESS[kind](data[:len(data) // 3]) + COMPRESS[kind](data[len(data) // 3:]))  # two streams
+    third = len(data) // 3
+    path.write_bytes(COMPRESS[kind](data[:third]) + COMPRESS[kind](data[third:]))  # two streams
     monkeypatch.setattr(container, "PREFETCH_MAX_HELD", 100_000)
     container.prefetch([path])
     kind_, chunks, rest = container._prefetched[str(path)].result()
