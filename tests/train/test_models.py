@@ -172,3 +172,17 @@ def test_teacher_round_trip(tmp_path):
     assert again.spec() == model.spec()
     for (k, a), (_, b) in zip(model.state_dict().items(), again.state_dict().items()):
         assert torch.equal(a, b), k
+
+
+def test_build_encoder_makes_a_teachers_encoder_by_name():
+    """A student shaped like a teacher: same encoder class, inputs and parameter shapes; the weights
+    copy over one to one."""
+    from ldd_train.models import build_encoder
+    teacher = DynamicsModel("nethack", nethack_fields(), "tty_chars", {"hidden": 32, "channels": 8})
+    student = build_encoder(teacher.encoder_name, teacher.fields, **teacher.settings)
+    assert type(student) is type(teacher.encoder) and student.inputs == teacher.encoder.inputs
+    assert student.load_state_dict(teacher.encoder.state_dict()) is not None
+    obs = nethack_obs(torch.Generator().manual_seed(1))
+    assert torch.equal(student(obs).rep, teacher.encoder(obs).rep)
+    with pytest.raises(KeyError, match="unknown encoder 'nope'; known"):
+        build_encoder("nope", teacher.fields)

@@ -254,6 +254,7 @@ def test_held_out_episodes_never_reach_training(tiny, tmp_path):
     train, held = episode_sets(ds, small(dataset=tiny, holdout=0.25))
     assert len(held["episodes"]) == 2 and not set(train["episodes"]) & set(held["episodes"])
     s = WindowStream(ds, 4, 5, mode="random", episodes=train["episodes"], num_batches=20, prefetch=0)
+    assert s.num_episodes == len(train["episodes"]) == 6
     seen = {int(e) for b in s for e in b["episode_id"].flatten().tolist() if e >= 0}
     assert seen and seen <= set(train["episodes"])
     with pytest.raises(KeyError, match="no episodes"):
