@@ -3,8 +3,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from ldd_train.models import (ENCODERS, DynamicsModel, FieldInfo, TextEncoder,
-                              load_model, save_teacher)
+from ldd_train.models import ENCODERS, DynamicsModel, FieldInfo, TextEncoder, load_model, save_teacher
 from ldd_train.models.base import Core, encode_distinct
 from ldd_train.objectives import dynamics_terms, valid_transitions
 
