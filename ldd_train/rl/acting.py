@@ -24,6 +24,21 @@ STEP_KEYS = {"action": torch.int64, "reward": torch.float32, "terminated": torch
              "final_value": torch.float32}
 
 
+def transition_targets(batch: dict[str, torch.Tensor], gamma: float, reward_clip: float = 0.0):
+    """(rewards, discounts) ``[T, B]`` of an unroll for V-trace / GAE: rewards clipped to
+    ``[-reward_clip, reward_clip]`` (0 = off); discount ``gamma`` while an episode goes on, 0 where it
+    ended; at a truncated step (the time limit, not a terminal state) the reward also carries
+    ``gamma * final_value``, the value of the episode's real final observation, so the return is
+    bootstrapped there instead of cut to 0."""
+    from ..objectives import bootstrap_truncated, episode_discounts
+    rewards = batch["reward"][:-1]
+    if reward_clip:
+        rewards = rewards.clamp(-reward_clip, reward_clip)
+    term, trunc = batch["terminated"][:-1], batch["truncated"][:-1]
+    discounts = episode_discounts(term, trunc, gamma)
+    return bootstrap_truncated(rewards, discounts, trunc, batch["final_value"][:-1], gamma)
+
+
 def state_leaves(state) -> list[torch.Tensor]:
     return [x for x in pytree.tree_leaves(state) if isinstance(x, torch.Tensor)]
 

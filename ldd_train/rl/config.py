@@ -67,6 +67,7 @@ class RLConfig:
                                   "environments start new episodes at each checkpoint", default=100)
     keep_checkpoints: int = _help("checkpoints kept besides the last (0 = all)", default=2)
     log_every: int = _help("learner updates between metric rows", default=10)
+    export: bool = _help("write RUN_DIR/policy.pt2 at the end (torch.export; takes a while)", default=True)
     device: str = _help("learner device: cpu | cuda | cuda:N (actors always run on the CPU)", default="cpu")
     threads: int = _help("torch threads of the learner (0 = torch's default); actors use 1", default=0)
     progress: bool = _help("show a progress bar", default=True)

@@ -18,7 +18,7 @@ import numpy as np
 from .envs import episode_seed, make_env
 
 EVAL_STREAM = 991           # seed stream of held-out episodes (training uses 0..actors)
-EVAL_COLUMNS = ["frames", "mode", "episodes", "win_rate", "win_low", "win_high", "mean_return", "mean_length"]
+EVAL_COLUMNS = ["frames", "episodes", "win_rate", "win_low", "win_high", "mean_return", "mean_length"]
 
 
 class Chooser(Protocol):

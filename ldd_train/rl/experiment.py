@@ -27,7 +27,7 @@ from .methods import METHODS, needs_teacher, resolve_method
 log = logging.getLogger(__name__)
 
 # settings a resumed run may change; any other difference is refused
-RESUMABLE_CHANGES = {"frames", "eval_every", "eval_episodes", "eval_envs", "checkpoint_every", "log_every",
+RESUMABLE_CHANGES = {"frames", "export", "eval_every", "eval_episodes", "eval_envs", "checkpoint_every", "log_every",
                      "progress", "threads", "device", "keep_checkpoints", "actors"}
 TRAIN_COLUMNS = ["frames", "updates", "episodes", "return", "win_rate", "length", "loss", "policy_loss",
                  "baseline_loss", "entropy", "distill_loss", "shaping", "clip_fraction", "approx_kl", "lr",

@@ -10,6 +10,7 @@ step of an episode, which clears the recurrent state the program keeps in its bu
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import warnings
@@ -21,6 +22,29 @@ from torch import nn
 from .acting import state_leaves, with_leaves
 
 SIDECAR_VERSION = 1
+
+
+def _encode_all(enc, ids: torch.Tensor):
+    """``encode_distinct`` without the de-duplication: the exported program reads one observation, so
+    there is nothing to share, and ``torch.unique`` would leave a data-dependent size in the program
+    (which the policy loader refuses, and rightly cannot check)."""
+    lead, L = ids.shape[:-1], ids.shape[-1]
+    feats, summary, mask = enc(ids.reshape(-1, L))
+    return feats.reshape(*lead, L, -1), summary.reshape(*lead, -1), mask.reshape(*lead, L)
+
+
+@contextlib.contextmanager
+def _without_dedup():
+    import importlib
+    mods = [importlib.import_module(f"ldd_train.models.{m}") for m in ("grid_text", "nethack", "text")]
+    saved = [(m, m.encode_distinct) for m in mods if hasattr(m, "encode_distinct")]
+    try:
+        for m, _ in saved:
+            m.encode_distinct = _encode_all
+        yield
+    finally:
+        for m, f in saved:
+            m.encode_distinct = f
 
 
 class ExportedAgent(nn.Module):
@@ -62,12 +86,12 @@ def export_policy(agent, setup, path: str | Path) -> Path:
     for k, v in example_t.items():
         if k == "action_mask":
             mask = v.to(torch.bool)
-        else:
-            inputs[k] = v
+        else:  # the contract's dtypes: integers as int64, floats as float32 (cast back inside)
+            inputs[k] = v.to(torch.float32 if v.is_floating_point() else torch.int64)
     if mask is None:
         mask = torch.ones(1, setup.n_actions, dtype=torch.bool)
     inputs["episode_start"] = torch.ones(1, dtype=torch.bool)
-    with torch.no_grad(), warnings.catch_warnings():
+    with torch.no_grad(), warnings.catch_warnings(), _without_dedup():
         # nn.GRU re-assigns its flat weight list while tracing; harmless for the exported program
         warnings.filterwarnings("ignore", message="The tensor attributes")
         program = torch.export.export(mod, (inputs, mask))

@@ -35,10 +35,10 @@ import numpy as np
 import torch
 import torch.multiprocessing as mp
 
-from ..objectives import (LossTerms, baseline_loss, bootstrap_truncated, distillation_loss, entropy_loss,
-                          episode_discounts, policy_gradient_loss, shaped_reward, vtrace)
+from ..objectives import (LossTerms, baseline_loss, distillation_loss, entropy_loss, policy_gradient_loss,
+                          shaped_reward, vtrace)
 from ..runs import Metrics, rng_state, set_rng_state
-from .acting import AgentActor, Unroller, buffer_specs, new_buffer, state_leaves, with_leaves
+from .acting import AgentActor, Unroller, buffer_specs, new_buffer, state_leaves, transition_targets, with_leaves
 from .config import RLConfig
 from .envs import EnvVector, episode_seed
 from .experiment import TRAIN_COLUMNS, Setup, Tally, lr_at, make_optimizer, prepare, write_config
@@ -61,11 +61,7 @@ def learn(agent, teacher, opt, batch: dict[str, torch.Tensor], cfg: RLConfig, ob
     out = agent(obs, state, done)
     logits, values, bootstrap = out.logits[:-1], out.value[:-1], out.value[-1]
     actions = batch["action"][:-1]
-    rewards = batch["reward"][:-1]
-    if cfg.reward_clip:
-        rewards = rewards.clamp(-cfg.reward_clip, cfg.reward_clip)
-    discounts = episode_discounts(term[:-1], trunc[:-1], cfg.gamma)
-    rewards, discounts = bootstrap_truncated(rewards, discounts, trunc[:-1], batch["final_value"][:-1], cfg.gamma)
+    rewards, discounts = transition_targets(batch, cfg.gamma, cfg.reward_clip)
     distill = torch.zeros((), device=device)
     shaping = 0.0
     if teacher is not None and (cfg.alpha_d > 0 or cfg.shaping_beta > 0):
@@ -313,9 +309,10 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
             bar.close()
         metrics.close()
         evals.close()
-    export_policy(acting, setup, run.path / "policy.pt2")
+    if cfg.export:
+        export_policy(acting, setup, run.path / "policy.pt2")
     result = {"run": str(run.path), "frames": frames, "updates": updates, "eval": last_eval,
-              "policy": str(run.path / "policy.pt2")}
+              "policy": str(run.path / "policy.pt2") if cfg.export else None}
     run.write_json("result.json", result)
     return result
 
@@ -332,7 +329,7 @@ def run_eval(setup: Setup, acting, evals: Metrics, metrics: Metrics, frames: int
                    env_args=cfg.env_args)
     acting.train(was)
     for mode, r in res.items():
-        evals.log(updates, "eval", {"frames": frames, "mode": mode, **r})
+        evals.log(updates, mode, {"frames": frames, **r})  # split column: greedy | sampled
         if metrics.tb is not None:
             for k in ("win_rate", "mean_return", "mean_length"):
                 metrics.tb.add_scalar(f"eval_{mode}/{k}", r[k], frames)

@@ -1,8 +1,11 @@
 """The learners by name (``--algo``), and scoring an exported policy (``ldd-train evaluate-policy``)."""
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ..runs import RunDir
 from .config import RLConfig
@@ -34,10 +37,20 @@ def evaluate_policy(policy: str, env_id: str, episodes: int = 200, split: str = 
     from .envs import make_env
     from .evaluation import PolicyChooser, evaluate
     probe = make_env(env_id, split, env_args)
-    ldd_envs.make_policy(policy, probe)   # a bad name or file fails here, once
+
+    first = []
 
     def factory(i: int):
-        return ldd_envs.make_policy(policy, probe, seed=seed + i)
+        # loading (and checking) an exported archive is slow: later slots copy the first one's program,
+        # each keeping its own recurrent state
+        if not first or not hasattr(first[0], "module"):
+            p = ldd_envs.make_policy(policy, probe, seed=seed + i)
+            first.append(p)
+            return p
+        p = copy.copy(first[0])
+        p.module = copy.deepcopy(first[0].module)
+        p.rng = np.random.default_rng(seed + i)
+        return p
     chooser = PolicyChooser(factory, env_id, split, env_args, seed)
     res = evaluate(chooser, env_id, split, episodes, seed=seed, n_envs=n_envs, env_args=env_args, modes=modes)
     return {"policy": policy, "env": env_id, "split": split, **res}

@@ -17,11 +17,11 @@ from typing import Any
 
 import torch
 
-from ..objectives import (LossTerms, bootstrap_truncated, distillation_loss, entropy_loss, episode_discounts, gae,
-                          ppo_policy_loss, ppo_value_loss, shaped_reward)
+from ..objectives import LossTerms, distillation_loss, entropy_loss, gae, ppo_policy_loss, ppo_value_loss, shaped_reward
 from ..objectives.vtrace import action_log_probs
 from ..runs import Metrics, rng_state, set_rng_state
-from .acting import AgentActor, Unroller, buffer_specs, map_state, new_buffer, state_leaves, with_leaves
+from .acting import (AgentActor, Unroller, buffer_specs, map_state, new_buffer, state_leaves, transition_targets,
+                     with_leaves)
 from .config import RLConfig
 from .envs import EnvVector, episode_seed
 from .evaluation import EVAL_COLUMNS
@@ -93,12 +93,7 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
                 out = agent(obs, state0, done)
                 old_values, bootstrap = out.value[:-1], out.value[-1]
                 old_logp = action_log_probs(batch["logits"][:-1], actions)
-                rewards = batch["reward"][:-1]
-                if cfg.reward_clip:
-                    rewards = rewards.clamp(-cfg.reward_clip, cfg.reward_clip)
-                discounts = episode_discounts(term[:-1], trunc[:-1], cfg.gamma)
-                rewards, discounts = bootstrap_truncated(rewards, discounts, trunc[:-1], batch["final_value"][:-1],
-                                                         cfg.gamma)
+                rewards, discounts = transition_targets(batch, cfg.gamma, cfg.reward_clip)
                 t_rep, shaping = None, 0.0
                 if use_teacher:
                     tstate = with_leaves(teacher.initial_state(E, device),
@@ -184,8 +179,9 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
         metrics.close()
         evals.close()
         envs.close()
-    export_policy(acting, setup, run.path / "policy.pt2")
+    if cfg.export:
+        export_policy(acting, setup, run.path / "policy.pt2")
     result = {"run": str(run.path), "frames": frames, "updates": updates, "eval": last_eval,
-              "policy": str(run.path / "policy.pt2")}
+              "policy": str(run.path / "policy.pt2") if cfg.export else None}
     run.write_json("result.json", result)
     return result
