@@ -1,11 +1,17 @@
 """`ldd-data`: ingest, inspect, validate and export datasets. Thin: parse, call, print.
 
+Errors: every command runs through :class:`Command`, which turns the project's own errors (bad input,
+a refused dataset, a held lock) and OS errors (no space, read-only, not a directory) into one
+``Error: PATH: problem`` line and exit 1; bad options are click's usage errors (exit 2). Ranges are
+click types (``--workers 0`` is refused naming the option).
+
 The commands that need environments (``ingest rollouts``) are added by ``ldd_envs.commands``, whose
 ``main`` (this group, completed) is the ``ldd-data`` console script: ldd_data never imports
 ldd_envs or ldd_train.
 """
 from __future__ import annotations
 
+import errno
 import json
 import sys
 
@@ -14,17 +20,80 @@ import click
 from . import __version__
 from .sources.report import IngestReport
 
+PATH_PARAMS = ("out", "dataset")  # named in an OS error that carries no path of its own
+
+
+def _project_errors() -> tuple[type[BaseException], ...]:
+    """The errors that mean bad input or a refused operation, not a bug (imported when needed)."""
+    from .format.files import DatasetError
+    from .format.schema import SchemaError
+    from .sources.alfworld.alfred import AlfredError
+    from .sources.alfworld.record import AlfworldUnavailable
+    from .sources.alfworld.traces import TraceError
+    from .sources.nethack.xlogfile import XlogfileError
+    from .sources.touchdown.graph import GraphError
+    from .sources.touchdown.ingest import RouteError
+    from .sources.touchdown.views import SegmentationError
+    from .sources.ttyrec.container import TtyrecError
+    return (DatasetError, SchemaError, AlfredError, AlfworldUnavailable, TraceError, XlogfileError,
+            GraphError, RouteError, SegmentationError, TtyrecError)
+
+
+def os_error_message(e: OSError, where: str | None = None) -> str:
+    """``PATH: problem`` for an OS error; ``where`` names the path when the error has none."""
+    what = e.strerror or str(e) or type(e).__name__
+    what = what[:1].lower() + what[1:]
+    if e.errno == errno.ENOSPC:
+        what += " (the disk is full)"
+    if e.filename is not None and e.filename2 is not None:
+        return f"{e.filename} -> {e.filename2}: {what}"
+    if e.filename is not None:
+        return f"{e.filename}: {what}"
+    return f"{where}: {what}" if where else what
+
+
+class Command(click.Command):
+    """A command whose expected failures end as one ``Error:`` line and exit 1, never a traceback."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
+            raise
+        except OSError as e:
+            where = next((str(ctx.params[k]) for k in PATH_PARAMS if ctx.params.get(k)), None)
+            raise click.ClickException(os_error_message(e, where)) from None
+        except Exception as e:
+            if isinstance(e, _project_errors()):
+                raise click.ClickException(str(e)) from None
+            raise
+
+
+class Group(click.Group):
+    """The ``ldd-data`` groups: their commands are :class:`Command` s and their subgroups Groups."""
+
+    command_class = Command
+    group_class = type  # subgroups are of this class too
+
+
+# Paths of the options: --out is a directory (click refuses a file there, naming the option).
+OUT_DIR = click.Path(file_okay=False)
+
+
+def check_split(ctx, param, value):
+    """--split: the format's one split-name rule (a split is also a folder name)."""
+    from .format.schema import split_problem
+    if value is not None and split_problem(value):
+        raise click.BadParameter(split_problem(value))
+    return value
+
 
 def _open(path):
     from . import open as open_dataset
-    from .format.files import DatasetError
-    try:
-        return open_dataset(path)
-    except DatasetError as e:
-        raise click.ClickException(str(e)) from None
+    return open_dataset(path)  # a DatasetError becomes the Error: line (Command)
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="ldd-data")
 def main():
     """Demonstrations from their native formats into one action-free trajectory format."""
@@ -76,7 +145,7 @@ def validate(dataset, no_checksums):
 @main.command()
 @click.argument("dataset")
 @click.option("--episode", "episode_id", type=int, required=True, help="Episode id.")
-@click.option("--step", type=int, default=0, show_default=True, help="Step within the episode.")
+@click.option("--step", type=click.IntRange(min=0), default=0, show_default=True, help="Step within the episode.")
 def show(dataset, episode_id, step):
     """Print one step: screens and grids as text, then its language fields."""
     from .show import render_step
@@ -85,11 +154,13 @@ def show(dataset, episode_id, step):
         click.echo(render_step(ds, episode_id, step))
     except (KeyError, IndexError) as e:
         raise click.ClickException(str(e.args[0] if e.args else e)) from None
+    except ValueError as e:  # a damaged shard the format layer reports as such
+        raise click.ClickException(f"{dataset}: {e}") from None
 
 
 @main.command("export-hf")
 @click.argument("dataset")
-@click.argument("out")
+@click.argument("out", type=OUT_DIR)
 def export_hf(dataset, out):
     """Write DATASET as a Hub-ready folder OUT (Parquet + dataset card)."""
     from .hub import export_hf as run
@@ -107,13 +178,26 @@ def codec_option(f):
                              "zstd is ~2.5x smaller.")(f)
 
 
+def inputs_options(f):
+    """--allow-empty and --follow-symlinks, shared by the ingest commands that search directories."""
+    f = click.option("--follow-symlinks", is_flag=True,
+                     help="Follow symlinks that lead out of an input directory (else they are ignored, "
+                          "and listed in the report).")(f)
+    return click.option("--allow-empty", is_flag=True,
+                        help="An input directory with nothing to ingest is a warning only (else exit 1).")(f)
+
+
 def report_and_exit(report: IngestReport, out: str) -> None:
-    """How every ingest command ends: problems and failed inputs on stderr, one line on stdout,
-    exit 1 when anything failed (after every good input was ingested)."""
+    """How every ingest command ends: problems, failed and ignored inputs and warnings on stderr, one
+    line on stdout, exit 1 when anything failed (after every good input was ingested)."""
     for p in report.problems:
         click.echo(f"problem: {p}", err=True)
     for error in report.failures():
         click.echo(f"failed: {error}", err=True)
+    for why in report.ignored():
+        click.echo(f"ignored: {why}", err=True)
+    for w in report.warnings():
+        click.echo(f"warning: {w}", err=True)
     click.echo(report.headline(out))
     if report.any_failed:
         sys.exit(1)
@@ -126,16 +210,18 @@ def ingest():
 
 @ingest.command("ttyrec")
 @click.argument("sources", nargs=-1, required=True, type=click.Path(exists=True))
-@click.option("--out", required=True, help="Dataset directory (created, or resumed).")
-@click.option("--workers", type=int, default=1, show_default=True, help="Parallel worker processes.")
+@click.option("--out", required=True, type=OUT_DIR, help="Dataset directory (created, or resumed).")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Parallel worker processes.")
 @click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True)
-@click.option("--split", default="train", show_default=True)
+@click.option("--split", default="train", show_default=True, callback=check_split)
 @click.option("--salt", default="ldd", show_default=True, help="Salt of the player-name pseudonyms.")
 @click.option("--prefetch/--no-prefetch", default=True, show_default=True,
               help="Each worker decompresses its next game on a second thread while converting the "
                    "current one.")
+@inputs_options
 @codec_option
-def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, codec):
+def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, allow_empty, follow_symlinks, codec):
     """NetHack recordings (files or directories: public-server, NLE, loose) into a dataset.
 
     Writes OUT/ingest-report.json; exits 1 when any game failed, after ingesting every good one.
@@ -143,26 +229,28 @@ def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, codec):
     """
     from .sources.nethack import recordings
     report = recordings.ingest_ttyrec(sources, out, workers=workers, engine=engine, split=split, salt=salt,
-                                      progress=True, prefetch=prefetch, codec=codec)
+                                      progress=True, prefetch=prefetch, codec=codec,
+                                      follow_symlinks=follow_symlinks, allow_empty=allow_empty)
     report_and_exit(report, out)
 
 
 @ingest.command("alfworld")
 @click.argument("roots", nargs=-1, required=True, type=click.Path(exists=True))
-@click.option("--out", required=True, help="Dataset directory (created, or resumed).")
-@click.option("--split", default=None,
+@click.option("--out", required=True, type=OUT_DIR, help="Dataset directory (created, or resumed).")
+@click.option("--split", default=None, callback=check_split,
               help="Override the split (default: ALFRED's folder, a trace's split, else train).")
 @click.option("--action-free", is_flag=True,
               help="Store no actions (the expert's commands / PDDL plan stay out of steps).")
+@inputs_options
 @codec_option
-def ingest_alfworld(roots, out, split, action_free, codec):
+def ingest_alfworld(roots, out, split, action_free, allow_empty, follow_symlinks, codec):
     """ALFRED traj_data.json trees and ALFWorld .jsonl traces into a dataset (docs/alfworld.md).
 
     Writes OUT/ingest-report.json; exits 1 when any file failed, after ingesting every good one.
     """
     from .sources import alfworld
     report = alfworld.ingest_alfworld(list(roots), out, split=split, action_free=action_free, progress=True,
-                                      codec=codec)
+                                      codec=codec, allow_empty=allow_empty, follow_symlinks=follow_symlinks)
     report_and_exit(report, out)
 
 
@@ -172,10 +260,12 @@ def ingest_alfworld(roots, out, split, action_free, codec):
               help="Folder with nodes.txt and links.txt.")
 @click.option("--segmentation", default=None, type=click.Path(exists=True, dir_okay=False),
               help="maj_ds_a10.npz-style maps (one 47x128 class map per panorama): adds views and captions.")
-@click.option("--split", default=None, help="Override the split (default: from each file name).")
-@click.option("--out", required=True, help="Dataset directory (created, or resumed).")
+@click.option("--split", default=None, callback=check_split,
+              help="Override the split (default: from each file name).")
+@click.option("--out", required=True, type=OUT_DIR, help="Dataset directory (created, or resumed).")
+@click.option("--allow-empty", is_flag=True, help="A routes file with no route is a warning only (else exit 1).")
 @codec_option
-def ingest_touchdown(paths, graph_dir, segmentation, split, out, codec):
+def ingest_touchdown(paths, graph_dir, segmentation, split, out, allow_empty, codec):
     """Touchdown routes (official JSON lines) into a dataset (docs/touchdown.md).
 
     Routes that name an unknown panorama or take an unlinked step are reported and skipped.
@@ -183,7 +273,7 @@ def ingest_touchdown(paths, graph_dir, segmentation, split, out, codec):
     """
     from .sources import touchdown
     report = touchdown.ingest_touchdown(list(paths), graph_dir, out, segmentation=segmentation, split=split,
-                                        progress=True, codec=codec)
+                                        progress=True, codec=codec, allow_empty=allow_empty)
     report_and_exit(report, out)
 
 
@@ -193,12 +283,12 @@ def record():
 
 
 @record.command("nethack")
-@click.option("--episodes", type=int, required=True)
-@click.option("--out", required=True, help="Directory for nle.<pid>.<n>.ttyrec3.bz2 and nle.<pid>.xlogfile.")
+@click.option("--episodes", type=click.IntRange(min=1), required=True)
+@click.option("--out", required=True, type=OUT_DIR, help="Directory for nle.<pid>.<n>.ttyrec3.bz2 and nle.<pid>.xlogfile.")
 @click.option("--policy", type=click.Choice(["random", "walk"]), default="walk", show_default=True)
-@click.option("--max-steps", type=int, default=1000, show_default=True,
+@click.option("--max-steps", type=click.IntRange(min=1), default=1000, show_default=True,
               help="Stop a game after this many steps (it still gets an xlogfile row).")
-@click.option("--seed", type=int, default=0, show_default=True,
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seeds the policy (NetHackChallenge refuses game seeds).")
 def record_nethack(episodes, out, policy, max_steps, seed):
     """Play NetHackChallenge-v0 (human monk) and save ttyrec3 + xlogfile, every game listed."""
@@ -211,20 +301,17 @@ def record_nethack(episodes, out, policy, max_steps, seed):
 
 
 @record.command("alfworld")
-@click.option("--episodes", type=int, required=True)
-@click.option("--out", required=True, help="JSON-lines trace file (appended to).")
+@click.option("--episodes", type=click.IntRange(min=1), required=True)
+@click.option("--out", required=True, type=click.Path(dir_okay=False), help="JSON-lines trace file (appended to).")
 @click.option("--data", default=None, help="ALFWorld game files (default: $ALFWORLD_DATA).")
 @click.option("--split", default="train", show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--max-steps", type=int, default=50, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--max-steps", type=click.IntRange(min=1), default=50, show_default=True)
 def record_alfworld(episodes, out, data, split, seed, max_steps):
     """Play ALFWorld text games with the handcoded expert and write traces (needs ldd[alfworld] and
     the game files)."""
-    from .sources.alfworld import AlfworldUnavailable, record_alfworld as run
-    try:
-        games = run(episodes, out, data=data, split=split, seed=seed, max_steps=max_steps, progress=True)
-    except AlfworldUnavailable as e:
-        raise click.ClickException(str(e)) from None
+    from .sources.alfworld import record_alfworld as run
+    games = run(episodes, out, data=data, split=split, seed=seed, max_steps=max_steps, progress=True)
     won = sum(bool(g.get("won")) for g in games)
     click.echo(f"{out}: {len(games)} games recorded ({won} won by the expert)")
 

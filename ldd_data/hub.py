@@ -25,7 +25,7 @@ from tqdm import tqdm
 from .format.cache import LRU
 from .format.dataset import Dataset
 from .format.files import DatasetError, atomic_write_json, read_json
-from .format.schema import FieldSpec, episode_schema, step_schema
+from .format.schema import FieldSpec, episode_schema, split_problem, step_schema
 from .version import __version__
 
 EXPORT_MANIFEST = "ldd_manifest.json"
@@ -151,6 +151,10 @@ def export_hf(ds: Dataset, out: str | Path, chunk_steps: int = 4096, progress: b
     spec = {f.name: f for f in ds.fields}
     ep = ds.episodes
     splits = list(dict.fromkeys(ep["split"].to_pylist())) or ["train"]
+    bad = [p for p in map(split_problem, splits) if p]
+    if bad:  # a split is a folder of the export: a crafted name must not lead out of it
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise DatasetError(f"{getattr(ds, 'root', ds)}: " + "; ".join(bad))
     rows_written: dict[str, int] = {}
     bar = tqdm(total=ds.num_steps, unit="step", desc="export", disable=not progress)
     ep_out_schema = episode_schema().append(pa.field("split_offset", pa.int64()))
@@ -240,6 +244,9 @@ class HubDataset(Dataset):
         return f"HubDataset({str(self.root)!r}, episodes={self.num_episodes}, steps={self.num_steps})"
 
     def _files(self, sub: str, split: str) -> list[Path]:
+        bad = split_problem(split)
+        if bad:  # the same rule as the exporter's: a crafted name must not lead out of the folder
+            raise DatasetError(f"{self.root / EXPORT_MANIFEST}: {bad}")
         files = sorted((self.root / sub / split).glob("*.parquet"))
         if not files:
             raise DatasetError(f"{self.root / sub / split}: no Parquet files")

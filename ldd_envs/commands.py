@@ -17,21 +17,22 @@ from . import rollouts
 main = data_cli.main
 
 
-@click.command("rollouts")
+@click.command("rollouts", cls=data_cli.Command)
 @click.option("--env", "env_id", required=True,
               help="Environment id (rtfm-*, messenger-*, nethack; see ldd_envs).")
 @click.option("--policy", default="expert", show_default=True,
               help="expert (scripted oracle), random, a policy the environment offers (nethack: walk), "
                    "or the path of an exported policy (torch.export).")
-@click.option("--episodes", type=int, required=True)
+@click.option("--episodes", type=click.IntRange(min=1), required=True)
 @click.option("--split", default="train", show_default=True,
               help="Split of the environment's games / manuals.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--max-steps", type=int, default=None, help="Stop an episode after this many actions.")
-@click.option("--workers", type=int, default=1, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--max-steps", type=click.IntRange(min=1), default=None,
+              help="Stop an episode after this many actions.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--action-free/--with-actions", default=True, show_default=True,
               help="Leave the policy's actions out (the paper's demonstrations are action-free).")
-@click.option("--out", required=True, help="Dataset directory (created, or resumed).")
+@click.option("--out", required=True, type=data_cli.OUT_DIR, help="Dataset directory (created, or resumed).")
 @data_cli.codec_option
 def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, action_free, out, codec):
     """Play a policy in an environment and write its episodes (resumable: written slots are skipped)."""

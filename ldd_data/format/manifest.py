@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .schema import SUPPORTED_MAJOR, FieldSpec, SchemaError
+from .schema import SUPPORTED_MAJOR, FieldSpec, SchemaError, split_problem
 
 MANIFEST = "manifest.json"
 SHARDS = "shards"
@@ -36,4 +36,6 @@ def check_manifest(m: Any) -> list[str]:
             FieldSpec.from_json(f)
     except (SchemaError, KeyError, TypeError) as e:
         problems.append(f"bad field spec: {e}")
+    splits = m["splits"] if isinstance(m["splits"], list) else [m["splits"]]
+    problems += [p for p in map(split_problem, splits) if p]
     return problems

@@ -36,6 +36,16 @@ EPISODE_PROVENANCE = ("source_path", "source_sha256", "converter", "converter_ve
 
 ACTION_SOURCE_RE = re.compile(r"^(none|logged|pseudo:[^\s]+)$")
 FIELD_NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
+# A split name is also a folder name (exports, Hub configs): letters, digits and _ only, so no name
+# reaches outside the folder it names ("../x", "/x", "a/b").
+SPLIT_RE = re.compile(r"^[A-Za-z0-9_]+$")
+
+
+def split_problem(split: object) -> str | None:
+    """Why ``split`` is not a valid split name, or None (the one rule: writer, reader, validate, export)."""
+    if not isinstance(split, str) or not SPLIT_RE.match(split):
+        return f"split {split!r} is not a valid split name (letters, digits and _ only)"
+    return None
 
 
 class SchemaError(ValueError):

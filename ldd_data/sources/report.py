@@ -1,9 +1,12 @@
 """What one ingest run did: the report every ingest command writes and the CLI prints.
 
 Every ingester (ttyrec recordings, Touchdown routes, ALFWorld files, environment rollouts) gives
-one entry per input it was handed (``source``, ``status`` ok / skipped / failed, ``error`` when
-failed, and what it wrote: ``steps`` or ``frames``) and collects problems that belong to no
-single input (a path that is not there, a worker that died). :class:`IngestReport` counts them
+one entry per input it was handed (``source``, ``status`` ok / skipped (already in) / failed /
+ignored, ``error`` when failed, ``reason`` when ignored, ``warnings`` when it went in with
+something odd, and what it wrote: ``steps`` or ``frames``) and collects problems that belong to no
+single input (a path that is not there, a worker that died). Every file under the given paths that
+looks like an input gets an entry: an FIFO, a symlink leading out of the tree, a blacklisted game
+are ``ignored`` with the reason, never dropped silently. :class:`IngestReport` counts them
 the same way for all, writes ``<dataset>/ingest-report.json`` (``{"sources", "problems",
 "summary"}``) and makes the one line the CLI prints.
 """
@@ -17,7 +20,7 @@ from typing import Any
 from ..format.files import atomic_write_json
 
 REPORT = "ingest-report.json"
-STATUSES = ("ok", "skipped", "failed")
+STATUSES = ("ok", "skipped", "failed", "ignored")
 
 
 @dataclass
@@ -39,9 +42,13 @@ class IngestReport:
     """Source-specific summary entries, after the common ones (workers, engine, graph, ...)."""
     shown: tuple[str, ...] = ()
     """Keys of ``details`` that the printed line shows too (rollouts: the win rate)."""
+    empty: list[str] = field(default_factory=list)
+    """Input directories in which nothing to ingest was found."""
+    allow_empty: bool = False
+    """Whether an empty input directory is only a warning (else the run exits 1 too)."""
 
     def count(self, status: str) -> int:
-        """Entries with ``status`` (ok, skipped, failed)."""
+        """Entries with ``status`` (ok, skipped, failed, ignored)."""
         return sum(e["status"] == status for e in self.sources)
 
     @property
@@ -51,16 +58,25 @@ class IngestReport:
 
     @property
     def any_failed(self) -> bool:
-        """Whether any input failed or the run had a problem (the CLI then exits 1)."""
-        return bool(self.count("failed") or self.problems)
+        """Whether any input failed, the run had a problem or an input directory held nothing (and
+        that was not allowed): the CLI then exits 1."""
+        return bool(self.count("failed") or self.problems or (self.empty and not self.allow_empty))
+
+    def warnings(self) -> list[str]:
+        """What went in but looked wrong (entries' ``warnings``), and the empty input directories."""
+        return [w for e in self.sources for w in e.get("warnings", ())] + [
+            f"{d}: nothing to ingest found there"
+            + ("" if self.allow_empty else " (give --allow-empty if that is expected)") for d in self.empty]
 
     def summary(self) -> dict[str, Any]:
-        return {**self.found, **{s: self.count(s) for s in STATUSES}, self.amount: self.total,
+        return {**self.found, **{s: self.count(s) for s in STATUSES}, "warnings": len(self.warnings()),
+                self.amount: self.total,
                 "seconds": round(self.seconds, 3), **self.details}
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON of ``ingest-report.json``."""
-        return {"sources": self.sources, "problems": self.problems, "summary": self.summary()}
+        return {"sources": self.sources, "problems": self.problems, "warnings": self.warnings(),
+                "summary": self.summary()}
 
     def __getitem__(self, key: str) -> Any:
         """The JSON view, as ``ingest-report.json`` reads back: ``report["summary"]["ok"]``."""
@@ -75,13 +91,19 @@ class IngestReport:
         """The error of every failed entry."""
         return [e["error"] for e in self.sources if e["status"] == "failed"]
 
+    def ignored(self) -> list[str]:
+        """``source: reason`` of every ignored entry."""
+        return [f"{e['source']}: {e['reason']}" for e in self.sources if e["status"] == "ignored"]
+
     def headline(self, out: str | os.PathLike) -> str:
         """One line: what was found, what became of it, how much was written and how fast."""
         found = ", ".join(f"{n} {unit}" for unit, n in self.found.items())
         rate = self.total / self.seconds if self.seconds else 0.0
+        n = self.count("ignored")
+        ignored = f", {n} ignored" if n else ""
         shown = "".join(f", {k.replace('_', ' ')} {_show(self.details.get(k))}" for k in self.shown)
         return (f"{out}: {found}: {self.count('ok')} ingested, {self.count('skipped')} already in, "
-                f"{self.count('failed')} failed; {self.total} {self.amount} in {self.seconds:.1f} s "
+                f"{self.count('failed')} failed{ignored}; {self.total} {self.amount} in {self.seconds:.1f} s "
                 f"({rate:,.0f} {self.amount}/s){shown}; report: {Path(out) / REPORT}")
 
 

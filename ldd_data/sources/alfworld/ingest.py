@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import os
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from collections.abc import Iterable, Iterator
@@ -23,34 +24,65 @@ TRAJ_NAME = "traj_data.json"
 TRACE_SUFFIX = ".jsonl"
 
 
-def discover(root_or_files) -> tuple[list[tuple[str, Path, str]], list[str]]:
+def discover(root_or_files, follow_symlinks: bool = False) -> tuple[list[tuple[str, Path, str]], list[str]]:
     """[(kind, path, path as reported)] in a stable order, and problems (paths that are not there).
 
     Directories are searched for ``traj_data.json`` (ALFRED) and ``*.jsonl`` (traces); a file given
     by name is a trace when it ends in ``.jsonl``, else a traj_data.json.
     """
+    found = find_inputs(root_or_files, follow_symlinks)
+    return found.files, found.problems
+
+
+@dataclass
+class Inputs:
+    files: list[tuple[str, Path, str]] = field(default_factory=list)
+    ignored: list[dict[str, Any]] = field(default_factory=list)
+    """Report entries of input-named paths that are not read (FIFOs, symlinks out of a folder), with why."""
+    problems: list[str] = field(default_factory=list)
+    empty: list[str] = field(default_factory=list)
+    """Folders given in which no input was found."""
+
+
+def _kind(p: Path) -> str:
+    return "trace" if p.name.endswith(TRACE_SUFFIX) else "alfred"
+
+
+def find_inputs(root_or_files, follow_symlinks: bool = False) -> Inputs:
+    """The files to ingest under the given folders and files; input-named paths that are not plain
+    files, or symlinks leading out of their folder (unless ``follow_symlinks``), are ignored with why."""
     if isinstance(root_or_files, (str, os.PathLike)):
         root_or_files = [root_or_files]
-    found: list[tuple[str, Path, str]] = []
-    problems: list[str] = []
+    out = Inputs()
     seen: set[Path] = set()
-    for given in root_or_files:
-        given = Path(given)
+
+    def ignore(p, reason):
+        out.ignored.append({"source": str(p), "kind": _kind(p), "status": "ignored", "steps": 0, "reason": reason})
+
+    for given in map(Path, root_or_files):
         if given.is_dir():
+            top, before = given.resolve(), len(out.files)
             for p in sorted(given.rglob("*")):
-                if p.is_file() and (p.name == TRAJ_NAME or p.name.endswith(TRACE_SUFFIX)):
-                    kind = "trace" if p.name.endswith(TRACE_SUFFIX) else "alfred"
-                    rel = p.relative_to(given).as_posix()
-                    if p.resolve() not in seen:
-                        seen.add(p.resolve())
-                        found.append((kind, p, rel))
+                if not (p.name == TRAJ_NAME or p.name.endswith(TRACE_SUFFIX)) or p.is_dir():
+                    continue
+                if p.is_symlink() and not p.resolve().is_relative_to(top) and not follow_symlinks:
+                    ignore(p, f"symlink out of {given} ({p.resolve()}): not followed (give --follow-symlinks)")
+                elif not p.is_file():
+                    ignore(p, "broken symlink" if p.is_symlink() and not p.exists() else "not a regular file")
+                elif p.resolve() not in seen:
+                    seen.add(p.resolve())
+                    out.files.append((_kind(p), p, p.relative_to(given).as_posix()))
+            if len(out.files) == before:
+                out.empty.append(str(given))
         elif given.is_file():
             if given.resolve() not in seen:
                 seen.add(given.resolve())
-                found.append(("trace" if given.name.endswith(TRACE_SUFFIX) else "alfred", given, str(given)))
+                out.files.append((_kind(given), given, str(given)))
+        elif given.exists():
+            ignore(given, "not a regular file")
         else:
-            problems.append(f"{given}: no such file or directory")
-    return found, problems
+            out.problems.append(f"{given}: no such file or directory")
+    return out
 
 
 def _trace_lines(path: Path) -> Iterator[tuple[int, bytes]]:
@@ -92,21 +124,23 @@ def _convert(w: TrajectoryWriter, kind: str, data: bytes, rel: str, split: str |
 
 def ingest_alfworld(root_or_files: str | os.PathLike | Iterable[str | os.PathLike], out: str | os.PathLike,
                     split: str | None = None, action_free: bool = False, progress: bool = True,
-                    codec: str = "lz4") -> IngestReport:
+                    codec: str = "lz4", allow_empty: bool = False, follow_symlinks: bool = False) -> IngestReport:
     """Ingest ALFRED ``traj_data.json`` trees and ALFWorld ``.jsonl`` traces into dataset ``out``.
 
     ``split``: override the split (default: ALFRED's split folder, a trace's ``split`` key, else
     ``train``). ``action_free``: store no actions (the PDDL plan stays in the episode metadata).
     ``codec``: of the dense arrays' chunks, "lz4" or "zstd". Returns the report, also written to
-    ``out/ingest-report.json``.
+    ``out/ingest-report.json``. A folder with nothing to ingest is a warning, and fails the run
+    unless ``allow_empty``; ``follow_symlinks``: follow symlinks that lead out of a folder given.
     """
     from tqdm import tqdm
 
     out = Path(out)
     t0 = time.perf_counter()
-    files, problems = discover(root_or_files)
+    found = find_inputs(root_or_files, follow_symlinks)
+    files, problems = found.files, found.problems
     out.mkdir(parents=True, exist_ok=True)
-    entries: list[dict[str, Any]] = []
+    entries: list[dict[str, Any]] = list(found.ignored)
     bar = tqdm(total=len(files), desc="ingest alfworld", unit="file", disable=not progress)
     with TrajectoryWriter(out, fields=FIELDS, name=out.name, codec=codec) as w:
         for kind, path, rel in files:
@@ -129,5 +163,6 @@ def ingest_alfworld(root_or_files: str | os.PathLike | Iterable[str | os.PathLik
     report = IngestReport({"files": len(files), "sources": len(entries)}, "steps", entries, problems,
                           time.perf_counter() - t0,
                           {"episodes": len(ok), "alfred": sum(e["kind"] == "alfred" for e in ok),
-                           "traces": sum(e["kind"] == "trace" for e in ok), "action_free": bool(action_free)})
+                           "traces": sum(e["kind"] == "trace" for e in ok), "action_free": bool(action_free)},
+                          empty=found.empty, allow_empty=allow_empty)
     return report.write(out)

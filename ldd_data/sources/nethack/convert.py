@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import logging
 import time
 import traceback
 from typing import Any
@@ -28,6 +29,7 @@ CONVERTER = "ldd.ttyrec"
 CONVERTER_VERSION = "1"
 LICENCE = "NetHack General Public License"
 BATCH = 1024  # frames decoded, parsed and appended at a time
+log = logging.getLogger(__name__)
 
 
 def game_key(game: GameFiles) -> tuple[str, list[str]]:
@@ -81,7 +83,9 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
                                 provenance=Provenance(rel[0], key, CONVERTER, CONVERTER_VERSION, LICENCE),
                                 metadata=head["meta"])
             last_score = None
+            clock = _Clock()
             for batch in itertools.chain([first] if first is not None else [], batches):
+                clock.check(batch.timestamp)
                 steps = _steps(batch, head["version"], last_score)
                 if len(batch.score):
                     logged = batch.score[batch.score >= 0]
@@ -97,8 +101,31 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
         if not any(str(p) in msg for p in game.parts):
             msg = f"{game.parts[0]}: {msg}"
         return {**entry, "status": "failed", "error": msg, "frames": 0}
-    return {**entry, "status": "ok", "frames": frames, "xlogfile": game.game is not None,
+    done = {**entry, "status": "ok", "frames": frames, "xlogfile": game.game is not None,
             "seconds": round(time.perf_counter() - t0, 3)}
+    if clock.negative or clock.backwards:
+        done["timestamps"] = {"negative": clock.negative, "backwards": clock.backwards}
+        done["warnings"] = [f"{rel[0]}: {clock.negative} negative and {clock.backwards} backwards frame "
+                            "timestamps (stored as recorded)"]
+        log.warning("%s", done["warnings"][0])
+    return done
+
+
+class _Clock:
+    """Counts frame timestamps that are negative or earlier than the one before (a recording's clock
+    is wall time: such frames come from a damaged or edited file, and are stored as they are)."""
+
+    def __init__(self):
+        self.last, self.negative, self.backwards = None, 0, 0
+
+    def check(self, ts: np.ndarray) -> None:
+        if not len(ts):
+            return
+        ts = np.asarray(ts, dtype=np.float64)
+        self.negative += int((ts < 0).sum())
+        prev = np.concatenate([[ts[0] if self.last is None else self.last], ts[:-1]])
+        self.backwards += int((ts < prev).sum())
+        self.last = float(ts[-1])
 
 
 _SOURCES = pa.array(["none", "logged"], pa.string())

@@ -10,20 +10,31 @@ Three layouts are recognised, per directory given:
 - NLE save directory: ``nle.<pid>.<n>.ttyrec{2,3}.bz2`` + ``nle.<pid>.xlogfile``, whose rows name
   their file (``ttyrecname=``).
 - loose files: each file is one game.
+
+Every file under a directory is accounted for: a ``*.ttyrec[23][.bz2|.gz|.xz]`` file that no layout
+claims (public-server names beside NLE ones, files at the top of a server tree) is a loose game;
+what cannot be read as a plain file (FIFOs, devices, sockets, broken symlinks), a symlink leading out
+of the directory (unless ``follow_symlinks``), a blacklisted file and a file that is a recording by
+its content but not by its name come back as ``ignored`` entries with the reason.
 """
 from __future__ import annotations
 
 import datetime as dt
+import os
 import re
+import stat
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+from ..ttyrec.container import TtyrecError, detect
 from .xlogfile import Game, read_xlogfile
 
-TTYREC_RE = re.compile(r"\.ttyrec[23]?(\.bz2|\.gz)?$")
-ALTORG_NAME_RE = re.compile(r"^(\d{4}-\d{2}-\d{2})\.(\d{2})[:_](\d{2})[:_](\d{2})\.ttyrec(\.bz2|\.gz)?$")
-NLE_NAME_RE = re.compile(r"^nle\.(\d+)\.(\d+)\.ttyrec([23]?)(\.bz2|\.gz)?$")
+TTYREC_RE = re.compile(r"\.ttyrec[23]?(\.bz2|\.gz|\.xz)?$")
+ALTORG_NAME_RE = re.compile(r"^(\d{4}-\d{2}-\d{2})\.(\d{2})[:_](\d{2})[:_](\d{2})\.ttyrec(\.bz2|\.gz|\.xz)?$")
+NLE_NAME_RE = re.compile(r"^nle\.(\d+)\.(\d+)\.ttyrec([23]?)(\.bz2|\.gz|\.xz)?$")
+COMPANION_RE = re.compile(r"^(xlogfile.*|nle\.\d+\.xlogfile|blacklist\.txt)$")  # read, never games
 SLACK = 5 * 60  # file creation vs xlogfile starttime: they differ by up to a few minutes
 
 
@@ -43,6 +54,23 @@ class GameFiles:
                 for p in self.parts]
 
 
+@dataclass
+class Inputs:
+    """Everything found under the paths given: games, what was ignored and why, problems."""
+
+    games: list[GameFiles] = field(default_factory=list)
+    ignored: list[dict[str, Any]] = field(default_factory=list)
+    """Report entries (``source``, ``status`` "ignored", ``reason``) of files that are no game."""
+    problems: list[str] = field(default_factory=list)
+    empty: list[str] = field(default_factory=list)
+    """Directories given in which no game was found."""
+    followed: list[str] = field(default_factory=list)
+    """``link -> target`` of every symlink out of its directory that was followed."""
+
+    def ignore(self, path: Path, reason: str) -> None:
+        self.ignored.append({"source": str(path), "status": "ignored", "reason": reason, "frames": 0})
+
+
 def altorg_time(name: str) -> float | None:
     m = ALTORG_NAME_RE.match(name)
     if not m:
@@ -51,30 +79,122 @@ def altorg_time(name: str) -> float | None:
     return dt.datetime.fromisoformat(f"{d}T{hh}:{mm}:{ss}").replace(tzinfo=dt.UTC).timestamp()
 
 
-def _is_ttyrec(p: Path) -> bool:
-    return p.is_file() and bool(TTYREC_RE.search(p.name))
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISDIR, "a directory")):
+        if test(mode):
+            return name
+    return "not a regular file"
 
 
-def discover(sources: list[str | Path]) -> tuple[list[GameFiles], list[str]]:
-    """Games under the given files and directories, and problems found (e.g. a bad xlogfile line)."""
-    games: list[GameFiles] = []
-    problems: list[str] = []
-    for src in map(Path, sources):
-        if src.is_file():
-            games.append(GameFiles(src.parent, [src], "loose"))
-        elif src.is_dir():
-            if any(src.glob("nle.*.xlogfile")) or any(NLE_NAME_RE.match(p.name) for p in src.iterdir()):
-                games += _nle_dir(src, problems)
-            elif any(src.glob("xlogfile*")) or any(
-                    ALTORG_NAME_RE.match(p.name) for d in src.iterdir() if d.is_dir() for p in d.iterdir()):
-                games += _altorg_dir(src, problems)
+def _scan(root: Path, follow: bool, found: Inputs) -> list[Path]:
+    """The regular files under ``root`` (paths as under root, sorted); everything else is ignored with
+    its reason. Symlinks: followed when their target is inside ``root`` (or ``follow``), never into a
+    directory already scanned (no loops)."""
+    top = root.resolve()
+    seen = {top}
+    files: list[Path] = []
+    stack = [root]
+    while stack:
+        d = stack.pop()
+        try:
+            entries = sorted(os.scandir(d), key=lambda e: e.name)
+        except OSError as e:
+            found.ignore(d, f"unreadable directory ({e.strerror or e})")
+            continue
+        subdirs = []
+        for e in entries:
+            p = Path(e.path)
+            try:
+                link = e.is_symlink()
+                st = os.stat(p)  # follows a symlink
+            except OSError as err:
+                found.ignore(p, "broken symlink" if link else f"cannot stat ({err.strerror or err})")
+                continue
+            if link:
+                target = p.resolve()
+                what = "directory" if stat.S_ISDIR(st.st_mode) else "file"
+                if not target.is_relative_to(top) and not follow:
+                    found.ignore(p, f"symlink to a {what} outside {root} ({target}): not followed "
+                                    "(give --follow-symlinks to follow it)")
+                    continue
+                if not target.is_relative_to(top):
+                    found.followed.append(f"{p} -> {target}")
+            if stat.S_ISDIR(st.st_mode):
+                real = p.resolve()
+                if real in seen:
+                    found.ignore(p, f"symlink to a directory scanned already ({real})")
+                    continue
+                seen.add(real)
+                subdirs.append(p)
+            elif stat.S_ISREG(st.st_mode):
+                files.append(p)
             else:
-                for p in sorted(src.rglob("*")):
-                    if _is_ttyrec(p):
-                        games.append(GameFiles(src, [p], "loose"))
+                found.ignore(p, f"{'symlink to ' if link else ''}{_kind(st.st_mode)}, not a regular file")
+        stack += reversed(subdirs)
+    return sorted(files)
+
+
+def _looks_recorded(p: Path) -> bool:
+    """Whether the bytes of ``p`` parse as a ttyrec (a cheap look at its start)."""
+    try:
+        detect(p)
+    except (TtyrecError, OSError):
+        return False
+    return True
+
+
+def find_inputs(sources: list[str | Path], follow_symlinks: bool = False) -> Inputs:
+    """Games under the given files and directories, what was ignored (with reasons), problems (e.g.
+    a bad xlogfile line) and the directories in which no game was found."""
+    found = Inputs()
+    for src in map(Path, sources):
+        if src.is_dir():
+            files = _scan(src, follow_symlinks, found)
+            before = len(found.games)
+            _directory(src, files, found)
+            if len(found.games) == before:
+                found.empty.append(str(src))
+        elif src.exists():
+            mode = src.stat().st_mode
+            if stat.S_ISREG(mode):
+                found.games.append(GameFiles(src.parent, [src], "loose"))
+            else:
+                found.ignore(src, f"{_kind(mode)}, not a regular file")
+        elif src.is_symlink():
+            found.ignore(src, "broken symlink")
         else:
-            problems.append(f"{src}: no such file or directory")
-    return games, problems
+            found.problems.append(f"{src}: no such file or directory")
+    return found
+
+
+def discover(sources: list[str | Path], follow_symlinks: bool = False) -> tuple[list[GameFiles], list[str]]:
+    """Games under the given files and directories, and problems found (e.g. a bad xlogfile line)."""
+    found = find_inputs(sources, follow_symlinks)
+    return found.games, found.problems
+
+
+def _directory(root: Path, files: list[Path], found: Inputs) -> None:
+    """The games of one directory: its layout's, then every other recording in it as a loose game."""
+    top = [p for p in files if p.parent == root]
+    if any(NLE_NAME_RE.match(p.name) or (p.name.startswith("nle.") and p.name.endswith(".xlogfile"))
+           for p in top):
+        games = _nle_dir(root, top, found.problems)
+    elif any(p.name.startswith("xlogfile") for p in top) or any(
+            ALTORG_NAME_RE.match(p.name) for p in files if p.parent.parent == root):
+        games = _altorg_dir(root, files, found)
+    else:
+        games = []
+    claimed = {p for g in games for p in g.parts} | {Path(e["source"]) for e in found.ignored}
+    for p in files:
+        if p in claimed or COMPANION_RE.match(p.name):
+            continue
+        if TTYREC_RE.search(p.name):
+            games.append(GameFiles(root, [p], "loose"))
+        elif _looks_recorded(p):
+            found.ignore(p, "a ttyrec by its content, but not named *.ttyrec[23][.bz2|.gz|.xz]: "
+                            "give the file itself to ingest it")
+    found.games += games
 
 
 def _read_games(paths: list[Path], problems: list[str]) -> list[Game]:
@@ -87,45 +207,53 @@ def _read_games(paths: list[Path], problems: list[str]) -> list[Game]:
     return out
 
 
-def _nle_dir(root: Path, problems: list[str]) -> list[GameFiles]:
+def _nle_dir(root: Path, top: list[Path], problems: list[str]) -> list[GameFiles]:
     rows = {}
-    for g in _read_games(sorted(root.glob("nle.*.xlogfile")), problems):
+    logs = [p for p in top if p.name.startswith("nle.") and p.name.endswith(".xlogfile")]
+    for g in _read_games(logs, problems):
         name = g.fields.get("ttyrecname")
         if name:
             rows[name] = g
-    files = sorted((p for p in root.iterdir() if NLE_NAME_RE.match(p.name)),
+    files = sorted((p for p in top if NLE_NAME_RE.match(p.name)),
                    key=lambda p: tuple(int(x) for x in NLE_NAME_RE.match(p.name).groups()[:2]))
     return [GameFiles(root, [p], "nle", rows.get(p.name)) for p in files]
 
 
-def _altorg_dir(root: Path, problems: list[str]) -> list[GameFiles]:
+def _altorg_dir(root: Path, files: list[Path], found: Inputs) -> list[GameFiles]:
+    problems = found.problems
     black = set()
     if (root / "blacklist.txt").is_file():
         black = {line.strip() for line in (root / "blacklist.txt").read_text().splitlines() if line.strip()}
     # Several xlogfiles may list the same game (3.4.3 and 3.6 logs side by side): keep one.
     seen, by_player = set(), defaultdict(list)
-    for g in _read_games(sorted(root.glob("xlogfile*")), problems):
+    logs = [p for p in files if p.parent == root and p.name.startswith("xlogfile")]
+    for g in _read_games(logs, problems):
         key = (g.name.lower(), g.starttime, g.endtime)
         if key in seen or g.starttime is None or g.endtime is None:
             continue
         seen.add(key)
         by_player[g.name.lower()].append(g)
+    per_player: dict[Path, list[Path]] = defaultdict(list)
+    for p in files:
+        if p.parent.parent == root and TTYREC_RE.search(p.name):
+            per_player[p.parent].append(p)
     out: list[GameFiles] = []
-    for d in sorted(p for p in root.iterdir() if p.is_dir()):
-        files = []
-        for p in d.iterdir():
+    for d in sorted(per_player):
+        timed = []
+        for p in per_player[d]:
             rel = p.relative_to(root).as_posix()
-            if not _is_ttyrec(p) or rel in black:
+            if rel in black:
+                found.ignore(p, f"listed in {root / 'blacklist.txt'}")
                 continue
             t = altorg_time(p.name)
             if t is None:
-                problems.append(f"{p}: name is not <YYYY-MM-DD.HH:MM:SS>.ttyrec[.bz2|.gz]; "
+                problems.append(f"{p}: name is not <YYYY-MM-DD.HH:MM:SS>.ttyrec[.bz2|.gz|.xz]; "
                                 "taken as a game of its own")
                 out.append(GameFiles(root, [p], "altorg"))
                 continue
-            files.append((t, p))
-        files.sort()
-        out += _assign(root, files, sorted(by_player.get(d.name.lower(), []), key=lambda g: g.starttime))
+            timed.append((t, p))
+        timed.sort()
+        out += _assign(root, timed, sorted(by_player.get(d.name.lower(), []), key=lambda g: g.starttime))
     return out
 
 

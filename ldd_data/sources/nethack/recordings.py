@@ -26,7 +26,7 @@ from ...format.writer import TrajectoryWriter
 from ..report import REPORT, IngestReport
 from ..ttyrec import container
 from .convert import convert_game
-from .layout import GameFiles, discover
+from .layout import GameFiles, find_inputs
 from .ray_engine import run_ray
 from .screen import NETHACK_TTY_FIELDS
 
@@ -49,20 +49,26 @@ def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known:
 
 def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, workers: int = 1,
                   engine: str = "local", split: str = "train", salt: str = "ldd",
-                  progress: bool = True, prefetch: bool = True, codec: str = "lz4") -> IngestReport:
+                  progress: bool = True, prefetch: bool = True, codec: str = "lz4",
+                  follow_symlinks: bool = False, allow_empty: bool = False) -> IngestReport:
     """Ingest every game under ``sources`` into dataset ``out``; returns the report, also written to
     ``out/ingest-report.json``.
     ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller, slower to read).
 
     ``prefetch``: each worker decompresses its next game in a second thread while it converts the
-    current one (bz2 releases the GIL); the dataset is the same either way."""
+    current one (bz2 releases the GIL); the dataset is the same either way.
+
+    Every file under ``sources`` that looks like a recording gets a report entry; what is no game
+    (FIFOs, symlinks out of a directory unless ``follow_symlinks``, ...) is ``ignored`` with the
+    reason. A directory with no game in it is a warning, and fails the run unless ``allow_empty``."""
     out = Path(out)
     t0 = time.perf_counter()
-    games, problems = discover(list(sources))
+    found = find_inputs(list(sources), follow_symlinks)
+    games, problems = found.games, found.problems
     out.mkdir(parents=True, exist_ok=True)
     recovered = parallel.recover(out, NETHACK_TTY_FIELDS)
     known = parallel.known_sources(out)
-    entries: list[dict[str, Any]] = []
+    entries: list[dict[str, Any]] = list(found.ignored)
     bar = tqdm(total=len(games), desc="ingest ttyrec", unit="game", disable=not progress)
 
     totals = {"frames": 0, "failed": 0}
@@ -89,6 +95,9 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
         finally:
             container.forget_prefetched()
     bar.close()
+    details = {"recovered_episodes": recovered, "workers": workers, "engine": engine,
+               "follow_symlinks": follow_symlinks, "followed_symlinks": found.followed,
+               "bad_timestamps": sum(bool(e.get("timestamps")) for e in entries)}
     report = IngestReport({"games": len(games)}, "frames", entries, problems, time.perf_counter() - t0,
-                          {"recovered_episodes": recovered, "workers": workers, "engine": engine})
+                          details, empty=found.empty, allow_empty=allow_empty)
     return report.write(out)

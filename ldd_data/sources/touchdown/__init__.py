@@ -2,13 +2,14 @@
 from ..report import REPORT
 from .graph import GraphError, TouchdownGraph, haversine_m
 from .ingest import ingest_touchdown, split_from_name, touchdown_fields
-from .views import CLASS_NAMES, WINDOW, SegmentationMaps, caption, facing_column, view_window
+from .views import CLASS_NAMES, WINDOW, SegmentationError, SegmentationMaps, caption, facing_column, view_window
 
 __all__ = [
            "CLASS_NAMES",
            "REPORT",
            "WINDOW",
            "GraphError",
+           "SegmentationError",
            "SegmentationMaps",
            "TouchdownGraph",
            "caption",

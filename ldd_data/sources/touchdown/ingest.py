@@ -174,11 +174,14 @@ def _read_lines(path: Path) -> list[tuple[int, str]]:
 
 def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.PathLike | TouchdownGraph,
                      out: str | os.PathLike, segmentation: str | os.PathLike | None = None,
-                     split: str | None = None, progress: bool = True, codec: str = "lz4") -> IngestReport:
+                     split: str | None = None, progress: bool = True, codec: str = "lz4",
+                     allow_empty: bool = False) -> IngestReport:
     """Ingest every route of the JSON-lines files ``paths`` into dataset ``out``; returns the report
     (also written to ``out/ingest-report.json``). ``graph_dir``: the directory of ``nodes.txt`` and
     ``links.txt`` (or a loaded TouchdownGraph). ``split``: for all files; default from each file name.
-    ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller, slower to read)."""
+    ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller, slower to read).
+    A file with no route in it gets an ``ignored`` entry and a warning, and fails the run unless
+    ``allow_empty``."""
     from tqdm import tqdm
 
     t0 = time.perf_counter()
@@ -190,6 +193,7 @@ def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.Pat
     fields = touchdown_fields(maps.shape[0] if maps is not None else None)
 
     entries: list[dict[str, Any]] = []
+    empty: list[str] = []
     files: list[tuple[Path, str, list[tuple[int, str]]]] = []
     for p in map(Path, paths):
         sp = split or split_from_name(p)
@@ -199,7 +203,12 @@ def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.Pat
                                      "give split"})
             continue
         try:
+            if not p.is_file():
+                raise OSError(0, "not a regular file")
             files.append((p, sp, _read_lines(p)))
+            if not files[-1][2]:
+                entries.append({"source": str(p), "status": "ignored", "steps": 0, "reason": "no routes in the file"})
+                empty.append(str(p))
         except (OSError, UnicodeDecodeError) as e:
             entries.append({"source": str(p), "status": "failed", "steps": 0,
                             "error": f"{p}: unreadable ({getattr(e, 'strerror', None) or e})"})
@@ -221,7 +230,8 @@ def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.Pat
                   "links": graph.num_links},
         "segmentation": None if maps is None else {"path": str(maps.path), "sha256": maps.sha256,
                                                    "maps": len(maps), "shape": list(maps.shape)}}
-    report = IngestReport(found, "steps", entries, [], time.perf_counter() - t0, details)
+    report = IngestReport(found, "steps", entries, [], time.perf_counter() - t0, details, empty=empty,
+                          allow_empty=allow_empty)
     return report.write(out)
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -72,21 +73,28 @@ def caption(view: np.ndarray) -> str:
     return " ".join(f"{name}: {describe_part(view[:, a:b])}." for name, a, b in PARTS)
 
 
+class SegmentationError(ValueError):
+    """A segmentation-maps file that cannot be used (the message names it)."""
+
+
 class SegmentationMaps:
     """Per-panorama class-id maps from an ``.npz`` keyed by panoid, read lazily (one member per lookup)."""
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
+        if not zipfile.is_zipfile(self.path):  # np.load would guess at other formats (and pickles)
+            raise SegmentationError(f"{self.path}: not a .npz of segmentation maps (not a zip archive)")
         try:
             self._npz = np.load(self.path, allow_pickle=False)
-        except (OSError, ValueError) as e:
-            raise ValueError(f"{self.path}: not a readable .npz of segmentation maps ({e})") from None
-        self.keys = frozenset(self._npz.files)
-        if not self.keys:
-            raise ValueError(f"{self.path}: no segmentation maps in the file")
-        first = self._npz[next(iter(self._npz.files))]
+            self.keys = frozenset(self._npz.files)
+            first = self._npz[next(iter(self._npz.files))] if self.keys else None
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+            raise SegmentationError(f"{self.path}: not a readable .npz of segmentation maps ({e})") from None
+        if first is None:
+            raise SegmentationError(f"{self.path}: no segmentation maps in the file")
         if first.ndim != 2 or first.shape[1] < WINDOW:
-            raise ValueError(f"{self.path}: maps must be [rows, columns >= {WINDOW}] class ids, got {first.shape}")
+            raise SegmentationError(f"{self.path}: maps must be [rows, columns >= {WINDOW}] class ids, "
+                                    f"got {first.shape}")
         self.shape = tuple(first.shape)
         h = hashlib.sha256()
         with open(self.path, "rb") as f:
