@@ -1,5 +1,5 @@
 """Streaming ``[B, T]`` windows of ldd datasets for dynamics pretraining."""
-from .stream import WindowStream, shard_index
+from .stream import StreamCursor, WindowStream, shard_index
 from .vocab import (
     PAD_ID,
     UNK_ID,
@@ -12,5 +12,5 @@ from .vocab import (
     tokenize,
 )
 
-__all__ = ["PAD_ID", "UNK_ID", "VOCAB_VERSION", "Vocab", "WindowStream", "build_vocab", "cache_name",
-           "load_vocab", "manifest_fingerprint", "shard_index", "tokenize"]
+__all__ = ["PAD_ID", "UNK_ID", "VOCAB_VERSION", "StreamCursor", "Vocab", "WindowStream", "build_vocab",
+           "cache_name", "load_vocab", "manifest_fingerprint", "shard_index", "tokenize"]

@@ -35,18 +35,18 @@ Episodes: those of ``split`` (all when None), narrowed to the ids in ``episodes`
 
 Sharding: the episodes (of ``split``) are dealt to ``world_size * num_workers`` shards, rank-major,
 by a seeded permutation fixed across epochs, so shards are disjoint and together cover every
-episode. ``state_dict()`` is the cursor after the last batch handed out; a stream given it with
-``load_state_dict`` continues with exactly the batches an uninterrupted run would give (in-process
-iteration, with or without the prefetch thread; DataLoader workers each keep their own cursor and
-are not resumable from the main process).
+episode. ``state_dict()`` is the cursor after the last batch handed out (a :class:`StreamCursor` as
+plain data); a stream given it with ``load_state_dict`` continues with exactly the batches an
+uninterrupted run would give (in-process iteration, with or without the prefetch thread; DataLoader
+workers each keep their own cursor and are not resumable from the main process).
 """
 from __future__ import annotations
 
-import copy
 import hashlib
 import queue
 import threading
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -66,9 +66,34 @@ def shard_index(rank: int = 0, world_size: int = 1, worker: int = 0, num_workers
     return rank * num_workers + worker, world_size * num_workers
 
 
-def _copy_state(st: dict) -> dict:
-    """A copy of a cursor (what deepcopy gives, for its known shape, at a fraction of the cost)."""
-    return {**st, "config": dict(st["config"]), "lanes": [list(x) for x in st["lanes"]]}
+@dataclass
+class StreamCursor:
+    """Where a stream is after the batches it handed out: ``batches`` made, the position ``pos`` in
+    epoch ``epoch`` of its shard's episode order (lanes mode), and per lane ``[row, t]``: the episode
+    row it reads and the next step (row -1: none yet). ``config`` says which stream it belongs to
+    (settings, shard, dataset fingerprint). ``to_dict`` / ``from_dict``: the plain form
+    ``WindowStream.state_dict`` hands out and checkpoints store."""
+    config: dict[str, Any]
+    batches: int = 0
+    epoch: int = 0
+    pos: int = 0
+    lanes: list[list[int]] = field(default_factory=list)
+
+    def copy(self) -> StreamCursor:
+        """A copy (what deepcopy gives, for this known shape, at a fraction of the cost)."""
+        return StreamCursor(dict(self.config), self.batches, self.epoch, self.pos,
+                            [list(x) for x in self.lanes])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"version": STATE_VERSION, "config": dict(self.config), "batches": self.batches,
+                "epoch": self.epoch, "pos": self.pos, "lanes": [list(x) for x in self.lanes]}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> StreamCursor:
+        if d.get("version") != STATE_VERSION:
+            raise ValueError(f"unknown stream state version {d.get('version')}")
+        return cls(dict(d["config"]), int(d["batches"]), int(d["epoch"]), int(d["pos"]),
+                   [[int(r), int(t)] for r, t in d["lanes"]])
 
 
 def _torch(a: np.ndarray) -> torch.Tensor:
@@ -130,7 +155,7 @@ class WindowStream(torch.utils.data.IterableDataset):
         self._offs = ep["offset"].to_numpy()
         self._lens = ep["length"].to_numpy()
         self._ep_text = {n: ep[n].to_pylist() for n in self.episode_text}
-        self._state: dict | None = None
+        self._state: StreamCursor | None = None
         self._fingerprint = manifest_fingerprint(self.ds)
 
     @property
@@ -163,28 +188,27 @@ class WindowStream(torch.utils.data.IterableDataset):
                 "split": self.split, "episodes": self._episodes, "shard": shard, "num_shards": num_shards,
                 "dataset": self._fingerprint}
 
-    def _fresh_state(self, shard: int, num_shards: int) -> dict:
-        return {"version": STATE_VERSION, "config": self._config(shard, num_shards), "batches": 0,
-                "epoch": 0, "pos": 0, "lanes": [[-1, 0] for _ in range(self.B)]}
+    def _fresh_state(self, shard: int, num_shards: int) -> StreamCursor:
+        return StreamCursor(self._config(shard, num_shards), lanes=[[-1, 0] for _ in range(self.B)])
 
     def state_dict(self) -> dict:
+        """The cursor after the last batch handed out, as plain data (``StreamCursor.to_dict``)."""
         s = self._state if self._state is not None else self._fresh_state(*self.shard())
-        return copy.deepcopy(s)
+        return s.to_dict()
 
     def load_state_dict(self, state: dict) -> None:
-        if state.get("version") != STATE_VERSION:
-            raise ValueError(f"unknown stream state version {state.get('version')}")
-        want = self._config(state["config"]["shard"], state["config"]["num_shards"])
-        if state["config"] != want:
-            diff = {k: (state["config"].get(k), v) for k, v in want.items() if state["config"].get(k) != v}
+        cursor = StreamCursor.from_dict(state)
+        want = self._config(cursor.config["shard"], cursor.config["num_shards"])
+        if cursor.config != want:
+            diff = {k: (cursor.config.get(k), v) for k, v in want.items() if cursor.config.get(k) != v}
             raise ValueError(f"stream state does not match this stream: {diff}")
-        self._state = copy.deepcopy(state)
+        self._state = cursor
 
     # -- producing
-    def _plan_lanes(self, st: dict, rows: np.ndarray, shard: int, orders: dict) -> list:
+    def _plan_lanes(self, st: StreamCursor, rows: np.ndarray, shard: int, orders: dict) -> list:
         segs = []  # (b, dst, row, t, n)
         for b in range(self.B):
-            lane = st["lanes"][b]
+            lane = st.lanes[b]
             filled = 0
             while filled < self.T:
                 if lane[0] < 0:
@@ -201,24 +225,24 @@ class WindowStream(torch.utils.data.IterableDataset):
                     lane[0], lane[1] = -1, 0
         return segs
 
-    def _next_episode(self, st: dict, rows: np.ndarray, shard: int, orders: dict) -> int:
+    def _next_episode(self, st: StreamCursor, rows: np.ndarray, shard: int, orders: dict) -> int:
         if len(rows) == 0:
             return -1
-        while self.epochs is None or st["epoch"] < self.epochs:
-            e = st["epoch"]
+        while self.epochs is None or st.epoch < self.epochs:
+            e = st.epoch
             if e not in orders:
                 orders.clear()
                 orders[e] = self._order(rows, shard, e)
-            if st["pos"] < len(rows):
-                st["pos"] += 1
-                return int(orders[e][st["pos"] - 1])
-            st["epoch"], st["pos"] = e + 1, 0
+            if st.pos < len(rows):
+                st.pos += 1
+                return int(orders[e][st.pos - 1])
+            st.epoch, st.pos = e + 1, 0
         return -1
 
-    def _plan_random(self, st: dict, rows: np.ndarray, shard: int, cum: np.ndarray) -> list:
+    def _plan_random(self, st: StreamCursor, rows: np.ndarray, shard: int, cum: np.ndarray) -> list:
         if len(rows) == 0:
             return []
-        rng = np.random.default_rng([self.seed, 1, shard, st["batches"]])
+        rng = np.random.default_rng([self.seed, 1, shard, st.batches])
         u = rng.integers(0, int(cum[-1]), self.B)
         k = np.searchsorted(cum, u, side="right")
         segs = []
@@ -260,8 +284,8 @@ class WindowStream(torch.utils.data.IterableDataset):
             tab = tables[name] = np.concatenate([head, new])
         return tab
 
-    def _produce(self, st: dict):
-        shard, num_shards = st["config"]["shard"], st["config"]["num_shards"]
+    def _produce(self, st: StreamCursor):
+        shard, num_shards = st.config["shard"], st.config["num_shards"]
         rows = self.shard_rows(shard, num_shards)
         orders: dict = {}
         cum = np.cumsum(np.maximum(1, self._lens[rows] - self.T + 1)) if len(rows) else None
@@ -284,17 +308,17 @@ class WindowStream(torch.utils.data.IterableDataset):
             """The next batch's segments and the cursor after it (None: no more batches), its
             chunks sent to the decode threads; planned one batch ahead, so they decode while
             this thread copies the batch before it."""
-            if self.num_batches is not None and st["batches"] >= self.num_batches:
+            if self.num_batches is not None and st.batches >= self.num_batches:
                 return None
             segs = (self._plan_lanes(st, rows, shard, orders) if lanes
                     else self._plan_random(st, rows, shard, cum))
             if not segs:
                 return None
-            st["batches"] += 1
+            st.batches += 1
             if ahead:
                 self.ds.decode_ahead([(int(self._offs[r]) + t, int(self._offs[r]) + t + n)
                                       for _, _, r, t, n in segs], read_fields)
-            return segs, _copy_state(st)
+            return segs, st.copy()
 
         nxt = plan()
         while nxt is not None:
@@ -342,10 +366,9 @@ class WindowStream(torch.utils.data.IterableDataset):
 
     def __iter__(self):
         shard, num_shards = self.shard()
-        st = copy.deepcopy(self._state) if self._state is not None else self._fresh_state(shard, num_shards)
-        if (st["config"]["shard"], st["config"]["num_shards"]) != (shard, num_shards):
-            raise ValueError(f"stream state is for shard {st['config']['shard']}/{st['config']['num_shards']}"
-                             ","
+        st = self._state.copy() if self._state is not None else self._fresh_state(shard, num_shards)
+        if (st.config["shard"], st.config["num_shards"]) != (shard, num_shards):
+            raise ValueError(f"stream state is for shard {st.config['shard']}/{st.config['num_shards']},"
                              f" this iterator is shard {shard}/{num_shards}")
         gen = self._produce(st)
         if self.prefetch <= 0:
