@@ -22,8 +22,10 @@ class PretrainConfig:
     out: str = _help("run directory (default runs/pretrain-<dataset name>)", default="")
     model: str = _help("encoder: nethack | grid_text | text (default: chosen from the dataset's fields)",
                        default="")
-    model_args: dict = _help("encoder settings, KEY=VALUE (JSON values), e.g. hidden=128", default_factory=dict)
-    head_args: dict = _help("dynamics decoder settings, KEY=VALUE (hidden, coarse, stride)", default_factory=dict)
+    model_args: dict = _help("encoder settings, KEY=VALUE (JSON values), e.g. hidden=128",
+                             default_factory=dict)
+    head_args: dict = _help("dynamics decoder settings, KEY=VALUE (hidden, coarse, stride)",
+                            default_factory=dict)
     target: str = _help("field to predict at the next step (default: tty_chars, else the first grid of ids, "
                         "else 'observation')", default="")
     drop: list = _help("fields to remove from the model's input, comma-separated (the language ablations: "
@@ -44,8 +46,8 @@ class PretrainConfig:
     episode_text_len: int = _help("tokens kept per episode text field (manual, task)", default=128)
     train_split: str = _help("split to train on (default: 'train' when the dataset has it and another split, "
                              "else every episode minus the held-out ones)", default="")
-    eval_split: str = _help("held-out split (default: valid/validation/eval/test when there is a train split)",
-                            default="")
+    eval_split: str = _help("held-out split (default: valid/validation/eval/test when there is a train "
+                            "split)", default="")
     holdout: float = _help("fraction of episodes held out for evaluation when the dataset has no eval split",
                            default=0.1)
     eval_every: int = _help("steps between held-out evaluations (0 = only at the end)", default=200)

@@ -40,7 +40,7 @@ class FieldInfo:
                 "vocab_size": self.vocab_size, "classes": self.classes}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "FieldInfo":
+    def from_dict(cls, d: dict) -> FieldInfo:
         return cls(d["kind"], d["dtype"], tuple(d["shape"]), d.get("vocab_size", 0), d.get("classes", 0))
 
 

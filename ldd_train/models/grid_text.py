@@ -15,7 +15,6 @@ from torch.nn import functional as F
 
 from .base import Core, Encoder, EncoderOutput, FieldInfo, TextEncoder, encode_distinct
 
-
 ID_FIELDS = ("panoid",)
 
 
@@ -47,14 +46,16 @@ class GridTextEncoder(Encoder):
         grids = [n for n, f in fields.items() if f.kind == "grid" and f.classes > 0]
         if grid is None:
             if not grids:
-                raise ValueError(f"the grid_text encoder needs a grid field of symbol ids; fields: {list(fields)}")
+                raise ValueError("the grid_text encoder needs a grid field of symbol ids; "
+                                 f"fields: {list(fields)}")
             grid = grids[0]
         self.grid = grid
         info = fields[grid]
         self.shape = info.shape                      # (H, W) or (H, W, C)
         self.depth = info.shape[2] if len(info.shape) == 3 else 1
         self.classes = info.classes
-        self.text_fields = [n for n, f in fields.items() if f.kind in ("text", "episode_text") and f.vocab_size]
+        self.text_fields = [n for n, f in fields.items()
+                            if f.kind in ("text", "episode_text") and f.vocab_size]
         self.inputs = tuple([grid] + self.text_fields)
         self.cell_emb = nn.Embedding(self.classes * self.depth, emb)
         self.register_buffer("offsets", torch.arange(self.depth) * self.classes, persistent=False)

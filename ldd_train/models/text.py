@@ -27,7 +27,8 @@ class TextOnlyEncoder(Encoder):
         self.commands = [n for n in texts if n in COMMAND_FIELDS]
         self.others = [n for n in texts if n != observation and n not in self.goal and n not in self.commands]
         self.inputs = tuple([observation] + self.goal + self.commands + self.others)
-        self.text = nn.ModuleDict({n: TextEncoder(fields[n].vocab_size, emb, text_hidden) for n in self.inputs})
+        self.text = nn.ModuleDict({n: TextEncoder(fields[n].vocab_size, emb, text_hidden)
+                                   for n in self.inputs})
         self.fuse = nn.Sequential(nn.Linear(2 * text_hidden * len(self.inputs), hidden), nn.ReLU())
         self.core = Core(hidden, hidden) if recurrent else None
         self.rep_dim, self.cell_dim = hidden, 2 * text_hidden
@@ -35,7 +36,8 @@ class TextOnlyEncoder(Encoder):
     @staticmethod
     def wants(available: dict[str, str]) -> list[str]:
         return [n for n, k in available.items()
-                if (n == "observation" or n in GOAL_FIELDS or n in COMMAND_FIELDS) and k in ("text", "episode_text")]
+                if (n == "observation" or n in GOAL_FIELDS or n in COMMAND_FIELDS)
+                and k in ("text", "episode_text")]
 
     def forward(self, obs: dict, state=None, done=None) -> EncoderOutput:
         B, T = obs[self.observation].shape[:2]
