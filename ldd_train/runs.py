@@ -19,6 +19,7 @@ import logging
 import os
 import pickletools
 import random
+import re
 import shutil
 import warnings
 import zipfile
@@ -49,12 +50,17 @@ def load_plain(path: str | Path, map_location: Any = "cpu", what: str = "checkpo
     except OSError:
         raise
     except Exception as e:  # noqa: BLE001 (torch raises UnpicklingError, RuntimeError, KeyError... here)
-        named = pickled_globals(path)
+        # torch names the global it refused; where it stops earlier (an opcode it does not know), the
+        # globals are read from the pickle itself
+        full = pickled_globals(path)
+        refused = re.findall(r"GLOBAL ([\w.]+)", str(e))  # torch may leave out the module: complete it
+        named = [next((g for g in full if g == n or g.endswith("." + n)), n) for n in refused] or full
         if named:
             why = f"it holds pickled objects ({', '.join(named[:3])}), which ldd never loads"
         else:
-            last = str(e).strip().splitlines()[-1][:120] if str(e).strip() else ""
-            why = f"not a plain-data torch file ({type(e).__name__}{': ' + last if last else ''})"
+            lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+            detail = next((x for x in lines if "Unsupported" in x), lines[-1] if lines else "")[:160]
+            why = f"not a plain-data torch file ({type(e).__name__}{': ' + detail if detail else ''})"
         raise UnsafeFileError(f"{path}: refused to load this {what}: {why}") from None
 
 

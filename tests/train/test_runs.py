@@ -146,6 +146,10 @@ def test_damaged_or_missing_model_files_are_one_line_errors(run, tmp_path):
     torch.save({"weights": torch.zeros(2)}, plain)
     with pytest.raises(UnsafeFileError, match="not an ldd teacher file"):
         load_model(plain)
+    whole = tmp_path / "module.pt"  # a pickled module (what torch.save(model) writes) is code too
+    torch.save(torch.nn.Linear(2, 2), whole)
+    with pytest.raises(UnsafeFileError, match=r"pickled objects \(torch\.nn\.modules\.linear\.Linear\)"):
+        load_model(whole)
 
 
 def test_rng_state_round_trips_through_a_plain_file(tmp_path):
