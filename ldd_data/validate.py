@@ -12,8 +12,10 @@ from tqdm import tqdm
 
 from .format.files import DatasetError, read_json, sha256_file
 from .format.manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
+from .format.recovery import WriterLock
 from .format.schema import ACTION_SOURCE_RE, FieldSpec, episode_schema, normalise_fields, step_schema
 from .hub import EXPORT_MANIFEST, HubDataset
+from .parallel import WORKERS_DIR
 
 
 @dataclass
@@ -69,6 +71,16 @@ def validate(path: str | Path, checksums: bool = True, progress: bool = False) -
                 (rep.warnings if top not in listed_dirs else rep.problems).append(
                     f"{p}: not in the manifest" + (" (left by an interrupted writer; the next writer removes it)"
                                                    if top not in listed_dirs else ""))
+
+    # Worker folders of a parallel run: in use while the run holds the lock, else left by one killed
+    # before its merge (the next run of the same ingest merges them) or after it (removes them).
+    workers = root / WORKERS_DIR
+    if workers.is_dir() and any(workers.iterdir()):
+        if WriterLock(root).busy():
+            rep.warnings.append(f"{workers}: worker folders of the parallel run writing this dataset now")
+        else:
+            P(f"{workers}: worker folders left by an interrupted parallel run (not part of the dataset; "
+              f"rerun the same ingest to merge or remove them)")
 
     # 2. shards tile the step range.
     pos = 0

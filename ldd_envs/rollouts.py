@@ -130,9 +130,8 @@ def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "
     if hasattr(probe, "close"):
         probe.close()
     t0 = time.perf_counter()
-    out.mkdir(parents=True, exist_ok=True)
-    recovered = parallel.recover(out, fields)
-    known = parallel.known_sources(out)
+    job = parallel.open_run(out, fields)  # holds out's writer lock until the run ends; merges leftovers
+    recovered, known = job.recovered, job.known
     convert = functools.partial(_convert, env_id=env_id, env_kwargs=env_kwargs, policy=policy, split=split,
                                 seed=seed, max_steps=max_steps, action_free=action_free, known=known,
                                 codec=codec)
@@ -141,7 +140,7 @@ def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "
     entries, problems = [], []
     bar = tqdm(total=episodes, desc=f"rollouts {env_id}:{policy}", unit="ep", disable=not progress)
     steps = wins = done = 0
-    for e in parallel.run(chunks, out, fields, convert, problems):
+    for e in job.run(chunks, convert, problems):
         entries.append(e)
         steps += e["steps"]
         if e["status"] == "ok":
