@@ -1,26 +1,28 @@
 """Two exits: a tiny language-conditioned environment for testing learners (``two-exits-v0``).
 
-A 3x5 room: walls above and below, a door at each end of the middle row, the agent between them::
+A 3 x ``width`` room: walls above and below, a door at each end of the middle row, the agent in the
+middle between them (``width=5`` shown; the default, 3, puts the doors next to the agent)::
 
     # # # # #
     R . @ . B        (R, B: doors of two different colours)
     # # # # #
 
 The episode's ``task`` text names the safe door's colour ("the red door is safe"). Walking into the
-safe door wins (+1), into the other loses (-1); both end the episode (terminated). Every other step
+safe door wins (+1), into the other loses (-1); both end the episode (terminated), ``width // 2``
+steps from the start (1 by default, so a learner test spends its frames on reading). Every other step
 gives 0; after ``max_steps`` (8) actions the episode is *truncated* (a time limit, not a terminal
 state: ``truncated=True``, reason ``"timeout"``, neither won nor lost).
 
 The two colours, their sides and which of them is safe are drawn independently and uniformly, so
 the grid says nothing about which door is safe: a policy that does not read the text wins at most
-half its episodes. A policy that does wins every one in 2 steps.
+half its episodes. A policy that does wins every one in ``width // 2`` steps.
 
 Splits: ``train`` draws the task from ``TRAIN_TEMPLATES``; ``dev`` and ``test`` from
 ``TEST_TEMPLATES``, phrasings never used in training built from the same words (so a vocabulary of
 the training text covers them): no held-out task string is ever seen in training. Dev and test
 differ only by the seed (the split is mixed into it), like RTFM's.
 
-Observation: ``symbols`` uint8 ``[3, 5]`` (0 floor, 1 wall, 2 agent, 3 + colour index for a door of
+Observation: ``symbols`` uint8 ``[3, width]`` (0 floor, 1 wall, 2 agent, 3 + colour index for a door of
 that colour, ``N_IDS = 7``), ``task`` str, ``action_mask`` bool ``[5]``. Actions as RTFM's: 0 stay,
 1 up, 2 down, 3 left, 4 right; up and down are walls (masked; taken anyway they act as stay).
 """
@@ -38,12 +40,12 @@ TRAIN_TEMPLATES = ("the {} door is safe", "go through the {} door", "take the {}
                    "the {} exit leads out", "only the {} door is safe")
 TEST_TEMPLATES = ("the {} exit is safe", "go through the {} exit", "take the {} door",
                   "only the {} exit leads out")
-H, W = 3, 5
+H, W = 3, 3          # W: the default width
 FLOOR, WALL, AGENT, DOOR_BASE = 0, 1, 2, 3
 N_IDS = DOOR_BASE + len(COLOURS)
 N_ACTIONS = 5
 ACTION_NAMES = ("stay", "up", "down", "left", "right")
-ROW, START = 1, 2
+ROW = 1
 SPLITS = ("train", "dev", "test")
 _SPLIT_INDEX = {s: i for i, s in enumerate(SPLITS)}
 MASK = np.array([True, False, False, True, True])
@@ -58,16 +60,21 @@ def texts(split: str) -> list[str]:
 class TwoExitsEnv(LddEnv):
     fields: ClassVar[list] = []  # set below (needs ldd_data)
 
-    def __init__(self, split: str = "train", max_steps: int = 8, render_mode: str | None = None):
+    def __init__(self, split: str = "train", max_steps: int = 8, width: int = W, render_mode: str | None = None):
         if split not in _SPLIT_INDEX:
             raise ValueError(f"split must be one of {SPLITS}, not {split!r}")
         if max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, not {max_steps!r}")
+        if width < 3 or width % 2 == 0:
+            raise ValueError(f"width must be odd and >= 3 (door, floor..., door), not {width!r}")
         self.split, self.max_steps, self.render_mode = split, int(max_steps), render_mode
+        self.width = int(width)
+        if self.width != W:
+            self.fields = _fields(self.width)
         self._templates = TRAIN_TEMPLATES if split == "train" else TEST_TEMPLATES
         self.action_space = gym.spaces.Discrete(N_ACTIONS)
         self.observation_space = gym.spaces.Dict({
-            "symbols": gym.spaces.Box(0, N_IDS - 1, (H, W), np.uint8),
+            "symbols": gym.spaces.Box(0, N_IDS - 1, (H, self.width), np.uint8),
             "task": gym.spaces.Text(40, min_length=0, charset="abcdefghijklmnopqrstuvwxyz "),
             "action_mask": gym.spaces.Box(0, 1, (N_ACTIONS,), bool),
         })
@@ -78,11 +85,11 @@ class TwoExitsEnv(LddEnv):
         episode_seed = int(self.np_random.integers(2 ** 62))
         rng = np.random.default_rng([episode_seed, _SPLIT_INDEX[self.split]])
         left, right = (int(c) for c in rng.choice(len(COLOURS), 2, replace=False))
-        self.doors = {0: left, W - 1: right}                  # column -> colour
-        self.safe_col = 0 if rng.random() < 0.5 else W - 1
+        self.doors = {0: left, self.width - 1: right}         # column -> colour
+        self.safe_col = 0 if rng.random() < 0.5 else self.width - 1
         self.safe_colour = COLOURS[self.doors[self.safe_col]]
         self.task = self._templates[int(rng.integers(len(self._templates)))].format(self.safe_colour)
-        self.col, self.t = START, 0
+        self.col, self.t = self.width // 2, 0
         self.won = self.lost = False
         self.reason = None
         self._done = False
@@ -108,7 +115,7 @@ class TwoExitsEnv(LddEnv):
         return self._obs(), reward, terminated, truncated, self._info()
 
     def _obs(self) -> dict[str, Any]:
-        g = np.full((H, W), WALL, np.uint8)
+        g = np.full((H, self.width), WALL, np.uint8)
         g[ROW] = FLOOR
         for c, colour in self.doors.items():
             g[ROW, c] = DOOR_BASE + colour
@@ -140,10 +147,10 @@ class ExitsExpert(Policy):
         return 3 if env.safe_col < env.col else 4
 
 
-def _declare_fields():
+def _fields(width: int) -> list:
     from ldd_data.format.schema import FieldSpec
-    TwoExitsEnv.fields = [FieldSpec("symbols", "uint8", (H, W), "grid",
-                                    "0 floor, 1 wall, 2 agent, 3 + colour for a door (ldd_envs.exits.COLOURS)")]
+    return [FieldSpec("symbols", "uint8", (H, width), "grid",
+                      "0 floor, 1 wall, 2 agent, 3 + colour for a door (ldd_envs.exits.COLOURS)")]
 
 
-_declare_fields()
+TwoExitsEnv.fields = _fields(W)

@@ -24,12 +24,14 @@ def run(env, policy, seeds):
     return np.mean(wins)
 
 
-def test_registered_and_the_expert_always_wins_in_two_steps():
-    env = ldd_envs.make("two-exits-v0")
+@pytest.mark.parametrize("width", [3, 5])
+def test_registered_and_the_expert_always_wins_in_width_over_two_steps(width):
+    env = ldd_envs.make("two-exits-v0", width=width)
     assert "two-exits-v0" in ldd_envs.env_ids()
     assert run(env, ldd_envs.make_policy("expert", env), range(200)) == 1.0
     ep = play(env, ldd_envs.make_policy("expert", env), seed=0, index=0)
-    assert len(ep["actions"]) == 2 and ep["rewards"] == [0.0, 1.0] and ep["end"] == "terminated"
+    assert len(ep["actions"]) == width // 2 and ep["rewards"] == [0.0] * (width // 2 - 1) + [1.0]
+    assert ep["end"] == "terminated"
     assert ep["episode"]["task"] in exits.texts("train")
 
 
@@ -65,7 +67,7 @@ def test_held_out_texts_are_never_seen_in_training_but_use_its_words():
 
 
 def test_dynamics_rewards_and_the_time_limit():
-    env = exits.TwoExitsEnv(max_steps=3)
+    env = exits.TwoExitsEnv(max_steps=3, width=5)
     obs, info = env.reset(seed=5)
     assert obs["symbols"].shape == (3, 5) and obs["symbols"].dtype == np.uint8
     assert obs["symbols"][1, 2] == exits.AGENT and (obs["symbols"][[0, 2]] == exits.WALL).all()
@@ -99,4 +101,17 @@ def test_rollouts_become_a_dataset(tmp_path):
     r = ingest_rollouts("two-exits-v0", tmp_path / "ds", 20, policy="expert", progress=False)
     assert r["summary"]["ok"] == 20 and r["summary"]["win_rate"] == 1.0
     ds = ldd_data.open(tmp_path / "ds")
-    assert ds.num_steps == 60 and set(ds.episodes["task"].to_pylist()) <= set(exits.texts("train"))
+    assert ds.num_steps == 40 and set(ds.episodes["task"].to_pylist()) <= set(exits.texts("train"))
+
+
+def test_width_sets_the_walk():
+    env = exits.TwoExitsEnv(width=7)
+    obs, _ = env.reset(seed=1)
+    assert obs["symbols"].shape == (3, 7) and env.fields[0].shape == (3, 7) and env.observation_space.contains(obs)
+    assert exits.TwoExitsEnv.fields[0].shape == (3, 3) == exits.TwoExitsEnv().reset(seed=0)[0]["symbols"].shape
+    for _ in range(2):
+        env.step(exits.ExitsExpert().act(obs, env))
+    _, r, term, _, info = env.step(exits.ExitsExpert().act(obs, env))
+    assert term and r == 1.0 and info["won"]
+    with pytest.raises(ValueError, match="width"):
+        exits.TwoExitsEnv(width=4)

@@ -64,14 +64,14 @@ def teacher_model(fields, seed=1):
 def test_converter_fields_and_vocabulary_from_the_environment(exits_conv):
     conv = exits_conv
     assert set(conv.fields) == {"symbols", "task"}
-    assert conv.fields["symbols"] == FieldInfo("grid", "uint8", (3, 5), classes=exits.N_IDS)
+    assert conv.fields["symbols"] == FieldInfo("grid", "uint8", (exits.H, exits.W), classes=exits.N_IDS)
     assert conv.fields["task"].kind == "episode_text" and conv.fields["task"].shape == (16,)
     vocab = conv.vocabs["task"]
     assert {w for t in exits.texts("test") for w in t.split()} <= set(vocab.itos)   # held-out words are known
     env = exits.TwoExitsEnv(split="test")
     o, _ = env.reset(seed=3)
     x = conv([o, o])
-    assert x["symbols"].dtype == torch.uint8 and x["symbols"].shape == (2, 3, 5)
+    assert x["symbols"].dtype == torch.uint8 and x["symbols"].shape == (2, exits.H, exits.W)
     assert x["task"].dtype == torch.int64 and x["task"].shape == (2, 16)
     assert vocab.decode(x["task"][0]) == o["task"] and (x["task"] != 1).all()
     assert x["action_mask"].tolist()[0] == [True, False, False, True, True]
@@ -126,7 +126,7 @@ def test_frozen_teacher_keeps_its_own_state_and_predicts_the_next_grid(exits_con
     out = teacher(obs, teacher.initial_state(2), done)
     logits, enc = model({k: obs[k].transpose(0, 1) for k in model.inputs}, None, done.transpose(0, 1))
     torch.testing.assert_close(out.rep, enc.rep.transpose(0, 1))
-    assert out.prediction.shape == (4, 2, 3, 5) and out.prediction.dtype == torch.int64
+    assert out.prediction.shape == (4, 2, exits.H, exits.W) and out.prediction.dtype == torch.int64
     assert torch.equal(out.prediction, logits.argmax(-1).transpose(0, 1))
     rep, state = teacher.rep(obs, None, done)
     torch.testing.assert_close(rep, out.rep)
