@@ -77,8 +77,8 @@ def same_metrics(a: Path, b: Path, name: str = "metrics.csv") -> None:
 
 # --------------------------------------------------------------------------- learning
 @pytest.mark.parametrize("algo,extra", [
-    ("impala", dict(frames=9600, unroll=4, envs_per_actor=16)),
-    ("ppo", dict(frames=6144, unroll=8, envs_per_actor=16, lr=1e-3, ppo_minibatches=2)),
+    ("impala", dict(frames=12800, unroll=4, envs_per_actor=16)),
+    ("ppo", dict(frames=10240, unroll=8, envs_per_actor=16, ppo_epochs=4, ppo_minibatches=1)),
 ])
 def test_learns_two_exits_held_out(tmp_path, algo, extra):
     cfg = toy(tmp_path / algo, algo=algo, model_args=dict(LEARN), eval_episodes=200, eval_envs=50,
