@@ -6,6 +6,7 @@ import click
 
 from . import __version__
 from .config import PretrainConfig, click_options, from_options
+from .rl.config import RLConfig
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -53,6 +54,54 @@ def evaluate(model_path, dataset, batches, batch_size, seq_len, split, seed):
         res = evaluate_teacher(model_path, dataset, batches, batch_size, seq_len, split=split, seed=seed)
     except (FileNotFoundError, KeyError, ValueError) as e:
         click.echo(f"ldd-train evaluate: {e.args[0] if isinstance(e, KeyError) and e.args else e}", err=True)
+        sys.exit(2)
+    click.echo(json.dumps(res))
+
+
+@main.command()
+@click_options(RLConfig)
+@click.option("--resume", is_flag=True, help="continue the run in --out from its last checkpoint")
+def rl(resume, **options):
+    """Reinforcement learning on an ldd environment, with or without the teacher of `ldd-train
+    pretrain` (--method rl | ldd | ldd-no-init | ldd-no-distill | reward). Writes RUN_DIR/config.json,
+    metrics.csv, eval.csv, tb/, checkpoints/ and, at the end, policy.pt2."""
+    from .rl.impala import ActorError
+    from .rl.learners import train
+
+    cfg, changes = from_options(RLConfig, options)
+    if resume and not cfg.out:
+        raise click.UsageError("--resume needs --out RUN_DIR")
+    if not cfg.env and not resume:
+        raise click.UsageError("--env is required (an ldd_envs id, e.g. messenger-stage1)")
+    try:
+        result = train(cfg, resume=resume, changed=set(changes))
+    except (FileNotFoundError, FileExistsError, KeyError, ValueError) as e:
+        click.echo(f"ldd-train rl: {e.args[0] if isinstance(e, KeyError) and e.args else e}", err=True)
+        sys.exit(2)
+    except ActorError as e:
+        click.echo(f"ldd-train rl: {e}", err=True)
+        sys.exit(1)
+    click.echo(json.dumps(result, default=str))
+
+
+@main.command("evaluate-policy")
+@click.option("--policy", required=True, help="exported policy (RUN_DIR/policy.pt2), or expert / random")
+@click.option("--env", "env_id", required=True, help="environment id")
+@click.option("--episodes", default=200, show_default=True, help="held-out episodes (fixed seeds)")
+@click.option("--split", default="test", show_default=True, help="environment split")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--envs", "n_envs", default=16, show_default=True, help="environments played at once")
+@click.option("--env-arg", "env_args", multiple=True, help="environment argument KEY=VALUE (JSON values)")
+def evaluate_policy(policy, env_id, episodes, split, seed, n_envs, env_args):
+    """Win rate (95% Wilson interval), mean return and episode length of a policy on held-out
+    episodes, played greedily and sampled. Prints one JSON object."""
+    from .config import _parse_kv
+    from .rl.learners import evaluate_policy as run
+    try:
+        res = run(policy, env_id, episodes, split=split, seed=seed, env_args=_parse_kv(env_args, "--env-arg"),
+                  n_envs=n_envs)
+    except (FileNotFoundError, KeyError, ValueError) as e:
+        click.echo(f"ldd-train evaluate-policy: {e.args[0] if isinstance(e, KeyError) and e.args else e}", err=True)
         sys.exit(2)
     click.echo(json.dumps(res))
 
