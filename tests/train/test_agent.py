@@ -156,7 +156,8 @@ def test_distillation_alone_pulls_the_student_to_the_frozen_teacher(exits_conv):
         opt.zero_grad()
         loss.backward()
         opt.step()
-    final = float(distillation_loss(student(obs, None, done).rep, target))
+    with torch.no_grad():
+        final = float(distillation_loss(student(obs, None, done).rep, target))
     assert first > 0 and final < first / 100, (first, final)
     assert all(p.grad is None for p in model.parameters())
     buf = io.BytesIO()
