@@ -97,6 +97,7 @@ class LocalDataset(Dataset):
         the layout our writer makes, zarr-python otherwise (or with ``fast=False``)."""
         a = self._arrays.get((k, name, fast))
         if a is None:
+            self._check_array(k, name)
             import zarr  # only here: ~0.5 s to import, and only arrays of another layout need it
             path = self.shard_path(self.shards[k]) / "arrays.zarr"
             if fast:
@@ -112,6 +113,51 @@ class LocalDataset(Dataset):
                                    f"({type(e).__name__}: {e})") from None
             self._arrays[(k, name, fast)] = a
         return a
+
+    @cached_property
+    def _array_files(self) -> dict[tuple[str, str], list[tuple[str, int]]]:
+        """(shard folder, field) -> the array's files and their sizes, as the manifest lists them."""
+        out: dict[tuple[str, str], list[tuple[str, int]]] = {}
+        for rel, info in self.manifest["files"].items():
+            parts = rel.split("/")
+            if len(parts) > 4 and parts[0] == SHARDS and parts[2] == "arrays.zarr":
+                out.setdefault((parts[1], parts[3]), []).append((rel, int(info["bytes"])))
+        return out
+
+    def _check_array(self, k: int, name: str) -> None:
+        """Cheap checks before shard ``k``'s array of field ``name`` is first read (a few stats and
+        one small JSON): each file has the size the manifest lists, and ``zarr.json`` declares the
+        field's shape and data type. Without them two swapped files of a shard (same codec, same
+        chunking) read as each other's data without an error; ``validate`` checks the hashes."""
+        shard = self.shards[k]
+        d = self.shard_path(shard) / "arrays.zarr" / name
+        for rel, want in self._array_files.get((shard_dir_name(shard["id"]), name), ()):
+            try:
+                size = os.stat(self.root / rel).st_size
+            except FileNotFoundError:
+                raise DatasetError(f"{self.root / rel}: missing (listed in the manifest)") from None
+            if size != want:
+                raise DatasetError(f"{self.root / rel}: {size} bytes, the manifest says {want} (a file "
+                                   f"swapped, truncated or rewritten; ldd-data validate checks every file)")
+        f = self._spec.get(name)
+        if f is None or not f.dense:
+            raise DatasetError(f"{d}: {name!r} is not a dense field of {self.root}")
+        meta = d / "zarr.json"
+        try:
+            a = read_json(meta)
+        except DatasetError:
+            raise
+        except (OSError, ValueError) as e:
+            raise DatasetError(f"{meta}: unreadable ({e})") from None
+        want_shape = [shard["steps"], *f.shape]
+        if not isinstance(a, dict) or a.get("shape") != want_shape or a.get("data_type") != f.dtype:
+            got = (a.get("shape"), a.get("data_type")) if isinstance(a, dict) else a
+            raise DatasetError(f"{meta}: declares shape and type {got}, field {name!r} of shard "
+                               f"{shard['id']} is {(want_shape, f.dtype)} (a swapped or foreign array)")
+
+    @cached_property
+    def _spec(self) -> dict[str, FieldSpec]:
+        return {f.name: f for f in self.fields}
 
     def set_chunk_cache(self, max_chunks: int | None = None) -> None:
         """Keep at most ``max_chunks`` decoded chunks per dense array (None: only the byte limit).

@@ -138,8 +138,12 @@ def test_reader_names_the_tampered_zarr_file(dataset):
 def test_reader_names_a_truncated_or_missing_zarr_shard(dataset):
     rel = _files(dataset, "/arrays.zarr/symbols/c/")[0]
     p = dataset / rel
-    p.write_bytes(p.read_bytes()[:-10])
+    whole = p.read_bytes()
+    flip(p, len(whole) - 10)  # inside the shard index, at the end of the file
     with pytest.raises(DatasetError, match=r"symbols/c/0/0/0/0: shard index fails its crc32c check"):
+        ldd_data.open(dataset).episode(0)
+    p.write_bytes(whole[:-10])  # the size check, on opening, sees a truncation first
+    with pytest.raises(DatasetError, match=r"symbols/c/0/0/0/0: \d+ bytes, the manifest says \d+"):
         ldd_data.open(dataset).episode(0)
     p.unlink()
     with pytest.raises(DatasetError, match=r"symbols/c/0/0/0/0: missing"):
