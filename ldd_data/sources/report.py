@@ -12,14 +12,24 @@ the same way for all, writes ``<dataset>/ingest-report.json`` (``{"sources", "pr
 """
 from __future__ import annotations
 
+import errno
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..format.files import atomic_write_json
+from ..format.files import DatasetError, atomic_write_json, read_json
+from ..format.manifest import MANIFEST
+from ..format.recovery import WriterLock, remove_orphans
 
 REPORT = "ingest-report.json"
+# OS errors that are about where we write, never about an input: they stop a run instead of failing
+# one input after the other
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS})
+
+
+def is_write_error(e: BaseException) -> bool:
+    return isinstance(e, OSError) and e.errno in WRITE_ERRNOS
 STATUSES = ("ok", "skipped", "failed", "ignored")
 
 
@@ -105,6 +115,34 @@ class IngestReport:
         return (f"{out}: {found}: {self.count('ok')} ingested, {self.count('skipped')} already in, "
                 f"{self.count('failed')} failed{ignored}; {self.total} {self.amount} in {self.seconds:.1f} s "
                 f"({rate:,.0f} {self.amount}/s){shown}; report: {Path(out) / REPORT}")
+
+
+def stopped(out: str | os.PathLike, report: IngestReport, error: OSError) -> OSError:
+    """What an ingester does when writing fails (disk full, read-only, quota): shards staged but not
+    committed are removed (they would go on filling the disk), the report of what was done so far is
+    written if it can be, and the error is returned for the caller to raise (the CLI prints it). The
+    committed part of the dataset stays as it was; a rerun goes on from there."""
+    out = Path(out)
+    where = error.filename or out
+    report.problems.append(f"{where}: {error.strerror or error}: the run stopped; what was committed before "
+                           "is kept, run again to go on")
+    lock = WriterLock(out)
+    try:
+        lock.acquire()
+    except (DatasetError, OSError):
+        return error  # someone else writes there now: theirs to clean
+    try:
+        manifest = read_json(out / MANIFEST) if (out / MANIFEST).exists() else {"shards": []}
+        remove_orphans(out, manifest)
+    except (DatasetError, OSError):
+        pass
+    finally:
+        lock.release()
+    try:
+        report.write(out)
+    except OSError:
+        pass  # the disk may still be full: the Error line says what happened
+    return error
 
 
 def _show(v: Any) -> str:

@@ -10,13 +10,13 @@ from __future__ import annotations
 import hashlib
 import os
 import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-from collections.abc import Iterable, Iterator
 
 from ...format.writer import TrajectoryWriter
-from ..report import IngestReport
+from ..report import IngestReport, is_write_error, stopped
 from . import alfred, traces
 from .fields import FIELDS
 
@@ -118,6 +118,8 @@ def _convert(w: TrajectoryWriter, kind: str, data: bytes, rel: str, split: str |
     except (alfred.AlfredError, traces.TraceError) as e:
         reason = str(e)
     except Exception as e:  # noqa: BLE001 - a writer or schema refusal: this source only
+        if is_write_error(e):
+            raise  # the disk is full (or read-only): no later file would fare better
         reason = f"{type(e).__name__}: {e}"
     return {**entry, "status": "failed", "error": f"{rel}: {reason}", "reason": reason}
 
@@ -142,27 +144,37 @@ def ingest_alfworld(root_or_files: str | os.PathLike | Iterable[str | os.PathLik
     out.mkdir(parents=True, exist_ok=True)
     entries: list[dict[str, Any]] = list(found.ignored)
     bar = tqdm(total=len(files), desc="ingest alfworld", unit="file", disable=not progress)
-    with TrajectoryWriter(out, fields=FIELDS, name=out.name, codec=codec) as w:
-        for kind, path, rel in files:
-            try:
-                if kind == "alfred":
-                    entries.append(_convert(w, kind, path.read_bytes(), rel, split, action_free,
-                                            path.resolve().parts))
-                else:
-                    for n, line in _trace_lines(path):
-                        entries.append(_convert(w, kind, line, f"{rel}:{n}", split, action_free, ()))
-            except OSError as e:
-                reason = f"unreadable ({e.strerror or e})"
-                entries.append({"source": rel, "kind": kind, "status": "failed", "steps": 0,
-                                "error": f"{rel}: {reason}", "reason": reason})
-            bar.update(1)
-            bar.set_postfix(ok=sum(e["status"] == "ok" for e in entries),
-                            failed=sum(e["status"] == "failed" for e in entries))
-    bar.close()
-    ok = [e for e in entries if e["status"] == "ok"]
-    report = IngestReport({"files": len(files), "sources": len(entries)}, "steps", entries, problems,
-                          time.perf_counter() - t0,
-                          {"episodes": len(ok), "alfred": sum(e["kind"] == "alfred" for e in ok),
-                           "traces": sum(e["kind"] == "trace" for e in ok), "action_free": bool(action_free)},
-                          empty=found.empty, allow_empty=allow_empty)
-    return report.write(out)
+
+    def make_report() -> IngestReport:
+        ok = [e for e in entries if e["status"] == "ok"]
+        return IngestReport({"files": len(files), "sources": len(entries)}, "steps", entries, problems,
+                            time.perf_counter() - t0,
+                            {"episodes": len(ok), "alfred": sum(e["kind"] == "alfred" for e in ok),
+                             "traces": sum(e["kind"] == "trace" for e in ok),
+                             "action_free": bool(action_free)},
+                            empty=found.empty, allow_empty=allow_empty)
+
+    try:
+        with TrajectoryWriter(out, fields=FIELDS, name=out.name, codec=codec) as w:
+            for kind, path, rel in files:
+                try:
+                    if kind == "alfred":
+                        entries.append(_convert(w, kind, path.read_bytes(), rel, split, action_free,
+                                                path.resolve().parts))
+                    else:
+                        for n, line in _trace_lines(path):
+                            entries.append(_convert(w, kind, line, f"{rel}:{n}", split, action_free, ()))
+                except OSError as e:
+                    if is_write_error(e):
+                        raise
+                    reason = f"unreadable ({e.strerror or e})"
+                    entries.append({"source": rel, "kind": kind, "status": "failed", "steps": 0,
+                                    "error": f"{rel}: {reason}", "reason": reason})
+                bar.update(1)
+                bar.set_postfix(ok=sum(e["status"] == "ok" for e in entries),
+                                failed=sum(e["status"] == "failed" for e in entries))
+    except OSError as e:  # disk full, read-only: nothing staged is left behind, the report says so
+        raise stopped(out, make_report(), e) from None
+    finally:
+        bar.close()
+    return make_report().write(out)

@@ -20,6 +20,7 @@ import pyarrow as pa
 from ...format.files import sha256_file
 from ...format.schema import Provenance
 from ...format.writer import TrajectoryWriter
+from ..report import is_write_error
 from ..ttyrec import TtyrecError, decode, detect
 from .layout import GameFiles
 from .screen import language_fields
@@ -96,6 +97,8 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
                 raise ValueError("no terminal output in the recording")
             h.finish(won=head["won"], score=head["score"], death=head["death"])
     except Exception as e:  # noqa: BLE001 - any failure of one game is reported, the next goes on
+        if is_write_error(e):
+            raise  # the disk is full (or read-only): no later game would fare better
         msg = str(e) if isinstance(e, (TtyrecError, ValueError, OSError)) else (
             f"{type(e).__name__}: {e} ({traceback.format_exc(limit=3).splitlines()[-3].strip()})")
         if not any(str(p) in msg for p in game.parts):
@@ -105,8 +108,8 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
             "seconds": round(time.perf_counter() - t0, 3)}
     if clock.negative or clock.backwards:
         done["timestamps"] = {"negative": clock.negative, "backwards": clock.backwards}
-        done["warnings"] = [f"{rel[0]}: {clock.negative} negative and {clock.backwards} backwards frame "
-                            "timestamps (stored as recorded)"]
+        done["warnings"] = [(f"{rel[0]}: {clock.negative} negative and {clock.backwards} backwards frame "
+                             "timestamps (stored as recorded)")]
         log.warning("%s", done["warnings"][0])
     return done
 

@@ -15,15 +15,15 @@ import functools
 import itertools
 import os
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
-from collections.abc import Iterable
 
 from tqdm import tqdm
 
 from ... import parallel
 from ...format.writer import TrajectoryWriter
-from ..report import REPORT, IngestReport
+from ..report import REPORT, IngestReport, stopped
 from ..ttyrec import container
 from .convert import convert_game
 from .layout import GameFiles, find_inputs
@@ -66,12 +66,18 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     found = find_inputs(list(sources), follow_symlinks)
     games, problems = found.games, found.problems
     out.mkdir(parents=True, exist_ok=True)
-    recovered = parallel.recover(out, NETHACK_TTY_FIELDS)
-    known = parallel.known_sources(out)
     entries: list[dict[str, Any]] = list(found.ignored)
     bar = tqdm(total=len(games), desc="ingest ttyrec", unit="game", disable=not progress)
 
     totals = {"frames": 0, "failed": 0}
+    recovered = 0
+
+    def make_report() -> IngestReport:
+        details = {"recovered_episodes": recovered, "workers": workers, "engine": engine,
+                   "follow_symlinks": follow_symlinks, "followed_symlinks": found.followed,
+                   "bad_timestamps": sum(bool(e.get("timestamps")) for e in entries)}
+        return IngestReport({"games": len(games)}, "frames", entries, problems, time.perf_counter() - t0,
+                            details, empty=found.empty, allow_empty=allow_empty)
 
     def take(e):
         entries.append(e)
@@ -80,9 +86,24 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
         bar.update(1)
         bar.set_postfix(refresh=False, **totals)
 
+    try:
+        job = parallel.open_run(out, NETHACK_TTY_FIELDS)  # holds out's writer lock until the run ends
+        recovered, known = job.recovered, job.known
+        _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take)
+    except OSError as e:  # disk full, read-only: nothing staged is left behind, the report says so
+        raise stopped(out, make_report(), e) from None
+    finally:
+        bar.close()
+    return make_report().write(out)
+
+
+def _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take) -> None:
     if engine == "ray":
-        for e in run_ray(games, out, max(1, workers), split, salt, known, codec=codec):
-            take(e)
+        try:
+            for e in run_ray(games, out, max(1, workers), split, salt, known, codec=codec):
+                take(e)
+        finally:
+            job.close()
     else:
         sizes = [sum(p.stat().st_size for p in g.parts if p.exists()) for g in games]
         chunks = parallel.split_by_size(games, sizes, max(1, workers))
@@ -90,14 +111,7 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
         convert = functools.partial(_convert, split=split, salt=salt, known=known, following=following,
                                     codec=codec)
         try:
-            for e in parallel.run(chunks, out, NETHACK_TTY_FIELDS, convert, problems):
+            for e in job.run(chunks, convert, problems):
                 take(e)
         finally:
             container.forget_prefetched()
-    bar.close()
-    details = {"recovered_episodes": recovered, "workers": workers, "engine": engine,
-               "follow_symlinks": follow_symlinks, "followed_symlinks": found.followed,
-               "bad_timestamps": sum(bool(e.get("timestamps")) for e in entries)}
-    report = IngestReport({"games": len(games)}, "frames", entries, problems, time.perf_counter() - t0,
-                          details, empty=found.empty, allow_empty=allow_empty)
-    return report.write(out)

@@ -2,7 +2,15 @@
 from ..report import REPORT
 from .graph import GraphError, TouchdownGraph, haversine_m
 from .ingest import ingest_touchdown, split_from_name, touchdown_fields
-from .views import CLASS_NAMES, WINDOW, SegmentationError, SegmentationMaps, caption, facing_column, view_window
+from .views import (
+           CLASS_NAMES,
+           WINDOW,
+           SegmentationError,
+           SegmentationMaps,
+           caption,
+           facing_column,
+           view_window,
+)
 
 __all__ = [
            "CLASS_NAMES",

@@ -27,7 +27,7 @@ import numpy as np
 
 from ...format.schema import FieldSpec, Provenance
 from ...format.writer import SPLIT_RE, TrajectoryWriter
-from ..report import IngestReport
+from ..report import IngestReport, is_write_error, stopped
 from .graph import GraphError, TouchdownGraph
 from .views import WINDOW, SegmentationMaps, caption, view_window
 
@@ -216,23 +216,29 @@ def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.Pat
     out.mkdir(parents=True, exist_ok=True)
     bar = tqdm(total=sum(len(x[2]) for x in files), desc="ingest touchdown", unit="route",
                disable=not progress)
-    with TrajectoryWriter(out, fields=fields, name=out.name, codec=codec) as w:
-        for path, sp, lines in files:
-            for no, line in lines:
-                entries.append(_convert(w, path, no, line, sp, graph, maps))
-                bar.update(1)
-    bar.close()
-    if maps is not None:
-        maps.close()
-    found = {"files": len(files), "routes": sum(len(x[2]) for x in files)}
-    details = {
-        "graph": {"path": graph.path, "sha256": graph.sha256, "panoramas": len(graph),
-                  "links": graph.num_links},
-        "segmentation": None if maps is None else {"path": str(maps.path), "sha256": maps.sha256,
-                                                   "maps": len(maps), "shape": list(maps.shape)}}
-    report = IngestReport(found, "steps", entries, [], time.perf_counter() - t0, details, empty=empty,
-                          allow_empty=allow_empty)
-    return report.write(out)
+    def make_report() -> IngestReport:
+        found = {"files": len(files), "routes": sum(len(x[2]) for x in files)}
+        details = {
+            "graph": {"path": graph.path, "sha256": graph.sha256, "panoramas": len(graph),
+                      "links": graph.num_links},
+            "segmentation": None if maps is None else {"path": str(maps.path), "sha256": maps.sha256,
+                                                       "maps": len(maps), "shape": list(maps.shape)}}
+        return IngestReport(found, "steps", entries, [], time.perf_counter() - t0, details, empty=empty,
+                            allow_empty=allow_empty)
+
+    try:
+        with TrajectoryWriter(out, fields=fields, name=out.name, codec=codec) as w:
+            for path, sp, lines in files:
+                for no, line in lines:
+                    entries.append(_convert(w, path, no, line, sp, graph, maps))
+                    bar.update(1)
+    except OSError as e:  # disk full, read-only: nothing staged is left behind, the report says so
+        raise stopped(out, make_report(), e) from None
+    finally:
+        bar.close()
+        if maps is not None:
+            maps.close()
+    return make_report().write(out)
 
 
 def _convert(w: TrajectoryWriter, path: Path, no: int, line: str, split: str, graph: TouchdownGraph,
@@ -267,6 +273,8 @@ def _convert(w: TrajectoryWriter, path: Path, no: int, line: str, split: str, gr
     except (RouteError, GraphError) as e:
         return {**entry, "status": "failed", "steps": 0, "error": f"{path}:{no}: route {rid}: {e}"}
     except Exception as e:  # noqa: BLE001 - one bad route must not stop the others
+        if is_write_error(e):
+            raise  # the disk is full (or read-only): no later route would fare better
         return {**entry, "status": "failed", "steps": 0,
                 "error": f"{path}:{no}: route {rid}: {type(e).__name__}: {e}"}
     return {**entry, "status": "ok", "steps": len(steps["panoid"])}
