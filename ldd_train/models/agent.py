@@ -77,7 +77,7 @@ class Agent(nn.Module):
 
     # ---------------------------------------------------------------- construction
     @classmethod
-    def from_teacher(cls, teacher: DynamicsModel, n_actions: int, init: bool | str = True) -> "Agent":
+    def from_teacher(cls, teacher: DynamicsModel, n_actions: int, init: bool | str = True) -> Agent:
         """An agent with the teacher's encoder architecture and fields. ``init`` True / "teacher":
         the encoder's weights are copied from the teacher (heads fresh); False / "none": fresh
         weights (the paper's "LDD-init" ablation, or tabula rasa with the teacher's shape)."""
@@ -90,7 +90,7 @@ class Agent(nn.Module):
 
     @classmethod
     def for_fields(cls, fields: dict[str, FieldInfo], n_actions: int, encoder: str | None = None,
-                   settings: dict | None = None) -> "Agent":
+                   settings: dict | None = None) -> Agent:
         """An agent for these fields with the named encoder, or the one that fits their kinds."""
         name = encoder or default_encoder({n: f.kind for n, f in fields.items()})
         return cls(name, fields, n_actions, settings)
@@ -100,7 +100,7 @@ class Agent(nn.Module):
                 "n_actions": self.n_actions, "fields": {n: f.to_dict() for n, f in self.fields.items()}}
 
     @classmethod
-    def from_spec(cls, spec: dict) -> "Agent":
+    def from_spec(cls, spec: dict) -> Agent:
         if spec.get("version", AGENT_VERSION) != AGENT_VERSION:
             raise ValueError(f"agent spec version {spec.get('version')!r}; this code reads {AGENT_VERSION}")
         fields = {n: FieldInfo.from_dict(d) for n, d in spec["fields"].items()}
@@ -151,7 +151,7 @@ class FrozenTeacher:
     def inputs(self) -> tuple[str, ...]:
         return self.model.inputs
 
-    def to(self, device) -> "FrozenTeacher":
+    def to(self, device) -> FrozenTeacher:
         self.model.to(device)
         return self
 

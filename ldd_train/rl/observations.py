@@ -97,7 +97,7 @@ class ObservationConverter:
                 "vocabs": {n: v.to_json() for n, v in self.vocabs.items()}, "constants": self.constants}
 
     @classmethod
-    def from_spec(cls, spec: dict) -> "ObservationConverter":
+    def from_spec(cls, spec: dict) -> ObservationConverter:
         if spec.get("version") != SPEC_VERSION:
             raise ValueError(f"observation converter spec version {spec.get('version')!r}; "
                              f"this code reads {SPEC_VERSION}")
@@ -109,13 +109,9 @@ class ObservationConverter:
 def env_kinds(env, obs: dict[str, Any] | None = None) -> dict[str, str]:
     """name -> kind of the environment's per-step dataset fields (``env.fields``) and of its episode
     text (``episode_values()`` of the current episode, and episode-text keys of ``obs``), the way
-    ``pretrain.available_fields`` lists a dataset's."""
+    ``pretrain.available_fields`` lists a dataset's. ``env`` must have been reset."""
     kinds = {f.name: f.kind for f in env.fields if f.name != "action"}
-    episode = {}
-    try:
-        episode = env.episode_values() or {}
-    except Exception:  # before the first reset an environment may have no episode
-        pass
+    episode = env.episode_values() or {}
     for n in EPISODE_TEXT:
         if n not in kinds and (episode.get(n) or (obs is not None and isinstance(obs.get(n), str))):
             kinds[n] = "episode_text"

@@ -18,7 +18,7 @@ def run(env, policy, seeds):
         policy.reset(env, seed=s)
         done = False
         while not done:
-            obs, r, term, trunc, info = env.step(policy.act(obs, env))
+            obs, _, term, trunc, info = env.step(policy.act(obs, env))
             done = term or trunc
         wins.append(info["won"])
     return np.mean(wins)

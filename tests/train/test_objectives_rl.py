@@ -4,9 +4,20 @@ from __future__ import annotations
 import pytest
 import torch
 
-from ldd_train.objectives import (LossTerms, baseline_loss, bootstrap_truncated, distillation_loss, entropy_loss,
-                                  episode_discounts, gae, policy_gradient_loss, ppo_policy_loss, ppo_value_loss,
-                                  prediction_mismatch, shaped_reward)
+from ldd_train.objectives import (
+    LossTerms,
+    baseline_loss,
+    bootstrap_truncated,
+    distillation_loss,
+    entropy_loss,
+    episode_discounts,
+    gae,
+    policy_gradient_loss,
+    ppo_policy_loss,
+    ppo_value_loss,
+    prediction_mismatch,
+    shaped_reward,
+)
 
 
 def brute_force_gae(rewards, values, bootstrap, discounts, lam):

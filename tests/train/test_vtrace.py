@@ -12,7 +12,7 @@ def reference(log_rhos, discounts, rewards, values, bootstrap, rho_bar, pg_rho_b
     lr, d, r, v, b = (x.double() for x in (log_rhos, discounts, rewards, values, bootstrap))
     T, B = lr.shape
     rhos = lr.exp()
-    clip = lambda x, m: x if m is None else x.clamp(max=m)  # noqa: E731
+    clip = lambda x, m: x if m is None else x.clamp(max=m)
     rho, c, pg = clip(rhos, rho_bar), clip(rhos, c_bar), clip(rhos, pg_rho_bar)
     V = torch.cat([v, b[None]])
     vs = torch.zeros(T + 1, B, dtype=torch.float64)
@@ -94,7 +94,7 @@ def test_from_logits_weights_and_gradients():
     actions = torch.randint(0, A, (T, B), generator=g)
     _, discounts, rewards, values, bootstrap = random_inputs(T, B, seed=2)
     out = vtrace.from_logits(behaviour, target, actions, discounts, rewards, values, bootstrap)
-    lp = lambda x: torch.log_softmax(x, -1).gather(-1, actions[..., None])[..., 0]  # noqa: E731
+    lp = lambda x: torch.log_softmax(x, -1).gather(-1, actions[..., None])[..., 0]
     torch.testing.assert_close(out.log_rhos, (lp(target) - lp(behaviour)).detach())
     torch.testing.assert_close(out.behaviour_action_log_probs, lp(behaviour))
     plain = vtrace.from_importance_weights(out.log_rhos, discounts, rewards, values, bootstrap)
