@@ -1,5 +1,6 @@
 """`ldd-train`: training commands. Thin: parse options into the command's config and call the loop."""
 import json
+import logging
 import sys
 
 import click
@@ -13,6 +14,8 @@ from .rl.config import RLConfig
 @click.version_option(__version__, prog_name="ldd-train")
 def main():
     """Dynamics pretraining, inverse-dynamics labelling and RL baselines on ldd datasets."""
+    # diagnostics (each module's logging.getLogger(__name__)) to stderr; results go to stdout
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
 
 
 @main.command()
@@ -39,11 +42,13 @@ def pretrain(resume, **options):
 
 
 @main.command()
-@click.option("--model", "model_path", required=True, help="teacher file (RUN_DIR/teacher.pt)")
+@click.option("--model", "model_path", required=True,
+              help="teacher file (RUN_DIR/teacher.pt) or checkpoint directory (RUN_DIR/checkpoints/<step>)")
 @click.option("--dataset", required=True, help="registry name, dataset directory or Hub repo id")
 @click.option("--batches", default=16, show_default=True, help="random windows batches to score")
 @click.option("--batch-size", default=16, show_default=True)
-@click.option("--seq-len", type=int, default=None, help="transitions per window (default: the training run's)")
+@click.option("--seq-len", type=int, default=None,
+              help="transitions per window (default: the training run's)")
 @click.option("--split", default=None, help="only this split of the dataset")
 @click.option("--seed", default=1, show_default=True)
 def evaluate(model_path, dataset, batches, batch_size, seq_len, split, seed):
