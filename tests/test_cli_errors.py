@@ -119,7 +119,7 @@ def test_touchdown_graph_and_segmentation_problems(tmp_path):
                                           ("--max-steps", -1), ("--seed", -5)])
 def test_rollouts_ranges_are_refused_naming_the_option(tmp_path, option, value):
     args = {"--episodes": 1, "--workers": 1, "--max-steps": 3, "--seed": 0, option: value}
-    r = run("ingest", "rollouts", "--env", "two-exits-v0", *[x for kv in args.items() for x in kv],
+    r = run("ingest", "rollouts", "--env", "rtfm-s1-v0", *[x for kv in args.items() for x in kv],
             "--out", tmp_path / "ds")
     one_error(r, 2, option)
     assert not (tmp_path / "ds").exists()
