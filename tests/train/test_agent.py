@@ -215,3 +215,25 @@ def test_a_dataset_step_and_the_live_observation_of_that_state_give_identical_te
             want_rep = model.encoder({k: batch[k][:, lo:lo + n] for k in model.inputs}).rep[0]
         torch.testing.assert_close(rep, want_rep)
     assert checked_inventory      # the expert picks items up: step text with real words was compared
+
+
+class QuietExits(exits.TwoExitsEnv):
+    """Two exits whose task is episode text only (like NetHack's): not in the observations."""
+
+    def _obs(self):
+        o = super()._obs()
+        del o["task"]
+        return o
+
+
+def test_episode_text_missing_from_observations_is_taken_from_the_episode(exits_conv):
+    env = QuietExits()
+    obs, _ = env.reset(seed=2)
+    task = env.task
+    conv = observations.for_agent(env, obs, vocab_episodes=20, episode_text_len=16)   # resets env
+    assert conv.constants == {"task": task} and "task" in conv.fields
+    assert conv.vocabs["task"].decode(conv([obs])["task"][0]) == task
+    model = DynamicsModel("grid_text", exits_conv.fields, "symbols", SMALL)
+    vocabs = {n: v.to_json() for n, v in exits_conv.vocabs.items()}
+    obs, _ = env.reset(seed=3)
+    assert observations.for_agent(env, obs, teacher=model, vocabs=vocabs).constants == {"task": env.task}
