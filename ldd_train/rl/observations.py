@@ -193,6 +193,8 @@ def check_teacher_fields(env, obs: dict[str, Any], fields: dict[str, FieldInfo])
             if not isinstance(obs.get(n), str):
                 if isinstance(episode.get(n), str):
                     constants[n] = episode[n]
+                    log.warning("%s: episode text %r is not in the observations; using this episode's %r "
+                                "throughout", env.env_id, n, episode[n])
                 else:
                     missing.append(n)
         elif n not in specs:
