@@ -24,9 +24,10 @@ import shutil
 import threading
 import time
 import traceback
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Sequence
+from typing import Any, Self
 
 from .format.files import DatasetError, read_json
 from .format.recovery import WriterLock
@@ -132,7 +133,7 @@ class ParallelRun:
         if getattr(self, "_lock", None) is not None and self._lock.held:
             self._lock.release()
 
-    def __enter__(self) -> ParallelRun:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc) -> None:

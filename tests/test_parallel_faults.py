@@ -61,12 +61,12 @@ def rmtree(path, *a, **k):
 
 rollouts._convert, shutil.rmtree = convert, rmtree
 try:
-    r = rollouts.ingest_rollouts("rtfm-s1-v0", out, %d, workers=%d, progress=False)
+    r = rollouts.ingest_rollouts("rtfm-s1-v0", out, EPISODES, workers=WORKERS, progress=False)
 except DatasetError as e:
     print(f"Error: {e}", file=sys.stderr)
     sys.exit(1)
 print(r["summary"]["ok"], r["summary"]["skipped"])
-""" % (EPISODES, WORKERS)
+""".replace("EPISODES", str(EPISODES)).replace("WORKERS", str(WORKERS))
 
 
 def _start(out: Path, fault: str = "none", at: int = -1) -> subprocess.Popen:
@@ -198,7 +198,7 @@ def test_two_parallel_runs_at_once_the_second_refuses(tmp_path, reference):
         assert first.poll() is None
         second = _ingest(tmp_path / "ds", timeout=60)
         assert second.returncode == 1 and "being written by process" in second.stderr, second.stderr[-2000:]
-        so, se = first.communicate(timeout=90)
+        _, se = first.communicate(timeout=90)
     except BaseException:
         _kill_all(out, first)
         raise
@@ -217,3 +217,35 @@ def test_a_kill_between_the_merge_commit_and_the_clean_up(tmp_path, reference):
     rep = validate(out)
     assert not rep.ok and any("_workers" in p for p in rep.problems)
     _rerun_is_exact(out, reference)  # the leftover folders hold nothing new: removed, nothing redone
+
+
+HOLDER = r"""
+import sys, time
+from ldd_data import TrajectoryWriter
+from ldd_envs import make
+with TrajectoryWriter(sys.argv[1], fields=make("rtfm-s1-v0").fields):
+    print("holding", flush=True)
+    time.sleep(60)
+"""
+
+
+def test_recovery_refuses_a_worker_folder_a_live_process_still_writes(tmp_path, monkeypatch):
+    """A stale worker that does not exit (stopped, say) is waited for, then refused: never robbed
+    of its lock, never merged while it writes."""
+    from ldd_data import parallel
+
+    out = tmp_path / "ds"
+    ingest_rollouts("rtfm-s1-v0", out, 2, workers=1, progress=False)
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(out / "_workers" / "w000")],
+                              stdout=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        assert holder.stdout.readline().strip() == "holding"
+        monkeypatch.setattr(parallel, "STALE_WAIT_S", 0.5, raising=False)
+        with pytest.raises(ldd_data.DatasetError, match=rf"w000: still written by process {holder.pid}"):
+            ingest_rollouts("rtfm-s1-v0", out, 4, workers=2, progress=False)
+        assert (out / "_workers" / "w000" / ".writer.lock").exists()
+    finally:
+        holder.kill()
+        holder.wait(10)
+    r = ingest_rollouts("rtfm-s1-v0", out, 4, workers=2, progress=False)["summary"]
+    assert r["ok"] == 2 and r["skipped"] == 2 and validate(out).ok and not (out / "_workers").exists()

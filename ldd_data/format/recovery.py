@@ -9,7 +9,7 @@ import fcntl
 import os
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from . import statistics as st
 from .files import DatasetError, read_json
@@ -127,7 +127,7 @@ class WriterLock:
             os.close(self._fd)
             self._fd = None
 
-    def __enter__(self) -> WriterLock:
+    def __enter__(self) -> Self:
         self.acquire()
         return self
 
