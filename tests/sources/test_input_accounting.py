@@ -178,3 +178,23 @@ def test_negative_and_backwards_timestamps_are_warned_and_counted(tmp_path, capl
     assert e["status"] == "ok" and e["timestamps"] == {"negative": 1, "backwards": 2}
     assert r["summary"]["bad_timestamps"] == 1 and r["summary"]["warnings"] == 1
     assert "1 negative and 2 backwards" in r["warnings"][0] and "backwards" in caplog.text
+
+
+def test_directory_symlinks_never_loop_and_are_listed(tmp_path):
+    from ldd_data.sources.nethack.layout import find_inputs
+    d, out = tmp_path / "in", tmp_path / "out"
+    (d / "b").mkdir(parents=True)
+    out.mkdir()
+    shutil.copy(NLE_GAME, d / "b" / "x.ttyrec3.bz2")
+    shutil.copy(NLE_GAME, out / "y.ttyrec3.bz2")
+    os.symlink(d / "b", d / "a_link")   # inside: scanned as itself
+    os.symlink(d, d / "b" / "up")        # a loop
+    os.symlink(out, d / "c_out")         # out of the tree
+    os.symlink(d, out / "back")          # and back in
+    plain = find_inputs([d])
+    assert [g.rel for g in plain.games] == [["b/x.ttyrec3.bz2"]]
+    assert sorted(Path(e["source"]).name for e in plain.ignored) == ["a_link", "c_out", "up"]
+    followed = find_inputs([d], follow_symlinks=True)
+    assert [g.rel for g in followed.games] == [["b/x.ttyrec3.bz2"], ["c_out/y.ttyrec3.bz2"]]
+    assert followed.followed == [f"{d / 'c_out'} -> {out}"]
+    assert sorted(Path(e["source"]).name for e in followed.ignored) == ["a_link", "back", "up"]

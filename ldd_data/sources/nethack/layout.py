@@ -89,8 +89,8 @@ def _kind(mode: int) -> str:
 
 def _scan(root: Path, follow: bool, found: Inputs) -> list[Path]:
     """The regular files under ``root`` (paths as under root, sorted); everything else is ignored with
-    its reason. Symlinks: followed when their target is inside ``root`` (or ``follow``), never into a
-    directory already scanned (no loops)."""
+    its reason. Symlinks to files: followed when their target is inside ``root`` (or ``follow``);
+    to directories: only out of the tree with ``follow``, never into one scanned already (no loops)."""
     top = root.resolve()
     seen = {top}
     files: list[Path] = []
@@ -122,8 +122,8 @@ def _scan(root: Path, follow: bool, found: Inputs) -> list[Path]:
                     found.followed.append(f"{p} -> {target}")
             if stat.S_ISDIR(st.st_mode):
                 real = p.resolve()
-                if real in seen:
-                    found.ignore(p, f"symlink to a directory scanned already ({real})")
+                if link and (real.is_relative_to(top) or real in seen):  # scanned as itself (no loops)
+                    found.ignore(p, f"symlink to a directory scanned as itself ({real})")
                     continue
                 seen.add(real)
                 subdirs.append(p)
