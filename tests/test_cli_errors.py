@@ -81,6 +81,15 @@ def test_disk_full_stops_the_run_cleans_staging_and_writes_the_report(tmp_path, 
         assert not staged.exists() or not any(staged.iterdir())
         rep = json.loads((out / "ingest-report.json").read_text())
         assert any("no space left" in p.lower() and "run again" in p for p in rep["problems"]), rep
+    games = tmp_path / "games"  # and in forked workers (they inherit the patch)
+    games.mkdir()
+    for n in range(3):
+        shutil.copy(NLE_GAME, games / f"nle.{n}.0.ttyrec3.bz2")
+    (games / "nle.1.0.ttyrec3.bz2").write_bytes(NLE_GAME.read_bytes()[:-1] + b"\0")  # other bytes: new games
+    (games / "nle.2.0.ttyrec3.bz2").write_bytes(NLE_GAME.read_bytes()[:-2] + b"\0\0")
+    one_error(run("ingest", "ttyrec", games, "--out", tmp_path / "par", "--workers", 2), 1, "No space left on device")
+    rep = json.loads((tmp_path / "par" / "ingest-report.json").read_text())
+    assert any("No space left on device" in p for p in rep["problems"]), rep
     monkeypatch.setattr(pq, "write_table", real)
     r = run("ingest", "alfworld", trace, "--out", tmp_path / "ds")  # the disk has room again: the run goes on
     assert r.exit_code == 0 and "1 ingested" in r.output, r.output

@@ -117,15 +117,16 @@ class IngestReport:
                 f"({rate:,.0f} {self.amount}/s){shown}; report: {Path(out) / REPORT}")
 
 
-def stopped(out: str | os.PathLike, report: IngestReport, error: OSError) -> OSError:
+def stopped(out: str | os.PathLike, report: IngestReport, error: Exception) -> Exception:
     """What an ingester does when writing fails (disk full, read-only, quota): shards staged but not
     committed are removed (they would go on filling the disk), the report of what was done so far is
     written if it can be, and the error is returned for the caller to raise (the CLI prints it). The
-    committed part of the dataset stays as it was; a rerun goes on from there."""
+    committed part of the dataset stays as it was; a rerun goes on from there. ``error``: an OSError,
+    or the error a parallel run ended with (a worker's)."""
     out = Path(out)
-    where = error.filename or out
-    report.problems.append(f"{where}: {error.strerror or error}: the run stopped; what was committed before "
-                           "is kept, run again to go on")
+    if isinstance(error, OSError):  # (a parallel run lists its workers' errors in the problems itself)
+        report.problems.append(f"{error.filename or out}: {error.strerror or error}: the run stopped; what was "
+                               "committed before is kept, run again to go on")
     lock = WriterLock(out)
     try:
         lock.acquire()

@@ -90,8 +90,8 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
         job = parallel.open_run(out, NETHACK_TTY_FIELDS)  # holds out's writer lock until the run ends
         recovered, known = job.recovered, job.known
         _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take)
-    except OSError as e:  # disk full, read-only: nothing staged is left behind, the report says so
-        raise stopped(out, make_report(), e) from None
+    except (OSError, parallel.ParallelError) as e:  # disk full, a worker's failure: the report says so,
+        raise stopped(out, make_report(), e) from None  # nothing staged is left behind
     finally:
         bar.close()
     return make_report().write(out)

@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from ...format.schema import FieldSpec, Provenance
-from ...format.writer import SPLIT_RE, TrajectoryWriter
+from ...format.schema import FieldSpec, Provenance, split_problem
+from ...format.writer import TrajectoryWriter
 from ..report import IngestReport, is_write_error, stopped
 from .graph import GraphError, TouchdownGraph
 from .views import WINDOW, SegmentationMaps, caption, view_window
@@ -186,8 +186,8 @@ def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.Pat
 
     t0 = time.perf_counter()
     out = Path(out)
-    if split is not None and not SPLIT_RE.match(split):
-        raise ValueError(f"split {split!r}: use letters, digits and _")
+    if split is not None and split_problem(split):
+        raise ValueError(split_problem(split))
     graph = graph_dir if isinstance(graph_dir, TouchdownGraph) else TouchdownGraph.load(graph_dir)
     maps = SegmentationMaps(segmentation) if segmentation is not None else None
     fields = touchdown_fields(maps.shape[0] if maps is not None else None)
