@@ -156,6 +156,11 @@ def test_export_never_writes_outside_out_for_a_crafted_split(tmp_path, dataset):
     assert sorted(p.name for p in (tmp_path / "x").iterdir()) == []
     r = run("validate", dataset)
     assert r.exit_code == 1 and "not a valid split name" in r.output
+    # the manifest honest, only the episodes table crafted: the reader opens it, the exporter refuses
+    m["splits"], m["counts"]["splits"] = ["train"], {"train": m["counts"]["splits"]["../../evil"]}
+    (dataset / "manifest.json").write_text(json.dumps(m))
+    one_error(run("export-hf", dataset, tmp_path / "x" / "hf"), 1, "'../../evil'", "not a valid split name")
+    assert not (tmp_path / "evil").exists() and sorted((tmp_path / "x").iterdir()) == []
 
 
 def test_the_hub_reader_applies_the_same_split_rule(tmp_path, dataset):
