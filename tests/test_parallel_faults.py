@@ -249,3 +249,77 @@ def test_recovery_refuses_a_worker_folder_a_live_process_still_writes(tmp_path, 
         holder.wait(10)
     r = ingest_rollouts("rtfm-s1-v0", out, 4, workers=2, progress=False)["summary"]
     assert r["ok"] == 2 and r["skipped"] == 2 and validate(out).ok and not (out / "_workers").exists()
+
+
+# The same pool under `ingest ttyrec --workers 2`: the six public-server recordings NLE ships.
+TTY_DRIVER = r"""
+import os, signal, sys, time
+from pathlib import Path
+src, out, fault, at = sys.argv[1:5]
+pids = Path(out + ".pids")
+with open(pids, "a") as f:
+    f.write(f"{os.getpid()}\n")
+from ldd_data.sources.nethack import recordings
+real = recordings._convert
+
+def convert(w, game, *a, **k):
+    with open(pids, "a") as f:
+        f.write(f"{os.getpid()}\n")
+    if game.parts[0].name.startswith(at):
+        if fault == "worker-raise":
+            raise OSError(28, "No space left on device (injected)")
+        if fault == "main-kill":
+            os.kill(os.getppid(), signal.SIGKILL)
+            time.sleep(120)
+    return real(w, game, *a, **k)
+
+recordings._convert = convert
+try:
+    r = recordings.ingest_ttyrec([src], out, workers=2, progress=False)
+except Exception as e:
+    print(f"Error: {type(e).__name__}: {e}", file=sys.stderr)
+    sys.exit(1)
+print(r["summary"]["ok"])
+"""
+RECORDINGS = Path(__import__("nle").__file__).parent / "tests"
+
+
+def _tty(tmp_path, out, fault="none", at="-"):
+    src = tmp_path / "rec"
+    if not src.exists():
+        src.mkdir()
+        for p in sorted(RECORDINGS.glob("20*.ttyrec.bz2")):
+            (src / p.name).write_bytes(p.read_bytes())
+    p = subprocess.Popen([sys.executable, "-c", TTY_DRIVER, str(src), str(out), fault, at],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        so, se = p.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        _kill_all(out, p)
+        pytest.fail(f"ingest ttyrec with fault {fault!r} hung")
+    return subprocess.CompletedProcess(p.args, p.returncode, so, se)
+
+
+def _tty_content(path):
+    ds = ldd_data.open(path)
+    return {ds.episode_info(e)["source_sha256"]: hashlib.sha256(ds.episode(e)["tty_chars"].tobytes()).hexdigest()
+            for e in ds.episode_ids()}
+
+
+@pytest.mark.parametrize("fault", ["worker-raise", "main-kill"])
+def test_ttyrec_workers_fail_cleanly_too(tmp_path, fault):
+    ref = _tty(tmp_path, tmp_path / "ref")
+    assert ref.returncode == 0 and ref.stdout.split() == ["6"], ref.stderr[-2000:]
+    out = tmp_path / "ds"
+    r = _tty(tmp_path, out, fault, at="2017")
+    if fault == "worker-raise":
+        assert r.returncode == 1 and "No space left on device (injected)" in r.stderr, r.stderr[-2000:]
+        assert validate(out).ok and not (out / "_workers").exists()
+    else:
+        assert r.returncode == -9
+    _none_left(out)
+    again = _tty(tmp_path, out)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert validate(out).ok and not (out / "_workers").exists()
+    assert _tty_content(out) == _tty_content(tmp_path / "ref") and len(_tty_content(out)) == 6
+    _none_left(out)
