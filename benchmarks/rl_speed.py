@@ -35,7 +35,8 @@ def ours(env_id: str, algo: str, frames: int, num_envs: int, actors: int, unroll
     try:
         impala = algo == "impala"
         cfg = RLConfig(env=env_id, algo=algo, out=str(out / "run"), frames=frames, unroll=unroll,
-                       actors=actors if impala else 0, envs_per_actor=num_envs // actors if impala else num_envs,
+                       actors=actors if impala else 0,
+                       envs_per_actor=num_envs // actors if impala else num_envs,
                        batch_size=num_envs // actors if impala else 0, ppo_epochs=4, ppo_minibatches=4,
                        eval_episodes=0, checkpoint_every=0, log_every=1_000_000, export=False, progress=False,
                        model_args=dict(SETTINGS), device=device)
@@ -117,7 +118,8 @@ def main() -> None:
                        ours(env_id, name, a.frames, a.num_envs, a.actors, a.unroll, a.device))
                 best[name] = max(best[name], fps)
                 print(f"{env_id:18s} round {r + 1}: {name:8s} {fps:8.1f} frames/s", flush=True)
-        ratios = {"impala_vs_sb3": best["impala"] / best["sb3_ppo"], "ppo_vs_sb3": best["ppo"] / best["sb3_ppo"]}
+        ratios = {"impala_vs_sb3": best["impala"] / best["sb3_ppo"],
+                  "ppo_vs_sb3": best["ppo"] / best["sb3_ppo"]}
         print(f"{env_id:18s} best: impala {best['impala']:.1f}, ppo {best['ppo']:.1f}, sb3 ppo "
               f"{best['sb3_ppo']:.1f} frames/s; impala/sb3 {ratios['impala_vs_sb3']:.2f}x, ppo/sb3 "
               f"{ratios['ppo_vs_sb3']:.2f}x", flush=True)

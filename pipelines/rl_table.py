@@ -15,12 +15,14 @@ from collections import defaultdict
 from pathlib import Path
 
 ORDER = ["rl", "ldd", "ldd-no-init", "ldd-no-distill", "reward"]
-PAPER = {"rl": "RL", "ldd": "LDD", "ldd-no-init": "LDD-init", "ldd-no-distill": "LDD-distill", "reward": "reward"}
+PAPER = {"rl": "RL", "ldd": "LDD", "ldd-no-init": "LDD-init", "ldd-no-distill": "LDD-distill",
+         "reward": "reward"}
 
 
 def curve(run: Path, mode: str) -> list[tuple[int, float]]:
     with open(run / "eval.csv", newline="") as f:
-        return [(int(float(r["frames"])), float(r["win_rate"])) for r in csv.DictReader(f) if r["split"] == mode]
+        return [(int(float(r["frames"])),
+                 float(r["win_rate"])) for r in csv.DictReader(f) if r["split"] == mode]
 
 
 def main() -> None:
@@ -40,7 +42,8 @@ def main() -> None:
         raise SystemExit(f"{a.root}: no runs with eval.csv")
     frames = sorted({f for cs in curves.values() for c in cs for f, _ in c})
     picks = [frames[round(i * (len(frames) - 1) / max(a.points - 1, 1))] for i in range(a.points)]
-    print("| method (paper) | seeds | " + " | ".join(f"{p:,} frames" for p in picks) + " | mean over training |")
+    head = " | ".join(f"{p:,} frames" for p in picks)
+    print(f"| method (paper) | seeds | {head} | mean over training |")
     print("| --- " * (a.points + 3) + "|")
     for method in sorted(curves, key=lambda m: ORDER.index(m) if m in ORDER else 99):
         cells = []

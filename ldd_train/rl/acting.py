@@ -5,10 +5,10 @@ Layout of an unroll (``[T + 1, E, ...]`` per key): index t holds the observation
 followed it, ``action[t]``, ``reward[t]``, ``terminated[t]`` / ``truncated[t]`` (the episode ended
 after that action; the next observation is then the reset one), ``final_value[t]`` (at a truncated
 step, the acting model's value of the episode's real final observation, which the learners
-bootstrap from) and ``logits[t]`` (the behaviour policy). Index T holds only ``obs[T]``, the
-bootstrap observation, which becomes ``obs[0]`` of the next unroll. ``state/<i>`` and
-``teacher_state/<i>`` hold the recurrent states at the start of the unroll, so the learner can
-replay it from exactly the state the actor had.
+bootstrap from), ``logits[t]`` and ``value[t]`` (the behaviour policy and its value). Index T holds
+only ``obs[T]`` and ``value[T]``, the bootstrap observation and its value; ``obs[T]`` becomes
+``obs[0]`` of the next unroll. ``state/<i>`` and ``teacher_state/<i>`` hold the recurrent states at
+the start of the unroll, so the learner can replay it from exactly the state the actor had.
 """
 from __future__ import annotations
 
@@ -20,8 +20,9 @@ from torch.utils import _pytree as pytree
 
 from .envs import EnvVector
 
-STEP_KEYS = {"action": torch.int64, "reward": torch.float32, "terminated": torch.bool, "truncated": torch.bool,
-             "final_value": torch.float32}
+STEP_KEYS = {"action": torch.int64, "reward": torch.float32, "terminated": torch.bool,
+             "truncated": torch.bool,
+             "final_value": torch.float32, "value": torch.float32}
 
 
 def transition_targets(batch: dict[str, torch.Tensor], gamma: float, reward_clip: float = 0.0):
@@ -147,7 +148,7 @@ class Unroller:
                 buf[k][t].copy_(v)
             if t == T:
                 break
-            actions, logits, _, state = actor.step(self.obs_t)
+            actions, logits, values, state = actor.step(self.obs_t)
             res = self.envs.step(actions.numpy())
             final = torch.zeros(self.envs.n)
             if res.final_obs:
@@ -155,6 +156,7 @@ class Unroller:
                 final[rows] = actor.values_of([res.final_obs[i] for i in rows], state, rows)
             buf["action"][t] = actions
             buf["logits"][t] = logits
+            buf["value"][t] = values
             buf["reward"][t] = torch.from_numpy(res.reward)
             buf["terminated"][t] = torch.from_numpy(res.terminated)
             buf["truncated"][t] = torch.from_numpy(res.truncated)
@@ -165,10 +167,13 @@ class Unroller:
         for k in STEP_KEYS:
             buf[k][T].zero_()
         buf["logits"][T].zero_()
+        with torch.no_grad():  # V(obs[T]) from the state the next unroll starts in: PPO's bootstrap
+            buf["value"][T] = actor.agent(time_major(self.obs_t), actor.state, None).value[0]
         return finished
 
 
-def buffer_specs(obs_t: dict[str, torch.Tensor], n_actions: int, state, tstate) -> dict[str, tuple[tuple, Any]]:
+def buffer_specs(obs_t: dict[str, torch.Tensor], n_actions: int, state,
+                 tstate) -> dict[str, tuple[tuple, Any]]:
     """{key: (shape after [T + 1, E] or, for states, the full shape, dtype)} of an unroll buffer."""
     specs: dict[str, tuple[tuple, Any]] = {k: (tuple(v.shape[1:]), v.dtype) for k, v in obs_t.items()}
     specs.update({k: ((), dt) for k, dt in STEP_KEYS.items()})

@@ -13,8 +13,8 @@ class RLConfig:
     env: str = _help("environment id (ldd_envs registry), e.g. messenger-stage1, rtfm-s1-v0, two-exits-v0",
                      default="")
     method: str = _help("rl (tabula rasa) | ldd (teacher init + distillation) | ldd-no-init (the paper's "
-                        "LDD-init: distillation only) | ldd-no-distill (the paper's LDD-distill: init only) | "
-                        "reward (reward shaping with the teacher's predictions)", default="rl")
+                        "LDD-init: distillation only) | ldd-no-distill (the paper's LDD-distill: init only) "
+                        "| reward (reward shaping with the teacher's predictions)", default="rl")
     teacher: str = _help("pretraining run directory or its teacher.pt (needed by every method but rl)",
                          default="")
     algo: str = _help("impala (V-trace actor-critic) | ppo (clipped objective, GAE)", default="impala")
@@ -44,19 +44,21 @@ class RLConfig:
     optim_eps: float = _help("optimiser epsilon (default: the environment's)", default=None)
     rmsprop_alpha: float = _help("RMSProp smoothing constant", default=0.99)
     adam_beta1: float = _help("Adam beta1 (default: the environment's)", default=None)
-    lr_decay: bool = _help("decay the learning rate linearly to 0 over --frames (upstream RTFM)", default=False)
+    lr_decay: bool = _help("decay the learning rate linearly to 0 over --frames (upstream RTFM)",
+                           default=False)
     grad_clip: float = _help("gradient norm clip (0 = off)", default=40.0)
     reward_clip: float = _help("clip environment rewards to [-c, c] (0 = off)", default=1.0)
     gae_lambda: float = _help("PPO: GAE lambda", default=0.95)
     ppo_clip: float = _help("PPO: ratio clip", default=0.2)
     ppo_epochs: int = _help("PPO: epochs per rollout", default=4)
     ppo_minibatches: int = _help("PPO: minibatches per epoch (split over environments)", default=4)
-    model_args: dict = _help("encoder settings, KEY=VALUE, when there is no teacher (with a teacher the agent "
-                             "uses the teacher's encoder settings)", default_factory=dict)
+    model_args: dict = _help("encoder settings, KEY=VALUE, when there is no teacher (with a teacher the "
+                             "agent uses the teacher's encoder settings)", default_factory=dict)
     text_len: int = _help("tokens kept per step text field (default: the teacher's)", default=0)
     episode_text_len: int = _help("tokens kept per episode text field such as the manual (default: the "
                                   "teacher's)", default=0)
-    env_args: dict = _help("environment arguments, KEY=VALUE (JSON values), e.g. max_steps=8", default_factory=dict)
+    env_args: dict = _help("environment arguments, KEY=VALUE (JSON values), e.g. max_steps=8",
+                           default_factory=dict)
     train_split: str = _help("environment split to train on", default="train")
     eval_split: str = _help("held-out split to evaluate on", default="test")
     eval_episodes: int = _help("held-out episodes per evaluation (fixed seeds), played greedily and sampled",

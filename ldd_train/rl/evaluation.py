@@ -64,7 +64,8 @@ def play(chooser: Chooser, env_id: str, split: str | None, episodes: int, sample
         live = [i for i in range(n) if slot_ep[i] >= 0]
         # every slot gets an action (finished slots replay their last observation, result ignored),
         # so a recurrent chooser keeps one state row per slot
-        acts = chooser.choose([obs[i] if obs[i] is not None else obs[live[0]] for i in range(n)], starts, sample)
+        acts = chooser.choose([obs[i] if obs[i] is not None else obs[live[0]] for i in range(n)], starts,
+                              sample)
         starts[:] = False
         for i in live:
             o, r, term, trunc, info = envs[i].step(int(acts[i]))
@@ -95,7 +96,8 @@ class PolicyChooser:
     """Any ``ldd_envs.Policy`` factory (e.g. an exported ``policy.pt2``) as a chooser: one policy per
     slot, reset at each episode start (its recurrent state with it)."""
 
-    def __init__(self, make_policy, env_id: str, split: str | None, env_args: dict | None = None, seed: int = 0):
+    def __init__(self, make_policy, env_id: str, split: str | None, env_args: dict | None = None,
+                 seed: int = 0):
         self.make_policy, self.seed = make_policy, seed
         self.env = make_env(env_id, split, env_args)  # what Policy.reset/act are handed
         self.policies: list = []

@@ -27,7 +27,8 @@ from .methods import METHODS, needs_teacher, resolve_method
 log = logging.getLogger(__name__)
 
 # settings a resumed run may change; any other difference is refused
-RESUMABLE_CHANGES = {"frames", "export", "eval_every", "eval_episodes", "eval_envs", "checkpoint_every", "log_every",
+RESUMABLE_CHANGES = {"frames", "export", "eval_every", "eval_episodes", "eval_envs", "checkpoint_every",
+                     "log_every",
                      "progress", "threads", "device", "keep_checkpoints", "actors"}
 TRAIN_COLUMNS = ["frames", "updates", "episodes", "return", "win_rate", "length", "loss", "policy_loss",
                  "baseline_loss", "entropy", "distill_loss", "shaping", "clip_fraction", "approx_kl", "lr",
@@ -47,8 +48,8 @@ def teacher_file(path: str) -> Path:
     if p.is_dir():
         p = p / "teacher.pt"
     if not p.is_file():
-        raise FileNotFoundError(f"--teacher {path}: no teacher file there (expected a pretraining run directory "
-                                f"with teacher.pt, or the file itself)")
+        raise FileNotFoundError(f"--teacher {path}: no teacher file there (expected a pretraining run "
+                                f"directory with teacher.pt, or the file itself)")
     return p
 
 
@@ -58,7 +59,7 @@ class Setup:
     run: RunDir
     start: int | None                        # checkpoint step to resume from
     n_actions: int
-    teacher: Any = None                      # the frozen teacher (ldd_train.models.agent.FrozenTeacher) or None
+    teacher: Any = None                      # the frozen teacher (models.agent.FrozenTeacher) or None
     teacher_model: Any = None                # its DynamicsModel
     teacher_extra: dict = field(default_factory=dict)
     teacher_info: dict = field(default_factory=dict)
@@ -85,7 +86,8 @@ def resolve_config(cfg: RLConfig, changed: set[str], resume: bool) -> tuple[RLCo
                  if getattr(saved, k) != getattr(fresh, k)}
         if clash:
             raise ValueError(f"--resume: these settings differ from the saved run {out}: "
-                             + ", ".join(f"{k} (saved {a!r}, now {b!r})" for k, (a, b) in sorted(clash.items())))
+                             + ", ".join(f"{k} (saved {a!r}, now {b!r})" for k,
+                                         (a, b) in sorted(clash.items())))
         cfg = dataclasses.replace(saved, **{k: getattr(cfg, k) for k in changed & RESUMABLE_CHANGES})
     else:
         cfg = resolve_method(cfg)
@@ -131,7 +133,8 @@ def _attach_agent(setup: Setup, probe) -> None:
     from . import observations
     cfg = setup.cfg
     obs, _ = probe.reset(seed=0)
-    conv = observations.for_agent(probe, obs, teacher=setup.teacher_model, vocabs=setup.teacher_extra.get("vocabs"),
+    conv = observations.for_agent(probe, obs, teacher=setup.teacher_model,
+                                  vocabs=setup.teacher_extra.get("vocabs"),
                                   text_len=cfg.text_len or 32, episode_text_len=cfg.episode_text_len or 128,
                                   seed=cfg.seed)
     setup.convert = conv
@@ -168,7 +171,8 @@ def write_config(setup: Setup, agent, algo_extra: dict | None = None) -> None:
 class Tally:
     """Running sums between metric rows (plain floats, so a checkpoint can hold them)."""
 
-    KEYS = ("episodes", "return", "wins", "length", "updates", "loss", "policy_loss", "baseline_loss", "entropy",
+    KEYS = ("episodes", "return", "wins", "length", "updates", "loss", "policy_loss", "baseline_loss",
+            "entropy",
             "distill_loss", "shaping", "clip_fraction", "approx_kl", "learner_s", "actor_wait_s", "frames")
 
     def __init__(self, d: dict | None = None):
@@ -191,7 +195,8 @@ class Tally:
 
     def row(self, wall_s: float) -> dict[str, float]:
         d, n, u = self.d, max(self.d["episodes"], 1), max(self.d["updates"], 1)
-        out = {k: d[k] / u for k in ("loss", "policy_loss", "baseline_loss", "entropy", "distill_loss", "shaping",
+        out = {k: d[k] / u for k in ("loss", "policy_loss", "baseline_loss", "entropy", "distill_loss",
+                                     "shaping",
                                       "clip_fraction", "approx_kl")}
         if d["episodes"]:
             out.update({"return": d["return"] / n, "win_rate": d["wins"] / n, "length": d["length"] / n})

@@ -100,7 +100,8 @@ def export_policy(agent, setup, path: str | Path) -> Path:
     text = {name: {"tokens": list(vocab.itos), "max_len": int(max_len), "pattern": r"\w+", "lower": True,
                    "pad_id": 0, "unk_id": 1}
             for name, (vocab, max_len) in conv.text_fields().items()}
-    side = {"format": "ldd-policy", "version": SIDECAR_VERSION, "env": setup.cfg.env, "n_actions": setup.n_actions,
+    side = {"format": "ldd-policy", "version": SIDECAR_VERSION, "env": setup.cfg.env,
+            "n_actions": setup.n_actions,
             "inputs": {k: str(v.dtype).replace("torch.", "") for k, v in inputs.items()},
             "text": text, "episode_start": True}
     stmp = path.with_name(path.name + ".json.tmp")

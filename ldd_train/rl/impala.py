@@ -31,14 +31,14 @@ import time
 import traceback
 from typing import Any
 
-import numpy as np
 import torch
 import torch.multiprocessing as mp
 
 from ..objectives import (LossTerms, baseline_loss, distillation_loss, entropy_loss, policy_gradient_loss,
                           shaped_reward, vtrace)
 from ..runs import Metrics, rng_state, set_rng_state
-from .acting import AgentActor, Unroller, buffer_specs, new_buffer, state_leaves, transition_targets, with_leaves
+from .acting import (AgentActor, Unroller, buffer_specs, new_buffer, state_leaves, transition_targets,
+                     with_leaves)
 from .config import RLConfig
 from .envs import EnvVector, episode_seed
 from .experiment import TRAIN_COLUMNS, Setup, Tally, lr_at, make_optimizer, prepare, write_config
@@ -65,7 +65,8 @@ def learn(agent, teacher, opt, batch: dict[str, torch.Tensor], cfg: RLConfig, ob
     distill = torch.zeros((), device=device)
     shaping = 0.0
     if teacher is not None and (cfg.alpha_d > 0 or cfg.shaping_beta > 0):
-        tstate = with_leaves(teacher.initial_state(B, device), [batch[f"teacher_state/{i}"] for i in range(n_tstate)])
+        tstate = with_leaves(teacher.initial_state(B, device),
+                             [batch[f"teacher_state/{i}"] for i in range(n_tstate)])
         t_out = teacher(obs, tstate, done)
         if cfg.shaping_beta > 0:
             shaped = shaped_reward(rewards, t_out.prediction[:-1], obs[teacher.target][1:], cfg.shaping_beta,
@@ -74,10 +75,12 @@ def learn(agent, teacher, opt, batch: dict[str, torch.Tensor], cfg: RLConfig, ob
             rewards = shaped
         if cfg.alpha_d > 0:
             steps = (logits.shape[0] if cfg.distill_steps == "all" else 1) * B
-            distill = distillation_loss(out.rep[:-1], t_out.rep[:-1], cfg.distill_loss, cfg.distill_steps) * steps
+            distill = distillation_loss(out.rep[:-1], t_out.rep[:-1], cfg.distill_loss,
+                                        cfg.distill_steps) * steps
     vt = vtrace.from_logits(batch["logits"][:-1], logits, actions, discounts, rewards, values, bootstrap)
     terms = LossTerms(policy_gradient_loss(logits, actions, vt.pg_advantages, reduction="sum"),
-                      baseline_loss(values, vt.vs, reduction="sum"), entropy_loss(logits, reduction="sum"), distill)
+                      baseline_loss(values, vt.vs,
+                                    reduction="sum"), entropy_loss(logits, reduction="sum"), distill)
     loss = terms.total(cfg.baseline_cost, cfg.entropy_cost, cfg.alpha_d)
     opt.zero_grad(set_to_none=True)
     loss.backward()
@@ -86,7 +89,8 @@ def learn(agent, teacher, opt, batch: dict[str, torch.Tensor], cfg: RLConfig, ob
     opt.step()
     f = terms.as_floats()
     return {"loss": float(loss.detach()), "policy_loss": f["policy"], "baseline_loss": f["baseline"],
-            "entropy": -f["entropy"] / max(logits.shape[0] * B, 1), "distill_loss": f["distill"], "shaping": shaping}
+            "entropy": -f["entropy"] / max(logits.shape[0] * B,
+                                           1), "distill_loss": f["distill"], "shaping": shaping}
 
 
 # --------------------------------------------------------------------------- actor processes
@@ -108,7 +112,8 @@ def _actor(idx: int, setup: Setup, model, teacher, T: int, buffers: list, free_q
                 break
             t0 = time.perf_counter()
             finished = unroller.unroll(buffers[b])
-            full_q.put((b, [(e.ret, e.length, e.won, e.truncated) for e in finished], time.perf_counter() - t0))
+            full_q.put((b, [(e.ret, e.length, e.won, e.truncated) for e in finished],
+                        time.perf_counter() - t0))
     except KeyboardInterrupt:
         pass
     except BaseException:  # noqa: BLE001  (the learner ends the run with this traceback)
@@ -201,7 +206,9 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
     # the acting copy: the learner's own agent when it is on the CPU and acts in turn
     acting = agent if (sync and device.type == "cpu") else copy.deepcopy(agent).to("cpu")
     teacher = setup.teacher
-    learner_teacher = copy.deepcopy(teacher).to(device) if teacher is not None and device.type != "cpu" else teacher
+    learner_teacher = teacher
+    if teacher is not None and device.type != "cpu":
+        learner_teacher = copy.deepcopy(teacher).to(device)
     track_teacher = teacher is not None and (cfg.alpha_d > 0 or cfg.shaping_beta > 0)
     gen = torch.Generator().manual_seed(episode_seed(cfg.seed, 1, 0xAC7))
 
@@ -237,7 +244,8 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
     pool = unroller = buf = None
     if sync:
         envs = EnvVector(cfg.env, E, cfg.train_split, cfg.env_args, cfg.seed, stream=1)
-        unroller = Unroller(AgentActor(acting, setup.convert, teacher if track_teacher else None, gen), envs, T)
+        unroller = Unroller(AgentActor(acting, setup.convert, teacher if track_teacher else None, gen), envs,
+                            T)
         unroller.start(segment=updates)
         buf = new_buffer(specs, T, E)
     else:
@@ -285,7 +293,8 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
                 now = time.perf_counter()
                 row = tally.row(now - t_row)
                 metrics.log(updates, "train", {**row, "frames": frames, "updates": updates,
-                                               "episodes_total": tally.d["episodes"], "lr": lr_at(cfg, frames),
+                                               "episodes_total": tally.d["episodes"],
+                                               "lr": lr_at(cfg, frames),
                                                "elapsed_s": now - t_start})
                 if bar is not None and "win_rate" in row:
                     bar.set_postfix(ret=f"{row['return']:.2f}", win=f"{row['win_rate']:.2f}")

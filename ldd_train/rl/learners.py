@@ -29,7 +29,8 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
 
 
 def evaluate_policy(policy: str, env_id: str, episodes: int = 200, split: str = "test", seed: int = 0,
-                    env_args: dict | None = None, n_envs: int = 16, modes=("greedy", "sampled")) -> dict[str, Any]:
+                    env_args: dict | None = None, n_envs: int = 16, modes=("greedy",
+                                                                           "sampled")) -> dict[str, Any]:
     """Win rate (95% Wilson interval), mean return and length of an exported policy (``policy.pt2``)
     or any ``ldd_envs`` policy name (expert, random) on held-out episodes."""
     import ldd_envs

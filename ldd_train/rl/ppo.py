@@ -17,10 +17,12 @@ from typing import Any
 
 import torch
 
-from ..objectives import LossTerms, distillation_loss, entropy_loss, gae, ppo_policy_loss, ppo_value_loss, shaped_reward
+from ..objectives import (LossTerms, distillation_loss, entropy_loss, gae, ppo_policy_loss, ppo_value_loss,
+                          shaped_reward)
 from ..objectives.vtrace import action_log_probs
 from ..runs import Metrics, rng_state, set_rng_state
-from .acting import (AgentActor, Unroller, buffer_specs, map_state, new_buffer, state_leaves, transition_targets,
+from .acting import (AgentActor, Unroller, buffer_specs, map_state, new_buffer, state_leaves,
+                     transition_targets,
                      with_leaves)
 from .config import RLConfig
 from .envs import EnvVector, episode_seed
@@ -87,11 +89,11 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
             obs = {k: batch[k] for k in obs_keys}
             term, trunc = batch["terminated"], batch["truncated"]
             done = term | trunc
-            state0 = with_leaves(agent.initial_state(E, device), [batch[f"state/{i}"] for i in range(n_state)])
+            state0 = with_leaves(agent.initial_state(E, device),
+                                 [batch[f"state/{i}"] for i in range(n_state)])
             actions = batch["action"][:-1]
-            with torch.no_grad():
-                out = agent(obs, state0, done)
-                old_values, bootstrap = out.value[:-1], out.value[-1]
+            with torch.no_grad():  # the acting copy's values: these weights, these states
+                old_values, bootstrap = batch["value"][:-1], batch["value"][-1]
                 old_logp = action_log_probs(batch["logits"][:-1], actions)
                 rewards, discounts = transition_targets(batch, cfg.gamma, cfg.reward_clip)
                 t_rep, shaping = None, 0.0
@@ -108,7 +110,8 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
                 adv, returns = gae(rewards, old_values, bootstrap, discounts, cfg.gae_lambda)
             for g in opt.param_groups:
                 g["lr"] = lr_at(cfg, frames)
-            sums = dict.fromkeys(("loss", "policy_loss", "baseline_loss", "entropy", "distill_loss", "clip_fraction",
+            sums = dict.fromkeys(("loss", "policy_loss", "baseline_loss", "entropy", "distill_loss",
+                                  "clip_fraction",
                                   "approx_kl"), 0.0)
             n_steps = 0
             for _ in range(cfg.ppo_epochs):
@@ -157,7 +160,8 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
             if updates % cfg.log_every == 0 or frames >= cfg.frames:
                 now = time.perf_counter()
                 row = tally.row(now - t_row)
-                metrics.log(updates, "train", {**row, "frames": frames, "updates": updates, "lr": lr_at(cfg, frames),
+                metrics.log(updates, "train", {**row, "frames": frames, "updates": updates,
+                                               "lr": lr_at(cfg, frames),
                                                "elapsed_s": now - t_start})
                 if bar is not None and "win_rate" in row:
                     bar.set_postfix(ret=f"{row['return']:.2f}", win=f"{row['win_rate']:.2f}")

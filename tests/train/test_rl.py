@@ -4,7 +4,6 @@ phrasings): both learners reach the held-out target, SIGKILL + --resume equals a
 value, the exported policy plays through ``ldd_envs.checkpoint``, and a failing actor ends the run."""
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import os
 import signal
@@ -13,7 +12,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
@@ -31,8 +29,10 @@ from ldd_train.runs import RunDir, read_metrics
 
 ROOT = Path(__file__).resolve().parents[2]
 WALL = {"frames_per_s", "learner_s", "actor_wait_s", "elapsed_s"}
-SMALL = {"recurrent": True, "layers": 1, "channels": 16, "hidden": 32, "emb": 16, "text_emb": 16, "text_hidden": 16}
+SMALL = {"recurrent": True, "layers": 1, "channels": 16, "hidden": 32, "emb": 16, "text_emb": 16,
+         "text_hidden": 16}
 LEARN = {"recurrent": False, "layers": 2, "hidden": 64}
+WIDE = {"width": 5}   # doors two steps from the start
 
 
 @pytest.fixture(autouse=True)
@@ -55,7 +55,7 @@ def toy(out, **kw) -> RLConfig:
 def teacher(tmp_path_factory) -> Path:
     """A teacher file for two-exits (an untrained dynamics model with the env's fields and vocabularies:
     what these tests need is its identity and shape, not its skill)."""
-    env = make_env("two-exits-v0", "train")
+    env = make_env("two-exits-v0", "train", WIDE)
     conv = observations.for_agent(env, seed=0)
     torch.manual_seed(5)
     model = DynamicsModel("grid_text", conv.fields, "symbols", dict(SMALL))
@@ -82,12 +82,12 @@ def same_metrics(a: Path, b: Path, name: str = "metrics.csv") -> None:
 ])
 def test_learns_two_exits_held_out(tmp_path, algo, extra):
     cfg = toy(tmp_path / algo, algo=algo, model_args=dict(LEARN), eval_episodes=200, eval_envs=50,
-              checkpoint_every=0, log_every=20, **extra)
+              env_args=WIDE, checkpoint_every=0, log_every=20, **extra)
     res = train(cfg)
     greedy = res["eval"]["greedy"]
     assert greedy["episodes"] == 200
     assert greedy["win_rate"] >= 0.99, greedy                 # held-out phrasings, never seen in training
-    assert greedy["mean_length"] == pytest.approx(2.0)        # straight to the safe door
+    assert greedy["mean_length"] == pytest.approx(2.0)        # straight to the safe door, 2 steps away
     rows = [r for r in read_metrics(tmp_path / algo) if r["win_rate"] is not None]
     assert rows[0]["win_rate"] < 0.8                          # it did learn: it started near chance
     assert (tmp_path / algo / "eval.csv").is_file() and not (tmp_path / algo / "policy.pt2").exists()
@@ -103,7 +103,8 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path, algo):
     cmd = [sys.executable, "-m", "ldd_train.cli", "rl", "--env", "two-exits-v0", "--out", str(out),
            "--algo", algo, "--actors", "0", "--envs-per-actor", "8", "--unroll", "4", "--frames", str(frames),
            "--lr", "0.003", "--eval-episodes", "20", "--eval-envs", "10", "--log-every", "2",
-           "--checkpoint-every", "4", "--ppo-epochs", "2", "--ppo-minibatches", "2", "--no-progress", "--no-export",
+           "--checkpoint-every", "4", "--ppo-epochs", "2", "--ppo-minibatches", "2", "--no-progress",
+           "--no-export",
            "--threads", "1", *sum((["--model-args", f"{k}={str(v).lower()}"] for k, v in SMALL.items()), [])]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.time() + 120
@@ -135,8 +136,9 @@ def test_resume_with_changed_settings_is_refused(tmp_path):
 
 # --------------------------------------------------------------------------- methods
 def test_ldd_without_distillation_or_init_is_rl(tmp_path, teacher):
-    rl = train(toy(tmp_path / "rl", method="rl", teacher=str(teacher), frames=128))
-    ldd = train(toy(tmp_path / "ldd", method="ldd", teacher=str(teacher), alpha_d=0.0, init="none", frames=128))
+    rl = train(toy(tmp_path / "rl", method="rl", teacher=str(teacher), frames=128, env_args=WIDE))
+    ldd = train(toy(tmp_path / "ldd", method="ldd", teacher=str(teacher), alpha_d=0.0, init="none",
+                    frames=128, env_args=WIDE))
     assert rl["updates"] == ldd["updates"] == 4
     same_metrics(tmp_path / "rl", tmp_path / "ldd")
     a, b = final_weights(tmp_path / "rl"), final_weights(tmp_path / "ldd")
@@ -145,7 +147,7 @@ def test_ldd_without_distillation_or_init_is_rl(tmp_path, teacher):
 
 def test_ldd_distils_from_a_frozen_teacher(tmp_path, teacher):
     before = hashlib.sha256(teacher.read_bytes()).hexdigest()
-    train(toy(tmp_path / "ldd", method="ldd", teacher=str(teacher), frames=128))
+    train(toy(tmp_path / "ldd", method="ldd", teacher=str(teacher), frames=128, env_args=WIDE))
     cfg = RunDir(tmp_path / "ldd").read_json("config.json")
     assert cfg["config"]["alpha_d"] == 1.0 and cfg["config"]["init"] == "teacher"   # SILG-game default
     assert cfg["teacher"]["sha256"] == before and cfg["teacher"]["path"] == str(teacher.resolve())
@@ -155,7 +157,8 @@ def test_ldd_distils_from_a_frozen_teacher(tmp_path, teacher):
 
 
 def test_reward_shaping_runs_with_the_teacher(tmp_path, teacher):
-    train(toy(tmp_path / "rw", method="reward", teacher=str(teacher), frames=128, shaping_beta=0.5))
+    train(toy(tmp_path / "rw", method="reward", teacher=str(teacher), frames=128, shaping_beta=0.5,
+                   env_args=WIDE))
     rows = read_metrics(tmp_path / "rw")
     # an untrained teacher mispredicts cells: the shaping term takes something off every update
     assert all(r["shaping"] > 0 for r in rows) and all(r["distill_loss"] == 0 for r in rows)
@@ -173,8 +176,8 @@ def test_method_presets_and_paper_defaults():
 
 # --------------------------------------------------------------------------- truncation
 def test_time_limit_truncates_and_bootstraps_from_the_final_value(tmp_path):
-    # max_steps=1: no door is reachable in one step, so every episode is cut by the time limit
-    cfg = toy(tmp_path / "t", env_args={"max_steps": 1}, model_args={**SMALL, "recurrent": False})
+    # max_steps=1 in the 5-wide room: no door is reachable in one step, every episode is cut by the time limit
+    cfg = toy(tmp_path / "t", env_args={**WIDE, "max_steps": 1}, model_args={**SMALL, "recurrent": False})
     setup = prepare(cfg)
     agent = setup.new_agent()
     envs = EnvVector(cfg.env, 4, "train", cfg.env_args, seed=3, stream=1)
@@ -195,7 +198,8 @@ def test_time_limit_truncates_and_bootstraps_from_the_final_value(tmp_path):
     with torch.no_grad():
         for t, fin in enumerate(finals):
             assert sorted(fin) == [0, 1, 2, 3]
-            want = agent({k: v.unsqueeze(0) for k, v in setup.convert([fin[i] for i in range(4)]).items()}).value[0]
+            want = agent({k: v.unsqueeze(0) for k,
+                          v in setup.convert([fin[i] for i in range(4)]).items()}).value[0]
             torch.testing.assert_close(buf["final_value"][t], want)
     rewards, discounts = transition_targets(buf, gamma=0.9)
     assert torch.all(discounts == 0)                                      # the next step is another episode
@@ -237,5 +241,6 @@ def test_actor_processes_train_and_a_failing_actor_ends_the_run(tmp_path):
     ldd_envs.register("actor-breaks-v0", f"{__name__}:ActorBreaksExits")
     t0 = time.time()
     with pytest.raises(ActorError, match="this environment broke in an actor"):
-        train(toy(tmp_path / "b", env="actor-breaks-v0", actors=2, envs_per_actor=2, batch_size=4, frames=10_000))
+        train(toy(tmp_path / "b", env="actor-breaks-v0", actors=2, envs_per_actor=2, batch_size=4,
+                  frames=10_000))
     assert time.time() - t0 < 60

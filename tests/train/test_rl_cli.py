@@ -40,7 +40,8 @@ def one_line_error(res, code: int = 2) -> str:
 
 
 def test_ldd_without_teacher(tmp_path):
-    msg = one_line_error(run("rl", "--env", "two-exits-v0", "--method", "ldd", "--out", str(tmp_path / "r"), *QUICK))
+    msg = one_line_error(run("rl", "--env", "two-exits-v0", "--method", "ldd", "--out", str(tmp_path / "r"),
+                             *QUICK))
     assert "--method ldd (LDD) needs --teacher" in msg
 
 
@@ -50,7 +51,8 @@ def test_unknown_env_lists_the_known(tmp_path):
 
 
 def test_unknown_method_names_the_paper_names(tmp_path):
-    msg = one_line_error(run("rl", "--env", "two-exits-v0", "--method", "ldd-init", "--out", str(tmp_path / "r"),
+    msg = one_line_error(run("rl", "--env", "two-exits-v0", "--method", "ldd-init", "--out",
+                             str(tmp_path / "r"),
                              *QUICK))
     assert "unknown --method 'ldd-init'" in msg and "ldd-no-init (LDD-init (no initialisation))" in msg
 
@@ -67,7 +69,8 @@ def test_teacher_of_another_game_names_the_fields(tmp_path):
 
 
 def test_missing_teacher_file(tmp_path):
-    msg = one_line_error(run("rl", "--env", "two-exits-v0", "--method", "ldd", "--teacher", str(tmp_path / "nope"),
+    msg = one_line_error(run("rl", "--env", "two-exits-v0", "--method", "ldd", "--teacher",
+                             str(tmp_path / "nope"),
                              "--out", str(tmp_path / "r"), *QUICK))
     assert "no teacher file there" in msg
 
@@ -85,11 +88,14 @@ def test_run_resume_refusal_and_evaluate_policy(tmp_path):
     assert "already holds a run" in again
     clash = one_line_error(run("rl", "--resume", "--out", str(out), "--unroll", "8", "--no-progress"))
     assert "these settings differ from the saved run" in clash and "unroll (saved 4, now 8)" in clash
-    res = run("evaluate-policy", "--policy", str(out / "policy.pt2"), "--env", "two-exits-v0", "--episodes", "10",
+    res = run("evaluate-policy", "--policy", str(out / "policy.pt2"), "--env", "two-exits-v0", "--episodes",
+              "10",
               "--envs", "5")
     assert res.exit_code == 0, res.output
     scored = json.loads(res.output.strip().splitlines()[-1])
     assert scored["greedy"]["episodes"] == scored["sampled"]["episodes"] == 10
-    assert 0 <= scored["greedy"]["win_low"] <= scored["greedy"]["win_rate"] <= scored["greedy"]["win_high"] <= 1
-    bad = one_line_error(run("evaluate-policy", "--policy", str(out / "config.json"), "--env", "two-exits-v0"))
+    g = scored["greedy"]
+    assert 0 <= g["win_low"] <= g["win_rate"] <= g["win_high"] <= 1
+    bad = one_line_error(run("evaluate-policy", "--policy", str(out / "config.json"), "--env",
+                             "two-exits-v0"))
     assert "config.json" in bad
