@@ -137,7 +137,8 @@ def main():
         "raw_copy_seq_fps": n / t_raw, "raw_copy_win_fps": win_frames / t_raw_win,
         "hf_seq_fps": n / t_hf_seq, "hf_win_fps": win_frames / t_hf_win,
         "export_fps": n / t_export,
-        "ours_mb": mb(out / "ds"), "hf_parquet_mb": mb(out / "hf"), "raw_mb": sum(a.nbytes for a in arrays.values()) / 1e6,
+        "ours_mb": mb(out / "ds"), "hf_parquet_mb": mb(out / "hf"),
+        "raw_mb": sum(a.nbytes for a in arrays.values()) / 1e6,
     }
     r["ratio_read_seq_vs_raw"] = r["read_seq_fps"] / r["raw_copy_seq_fps"]
     r["ratio_read_seq_vs_hf"] = r["read_seq_fps"] / r["hf_seq_fps"]
@@ -146,11 +147,13 @@ def main():
     r["ratio_read_win_cold_vs_hf"] = r["read_win_cold_fps"] / r["hf_win_fps"]
     r["ratio_write_vs_raw"] = r["write_fps"] / r["raw_copy_seq_fps"]
     print(f"{'':<26}{'frames/s':>14}")
-    for k in ("write_fps", "read_seq_fps", "read_seq_dense_fps", "read_win_fps", "read_win_cold_fps", "raw_copy_seq_fps",
-              "raw_copy_win_fps", "hf_seq_fps", "hf_win_fps", "export_fps"):
+    for k in ("write_fps", "read_seq_fps", "read_seq_dense_fps", "read_win_fps", "read_win_cold_fps",
+              "raw_copy_seq_fps", "raw_copy_win_fps", "hf_seq_fps", "hf_win_fps", "export_fps"):
         print(f"{k:<26}{r[k]:>14,.0f}")
-    print(f"on disk: ours {r['ours_mb']:.1f} MB, exported Parquet {r['hf_parquet_mb']:.1f} MB, raw arrays {r['raw_mb']:.1f} MB")
-    print(f"ratios: read seq vs raw copy {r['ratio_read_seq_vs_raw']:.3f}, vs datasets {r['ratio_read_seq_vs_hf']:.2f}; "
+    print(f"on disk: ours {r['ours_mb']:.1f} MB, exported Parquet {r['hf_parquet_mb']:.1f} MB, "
+          f"raw arrays {r['raw_mb']:.1f} MB")
+    print(f"ratios: read seq vs raw copy {r['ratio_read_seq_vs_raw']:.3f}, "
+          f"vs datasets {r['ratio_read_seq_vs_hf']:.2f}; "
           f"windows vs datasets {r['ratio_read_win_vs_hf']:.2f} (cold {r['ratio_read_win_cold_vs_hf']:.2f}), "
           f"vs raw {r['ratio_read_win_vs_raw']:.3f}; "
           f"write vs raw copy {r['ratio_write_vs_raw']:.3f}")

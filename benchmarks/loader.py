@@ -94,7 +94,8 @@ def main() -> None:
     ap.add_argument("--seq", type=int, default=32)
     ap.add_argument("--repeat", type=int, default=5, help="interleaved passes per figure; the best counts")
     ap.add_argument("--train-steps", type=int, default=30, help="pretraining steps for the data-wait figure")
-    ap.add_argument("--decode-threads", type=int, default=1, help="decode threads of the ours_decode_ahead figure")
+    ap.add_argument("--decode-threads", type=int, default=1,
+                    help="decode threads of the ours_decode_ahead figure")
     ap.add_argument("--out", default="bench-out/loader")
     a = ap.parse_args()
     N = a.decode_threads
@@ -125,14 +126,17 @@ def main() -> None:
     nf, nt = best["nle"]
     fps = {k: f / t for k, (f, t) in best.items()}
     res = {"games": a.games, "B": a.batch, "T": a.seq, "repeat": a.repeat, "nle_threads": a.batch,
-           "ours_threads": "1 prefetch (inline: 0; decode_ahead: 1 prefetch + %d decode)" % N,
-           "nle_frames": nf, "nle_s": round(nt, 3), "nle_fps": round(fps["nle"]), "ours_frames": best["ours"][0],
+           "ours_threads": f"1 prefetch (inline: 0; decode_ahead: 1 prefetch + {N} decode)",
+           "nle_frames": nf, "nle_s": round(nt, 3), "nle_fps": round(fps["nle"]),
+           "ours_frames": best["ours"][0],
            "ours_s": round(best["ours"][1], 3), "ours_fps": round(fps["ours"]),
            "ours_inline_fps": round(fps["inline"]), "ours_decode_ahead_fps": round(fps["ahead"]),
            "ours_text_fps": round(fps["text"]),
-           "fps_ratio": round(fps["ours"] / fps["nle"], 2), "fps_ratio_inline": round(fps["inline"] / fps["nle"], 2),
+           "fps_ratio": round(fps["ours"] / fps["nle"], 2),
+           "fps_ratio_inline": round(fps["inline"] / fps["nle"], 2),
            "fps_ratio_decode_ahead": round(fps["ahead"] / fps["nle"], 2),
-           "fps_ratio_with_text": round(fps["text"] / fps["nle"], 2), "time_ratio": round(nt / best["ours"][1], 2)}
+           "fps_ratio_with_text": round(fps["text"] / fps["nle"], 2),
+           "time_ratio": round(nt / best["ours"][1], 2)}
     rows = [(f"TtyrecDataset ({a.batch} threads)", "nle"), ("ours (defaults: 1 prefetch thread)", "ours"),
             ("ours (no prefetch thread)", "inline"), (f"ours (1 prefetch + {N} decode)", "ahead"),
             ("ours (defaults, + message/status text)", "text")]
@@ -140,7 +144,8 @@ def main() -> None:
         f, t = best[k]
         print(f"{label:<40}{f:8d} frames {t:7.3f} s {round(fps[k]):9d} frames/s")
     print(f"ratio frames/s {res['fps_ratio']}x (no prefetch thread {res['fps_ratio_inline']}x, decode ahead "
-          f"{res['fps_ratio_decode_ahead']}x, with text {res['fps_ratio_with_text']}x), wall time for the same games "
+          f"{res['fps_ratio_decode_ahead']}x, with text {res['fps_ratio_with_text']}x), "
+          f"wall time for the same games "
           f"{res['time_ratio']}x; target frames/s >= 4x")
     res.update(data_wait(data, a.batch, a.seq, a.train_steps, out / "pretrain"))
     print(f"pretraining (NetHack model, B={a.batch}, T={a.seq}): {res['train_frames_per_s']} frames/s, "
@@ -159,7 +164,8 @@ def data_wait(data: Path, B: int, T: int, steps: int, run: Path) -> dict:
                             holdout=0.0, progress=False))
     rows = [r for r in read_metrics(run) if r["split"] == "train"][1:]   # the first row holds the warm-up
     wait = sum(r["data_wait_frac"] for r in rows) / len(rows)   # rows cover equal numbers of steps
-    return {"train_steps": steps, "train_frames_per_s": round(sum(r["frames_per_s"] for r in rows) / len(rows), 1),
+    return {"train_steps": steps,
+            "train_frames_per_s": round(sum(r["frames_per_s"] for r in rows) / len(rows), 1),
             "data_wait_frac": round(wait, 4)}
 
 

@@ -140,7 +140,7 @@ def run_pyavt(path, keep, colours=False):
     chars = np.full((ROWS, COLS), 32, np.uint8)
     colors = np.zeros((ROWS, COLS), np.int8)
     out, n = [], 0
-    for sec, usec, ch, data in _iter_tuples(path):
+    for _sec, _usec, ch, data in _iter_tuples(path):
         if ch != CH_OUTPUT or not data:
             continue
         lines, _ = vt.feed_str(dec(data))
@@ -172,7 +172,7 @@ def run_pyte(path, keep):
     stream = pyte.Stream(screen)
     dec = _decoder(geo)
     out, n = [], 0
-    for sec, usec, ch, data in _iter_tuples(path):
+    for _sec, _usec, ch, data in _iter_tuples(path):
         if ch != CH_OUTPUT or not data:
             continue
         stream.feed(dec(data))
@@ -239,7 +239,7 @@ def frames_of(name, path, nle_rows=ROWS, nle_cols=COLS):
     kf = None
     if detect(path).version > 1:  # keys follow the newest frame, as in ldd
         kf, f = [], -1
-        for sec, usec, ch, data in _iter_tuples(path):
+        for _sec, _usec, ch, data in _iter_tuples(path):
             if ch == CH_OUTPUT and data:
                 f += 1
             elif ch == CH_KEY and f >= 0:
@@ -266,12 +266,14 @@ def suite(name, d: Path) -> dict[str, bool]:
         res[f"{stem}.frame.10"] = len(ch) > 9 and _rows(ch[9])[:len(e)] == e
     stem = "2020-10-03.17_27_10"
     ch, cu, _, co = frames_of(name, d / f"{stem}.ttyrec.bz2", 25, 80)
-    colrows = [tuple(int(i) for i in x.split()) for x in (d / f"{stem}.rowscols.txt").read_text().splitlines()]
+    colrows = [tuple(int(i) for i in x.split())
+               for x in (d / f"{stem}.rowscols.txt").read_text().splitlines()]
     got = [(int(c), int(r)) for r, c in cu[:len(colrows)]]
     res["2020.rowscols(2431)"] = got == colrows
     res["2020.finalframe"] = len(ch) > 2430 and _rows(ch[2430]) == exp(f"{stem}.finalframe.txt")
     if co is not None and name != "ldd-python":
-        e = np.array([[int(c) for c in x.split(",")] for x in (d / f"{stem}.finalframe.colors.txt").read_text().splitlines()])
+        colour_rows = (d / f"{stem}.finalframe.colors.txt").read_text().splitlines()
+        e = np.array([[int(c) for c in x.split(",")] for x in colour_rows])
         if name.startswith("ldd"):
             bs = list(decode(d / f"{stem}.ttyrec.bz2", sgr="nle"))
             co = np.concatenate([b.tty_colors for b in bs])

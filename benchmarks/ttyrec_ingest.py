@@ -76,7 +76,8 @@ def main():
     files = nle_files + PUBLIC
     versions = [(f, detect(f).version) for f in files]
     mb = sum(f.stat().st_size for f in files) / 1e6
-    print(f"corpus: {len(nle_files)} NLE games + {len(PUBLIC)} public-server files, {mb:.1f} MB compressed", flush=True)
+    print(f"corpus: {len(nle_files)} NLE games + {len(PUBLIC)} public-server files, {mb:.1f} MB compressed",
+          flush=True)
 
     def timed(fn):
         t = time.perf_counter()
@@ -123,7 +124,8 @@ def main():
     res["time_ratio_ingest_2_vs_nle_decode"] = t_nle / runs[2]["seconds"]
     res["ratio_ingest_1_vs_nle_decode"] = res["ingest_1_worker_fps"] / res["nle_decode_fps"]
     res["ratio_ingest_2_vs_nle_decode"] = res["ingest_2_workers_fps"] / res["nle_decode_fps"]
-    res["ratio_ingest_1_one_thread_vs_nle_decode"] = res["ingest_1_worker_one_thread_fps"] / res["nle_decode_fps"]
+    res["ratio_ingest_1_one_thread_vs_nle_decode"] = (res["ingest_1_worker_one_thread_fps"]
+                                                      / res["nle_decode_fps"])
     res["ratio_decode_vs_nle_decode"] = res["ours_decode_fps"] / res["nle_decode_fps"]
     print(f"frames: NLE {n_nle} (it drops each file's last record), ours {n_dec}")
     for k in ("nle_decode_fps", "ours_decode_fps", "ingest_1_worker_fps", "ingest_2_workers_fps",
@@ -131,7 +133,8 @@ def main():
         print(f"{k:<32}{res[k]:>12,.0f} frames/s")
     print(f"ratios vs NLE decode-only: ingest 1 worker {res['ratio_ingest_1_vs_nle_decode']:.2f} "
           f"(one thread: {res['ratio_ingest_1_one_thread_vs_nle_decode']:.2f}), "
-          f"2 workers {res['ratio_ingest_2_vs_nle_decode']:.2f}, our decoder alone {res['ratio_decode_vs_nle_decode']:.2f}")
+          f"2 workers {res['ratio_ingest_2_vs_nle_decode']:.2f}, "
+          f"our decoder alone {res['ratio_decode_vs_nle_decode']:.2f}")
     print(f"time ratios (same files): ingest 1 worker {res['time_ratio_ingest_1_vs_nle_decode']:.2f}, "
           f"2 workers {res['time_ratio_ingest_2_vs_nle_decode']:.2f}")
     print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in res.items()}))
