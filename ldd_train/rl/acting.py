@@ -12,7 +12,8 @@ the start of the unroll, so the learner can replay it from exactly the state the
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any
+from collections.abc import Callable
 
 import numpy as np
 import torch

@@ -154,7 +154,7 @@ class ActorPool:
             dead = [i for i, p in enumerate(self.procs) if not p.is_alive()]
             if dead:
                 raise ActorError(f"actor {dead[0]} died (exit code {self.procs[dead[0]].exitcode}) without "
-                                   f"an error message")
+                                   f"an error message") from None
             return
         raise ActorError(f"actor {idx} failed:\n{tb.rstrip()}")
 

@@ -119,7 +119,7 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
                 for mb in perm.chunk(n_mb):
                     mb_d = mb.to(device)
                     mb_obs = {k: v.index_select(1, mb_d) for k, v in obs.items()}
-                    mb_state = map_state(state0, lambda x: x.index_select(0, mb_d))
+                    mb_state = map_state(state0, lambda x, rows=mb_d: x.index_select(0, rows))
                     o = agent(mb_obs, mb_state, done.index_select(1, mb_d))
                     logits, values = o.logits[:-1], o.value[:-1]
                     a = adv.index_select(1, mb_d)
