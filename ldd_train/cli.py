@@ -1,16 +1,53 @@
-"""`ldd-train`: training commands. Thin: parse options into the command's config and call the loop."""
+"""`ldd-train`: training commands. Thin: parse options into the command's config and call the loop.
+
+Errors: every command is a :class:`Command`: a bad setting (``ConfigError``) is a usage error (exit 2);
+bad input (``InputError``, a refused model file, a dataset ``ldd_data`` refuses) and OS errors are one
+``Error: PATH: problem`` line and exit 1, as in ``ldd-data``. Ranges are click types made from the
+config's field metadata."""
 import json
 import logging
 import sys
 
 import click
 
+from ldd_data import cli as data_cli
+
 from . import __version__
-from .config import PretrainConfig, click_options, from_options
+from .config import ConfigError, InputError, PretrainConfig, click_options, from_options
 from .rl.config import RLConfig
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class Command(click.Command):
+    """A command whose expected failures end as one line, never a traceback: a ``ConfigError`` is a
+    usage error (exit 2); ldd_train's ``InputError``, a refused model file, ``ldd_data``'s own errors
+    (a dataset it refuses, a held lock) and OS errors are ``Error: PATH: problem`` and exit 1."""
+
+    def invoke(self, ctx: click.Context):
+        from .runs import UnsafeFileError
+        try:
+            return super().invoke(ctx)
+        except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
+            raise
+        except ConfigError as e:
+            raise click.UsageError(str(e), ctx) from None
+        except OSError as e:
+            if e.errno is None and e.filename is None:  # ours: the message names its path already
+                raise click.ClickException(str(e)) from None
+            where = next((str(ctx.params[k]) for k in data_cli.PATH_PARAMS if ctx.params.get(k)), None)
+            raise click.ClickException(data_cli.os_error_message(e, where)) from None
+        except (InputError, UnsafeFileError) as e:
+            raise click.ClickException(str(e)) from None
+        except Exception as e:
+            if isinstance(e, data_cli._project_errors()):
+                raise click.ClickException(str(e)) from None
+            raise
+
+
+class Group(click.Group):
+    command_class = Command
+
+
+@click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="ldd-train")
 def main():
     """Dynamics pretraining, inverse-dynamics labelling and RL baselines on ldd datasets."""
@@ -31,12 +68,7 @@ def pretrain(resume, **options):
         raise click.UsageError("--dataset is required (a registry name, a path or a Hub repo id)")
     if resume and not cfg.out:
         raise click.UsageError("--resume needs --out RUN_DIR")
-    try:
-        result = run(cfg, resume=resume, changed=set(changes))
-    except (FileNotFoundError, FileExistsError, KeyError, ValueError) as e:
-        msg = e.args[0] if isinstance(e, KeyError) and e.args else e
-        click.echo(f"ldd-train pretrain: {msg}", err=True)
-        sys.exit(2)
+    result = run(cfg, resume=resume, changed=set(changes))  # errors: Command
     if result.get("rank", 0) == 0:
         click.echo(json.dumps(result, default=str))
 
@@ -45,21 +77,18 @@ def pretrain(resume, **options):
 @click.option("--model", "model_path", required=True,
               help="teacher file (RUN_DIR/teacher.pt) or checkpoint directory (RUN_DIR/checkpoints/<step>)")
 @click.option("--dataset", required=True, help="registry name, dataset directory or Hub repo id")
-@click.option("--batches", default=16, show_default=True, help="random windows batches to score")
-@click.option("--batch-size", default=16, show_default=True)
-@click.option("--seq-len", type=int, default=None,
+@click.option("--batches", type=click.IntRange(1), default=16, show_default=True,
+              help="random windows batches to score")
+@click.option("--batch-size", type=click.IntRange(1), default=16, show_default=True)
+@click.option("--seq-len", type=click.IntRange(1), default=None,
               help="transitions per window (default: the training run's)")
 @click.option("--split", default=None, help="only this split of the dataset")
-@click.option("--seed", default=1, show_default=True)
+@click.option("--seed", type=click.IntRange(0), default=1, show_default=True)
 def evaluate(model_path, dataset, batches, batch_size, seq_len, split, seed):
     """Next-observation accuracy of a trained model on a dataset (cell, changed-cell, and the copy
     baseline on the same cells). Prints one JSON object."""
     from .loops.evaluate import evaluate_teacher
-    try:
-        res = evaluate_teacher(model_path, dataset, batches, batch_size, seq_len, split=split, seed=seed)
-    except (FileNotFoundError, KeyError, ValueError) as e:
-        click.echo(f"ldd-train evaluate: {e.args[0] if isinstance(e, KeyError) and e.args else e}", err=True)
-        sys.exit(2)
+    res = evaluate_teacher(model_path, dataset, batches, batch_size, seq_len, split=split, seed=seed)
     click.echo(json.dumps(res))
 
 

@@ -1,5 +1,6 @@
 """Typed configs, one per command. The CLI options are generated from the dataclass fields (the
-``help`` metadata is the option's help), and the resolved config is saved in every run directory."""
+``help`` metadata is the option's help, ``low`` / ``high`` / ``choices`` its range, checked by click
+and again when a config is made in Python), and the resolved config is saved in every run directory."""
 from __future__ import annotations
 
 import dataclasses
@@ -11,8 +12,26 @@ from typing import Any
 import click
 
 
-def _help(text: str, **kw) -> Any:
-    return field(metadata={"help": text}, **kw)
+class ConfigError(ValueError):
+    """A setting that cannot work: out of range, or not with this dataset or run. A usage error
+    (``ldd-train`` exits 2); the message names the option."""
+
+
+class InputError(ValueError):
+    """Data or a file given to a command that it cannot use (no trainable transition, no run to
+    resume, not a model file). ``ldd-train`` prints it as one ``Error:`` line and exits 1."""
+
+
+def _help(text: str, *, low: float | None = None, high: float | None = None, low_open: bool = False,
+          high_open: bool = False, choices: tuple[str, ...] | None = None, **kw) -> Any:
+    """A field with its option's help and, optionally, its range (``low`` / ``high``, inclusive unless
+    ``*_open``) or its choices."""
+    meta = {"help": text}
+    if low is not None or high is not None:
+        meta["range"] = (low, high, low_open, high_open)
+    if choices is not None:
+        meta["choices"] = tuple(choices)
+    return field(metadata=meta, **kw)
 
 
 @dataclass
@@ -31,34 +50,81 @@ class PretrainConfig:
     drop: list = _help("fields to remove from the model's input, comma-separated (the language ablations: "
                        "message,status for NetHack no-msg,stats; caption for Touchdown no-desc)",
                        default_factory=list)
-    steps: int = _help("optimiser steps", default=1000)
-    batch_size: int = _help("windows per step, over all DDP processes", default=16)
-    seq_len: int = _help("transitions per window (the stream reads seq_len + 1 steps)", default=16)
+    steps: int = _help("optimiser steps", default=1000, low=1)
+    batch_size: int = _help("windows per step, over all DDP processes", default=16, low=1)
+    seq_len: int = _help("transitions per window (the stream reads seq_len + 1 steps)", default=16, low=1)
     loss_steps: int = _help("predict only the last N transitions of each window (0 = all); the core "
-                            "still reads the whole window", default=0)
+                            "still reads the whole window", default=0, low=0)
     mode: str = _help("window sampling: random (uniform windows) | lanes (episodes back to back)",
-                      default="random")
-    lr: float = _help("Adam learning rate", default=3e-4)
-    weight_decay: float = _help("AdamW weight decay", default=0.0)
-    grad_clip: float = _help("gradient norm clip (0 = off)", default=1.0)
-    seed: int = _help("seed of the model initialisation and the data order", default=0)
-    text_len: int = _help("tokens kept per step text field", default=32)
-    episode_text_len: int = _help("tokens kept per episode text field (manual, task)", default=128)
-    train_split: str = _help("split to train on (default: 'train' when the dataset has it and another split, "
-                             "else every episode minus the held-out ones)", default="")
-    eval_split: str = _help("held-out split (default: valid/validation/eval/test when there is a train "
-                            "split)", default="")
-    holdout: float = _help("fraction of episodes held out for evaluation when the dataset has no eval split",
-                           default=0.1)
-    eval_every: int = _help("steps between held-out evaluations (0 = only at the end)", default=200)
-    eval_batches: int = _help("batches per held-out evaluation", default=8)
-    checkpoint_every: int = _help("steps between checkpoints (0 = only at the end)", default=200)
-    keep_checkpoints: int = _help("checkpoints kept besides the last (0 = all)", default=3)
-    log_every: int = _help("steps between metric rows", default=10)
-    threads: int = _help("torch CPU threads per process (0 = torch's default)", default=0)
-    prefetch: int = _help("batches prepared ahead by the stream's background thread", default=2)
+                      default="random", choices=("random", "lanes"))
+    lr: float = _help("Adam learning rate", default=3e-4, low=0, low_open=True)
+    weight_decay: float = _help("AdamW weight decay", default=0.0, low=0)
+    grad_clip: float = _help("gradient norm clip (0 = off)", default=1.0, low=0)
+    seed: int = _help("seed of the model initialisation and the data order", default=0, low=0)
+    text_len: int = _help("tokens kept per step text field", default=32, low=1)
+    episode_text_len: int = _help("tokens kept per episode text field (manual, task)", default=128,
+                                low=1)
+    train_split: str = _help("split to train on (default: 'train' when the dataset has it; else every split "
+                             "that is not held out)", default="")
+    eval_split: str = _help("held-out split (default: the dataset's first of dev, val*, eval*, test* other "
+                            "than the training split; else a --holdout fraction of the training episodes)",
+                            default="")
+    holdout: float = _help("fraction of the training episodes held out for evaluation when the dataset has "
+                           "no held-out split", default=0.1, low=0, high=1, high_open=True)
+    eval_every: int = _help("steps between held-out evaluations (0 = only at the end)", default=200, low=0)
+    eval_batches: int = _help("batches per held-out evaluation", default=8, low=0)
+    checkpoint_every: int = _help("steps between checkpoints (0 = only at the end)", default=200, low=0)
+    keep_checkpoints: int = _help("checkpoints kept besides the last (0 = all)", default=3, low=0)
+    log_every: int = _help("steps between metric rows", default=10, low=1)
+    threads: int = _help("torch CPU threads per process (0 = torch's default)", default=0, low=0)
+    prefetch: int = _help("batches prepared ahead by the stream's background thread", default=2, low=0)
     device: str = _help("cpu | cuda | cuda:N", default="cpu")
     progress: bool = _help("show a progress bar", default=True)
+
+    def __post_init__(self):
+        check_ranges(self)
+        if self.loss_steps > self.seq_len:
+            raise ConfigError(f"--loss-steps {self.loss_steps}: more than the window's {self.seq_len} "
+                              f"transitions (--seq-len)")
+
+
+def option_name(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _range_text(low, high, low_open, high_open) -> str:
+    parts = []
+    if low is not None:
+        parts.append(f"{'>' if low_open else '>='} {low}")
+    if high is not None:
+        parts.append(f"{'<' if high_open else '<='} {high}")
+    return " and ".join(parts)
+
+
+def check_ranges(cfg) -> None:
+    """Raise :class:`ConfigError` naming the option when a field is outside its ``low`` / ``high`` /
+    ``choices`` (what the click types check on the command line, for configs made in Python)."""
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if "choices" in f.metadata and v not in f.metadata["choices"]:
+            raise ConfigError(f"{option_name(f.name)} {v!r}: not one of {', '.join(f.metadata['choices'])}")
+        if "range" not in f.metadata or v is None:
+            continue
+        low, high, low_open, high_open = f.metadata["range"]
+        if ((low is not None and (v < low or (low_open and v == low)))
+                or (high is not None and (v > high or (high_open and v == high)))):
+            raise ConfigError(f"{option_name(f.name)} {v}: must be {_range_text(*f.metadata['range'])}")
+
+
+def _click_type(typ, meta: dict):
+    """The click type of a field: its range or choices when it has them."""
+    if "choices" in meta:
+        return click.Choice(meta["choices"])
+    if "range" in meta and typ in (int, float):
+        low, high, low_open, high_open = meta["range"]
+        kind = click.IntRange if typ is int else click.FloatRange
+        return kind(low, high, min_open=low_open, max_open=high_open)
+    return typ
 
 
 def _parse_kv(items: tuple[str, ...], name: str) -> dict:
@@ -92,7 +158,7 @@ def click_options(cls, skip: tuple[str, ...] = ()):
             elif typ is list:
                 fn = click.option(flag, default=None, help=help_)(fn)
             else:
-                fn = click.option(flag, type=typ, default=None, help=help_)(fn)
+                fn = click.option(flag, type=_click_type(typ, f.metadata), default=None, help=help_)(fn)
         return fn
     return deco
 

@@ -25,7 +25,7 @@ import ldd_data
 from ldd_data.format.schema import EPISODE_LANGUAGE
 
 from .. import __version__
-from ..config import PretrainConfig, from_dict, to_dict
+from ..config import ConfigError, InputError, PretrainConfig, from_dict, to_dict
 from ..data import WindowStream
 from ..evaluation import accumulate, batch_terms, evaluate, new_sums, reduce_sums, summarise
 from ..models import ENCODERS, DynamicsModel, FieldInfo, default_encoder, save_teacher
@@ -35,7 +35,9 @@ from ..runs import Metrics, RunDir, rng_state, set_rng_state
 log = logging.getLogger(__name__)
 
 CHECKPOINT_VERSION = 2  # 2: plain data only (RNG states as tensors and lists), vocabularies included
-EVAL_SPLITS = ("valid", "validation", "eval", "test")
+# split names that are held out, best first (a dataset's dev split, then val*, eval*, test*): the
+# environments write train/dev/test, Messenger val, ALFRED valid_seen/valid_unseen/tests_*
+HELD_OUT_PREFIXES = ("dev", "val", "eval", "test")
 # settings a resumed run may change; anything else must match the saved config
 RESUMABLE_CHANGES = {"steps", "eval_every", "checkpoint_every", "log_every", "progress", "threads",
                      "prefetch", "device", "keep_checkpoints"}
@@ -44,20 +46,101 @@ METRIC_COLUMNS = ["loss", "cell_acc", "changed_acc", "copy_acc", "cells", "chang
 
 
 # --------------------------------------------------------------------------- setup
+def held_out_splits(names) -> list[str]:
+    """The split names that mean held-out data, best first (dev, val*, eval*, test*, then by name)."""
+    def rank(name: str) -> int | None:
+        return next((i for i, p in enumerate(HELD_OUT_PREFIXES) if name.lower().startswith(p)), None)
+    return sorted((n for n in names if rank(n) is not None), key=lambda n: (rank(n), n))
+
+
 def episode_sets(ds, cfg: PretrainConfig) -> tuple[dict, dict]:
-    """Stream arguments selecting the training and held-out episodes."""
-    splits = list(ds.manifest.get("splits") or [])
-    if cfg.train_split or cfg.eval_split:
-        return {"split": cfg.train_split or None}, {"split": cfg.eval_split or None}
-    held = [s for s in EVAL_SPLITS if s in splits]
-    if "train" in splits and held:
-        return {"split": "train"}, {"split": held[0]}
-    ids = np.asarray(ds.episode_ids())
+    """The training and held-out episodes: ``{"split": name | None, "episodes": sorted ids}`` each, plus
+    ``"whole": True`` where the set is a whole split and ``"holdout"`` / ``"of"`` for a seeded
+    ``--holdout`` fraction of the training split. Rule: train on ``--train-split``, else on ``train``
+    when the dataset has it, else on every split whose name does not mean held-out; hold out
+    ``--eval-split``, else the best held-out split other than the training one (dev before val*,
+    eval*, test*), else a ``--holdout`` fraction of the training episodes. The two never overlap."""
+    ep = ds.episodes
+    ids = ep["episode_id"].to_numpy()
+    col = np.asarray(ep["split"].to_pylist(), dtype=object)
+    names = list(dict.fromkeys(col.tolist()))
+    for opt, want in (("--train-split", cfg.train_split), ("--eval-split", cfg.eval_split)):
+        if want and want not in names:
+            raise ConfigError(f"{opt} {want}: {ds.name} has no such split "
+                              f"(its splits: {', '.join(names) or 'none'})")
+    if cfg.train_split and cfg.train_split == cfg.eval_split:
+        raise ConfigError(f"--train-split and --eval-split are both {cfg.train_split!r}: the held-out "
+                          f"episodes would be trained on")
+    held = held_out_splits(names)
+    train_name = cfg.train_split or ("train" if "train" in names and cfg.eval_split != "train" else None)
+    eval_name = cfg.eval_split or next((n for n in held if n != train_name), None)
+    if train_name is not None:
+        rows = col == train_name
+    else:  # every split that is not held out; a dataset of held-out splits only trains on the others
+        rows = ~np.isin(col, [*held, eval_name])
+        if not rows.any():
+            rows = col != eval_name
+        if not rows.any():  # one split, named like a held-out one: split it by --holdout
+            if cfg.eval_split:
+                raise ConfigError(f"--eval-split {cfg.eval_split}: it is every episode of {ds.name}, "
+                                  f"none would be left to train on")
+            rows, eval_name = np.ones(len(col), bool), None
+        left = list(dict.fromkeys(col[rows].tolist()))
+        train_name = left[0] if len(left) == 1 else None
+    train_ids = np.sort(ids[rows])
+    if eval_name is not None:
+        return ({"split": train_name, "episodes": train_ids.tolist(), "whole": train_name is not None},
+                {"split": eval_name, "episodes": np.sort(ids[col == eval_name]).tolist(), "whole": True})
     rng = np.random.default_rng([cfg.seed, 7])
-    n_eval = round(len(ids) * cfg.holdout) if len(ids) > 1 else 0
-    n_eval = min(max(n_eval, 1 if cfg.holdout > 0 and len(ids) > 1 else 0), len(ids) - 1)
-    perm = rng.permutation(ids)
-    return {"episodes": sorted(perm[n_eval:].tolist())}, {"episodes": sorted(perm[:n_eval].tolist())}
+    n = len(train_ids)
+    n_eval = round(n * cfg.holdout) if n > 1 else 0
+    n_eval = min(max(n_eval, 1 if cfg.holdout > 0 and n > 1 else 0), n - 1) if n else 0
+    perm = rng.permutation(train_ids)
+    return ({"split": train_name, "episodes": sorted(perm[n_eval:].tolist()), "whole": n_eval == 0 and
+             train_name is not None},
+            {"split": train_name, "episodes": sorted(perm[:n_eval].tolist()), "holdout": cfg.holdout,
+             "of": train_name or "all"})
+
+
+def selection_summary(sel: dict) -> dict:
+    """What config.json says of an episode set: its split by name (or the fraction held out of which
+    split), and how many episodes."""
+    if "holdout" in sel:
+        return {"holdout": sel["holdout"], "of": sel["of"], "episodes": len(sel["episodes"])}
+    return {"split": sel["split"], "episodes": len(sel["episodes"])}
+
+
+def stream_selection(sel: dict) -> dict:
+    """The WindowStream arguments of an episode set (a whole split by its name alone, so the stream's
+    cursor reads as it did before episode lists were recorded)."""
+    if sel.get("whole"):
+        return {"split": sel["split"], "episodes": None}
+    return {"split": None, "episodes": sel["episodes"]}
+
+
+def check_episodes(ds, where: str, train_sel: dict, eval_sel: dict, cfg: PretrainConfig) -> None:
+    """Refuse a training set without a transition to learn; warn at start about an empty held-out set
+    and about windows longer than every episode."""
+    ep = ds.episodes
+    length = dict(zip(ep["episode_id"].to_numpy().tolist(), ep["length"].to_numpy().tolist()))
+    train_len = [length[i] for i in train_sel["episodes"]]
+    if not train_len:
+        raise InputError(f"{where}: no training episodes ({selection_summary(train_sel)})")
+    if max(train_len) < 2:
+        raise InputError(f"{where}: no trainable transition: each of the {len(train_len)} training "
+                         f"episodes has a single step (a transition needs two)")
+    what = f"split {eval_sel['split']!r}" if "holdout" not in eval_sel else f"--holdout {cfg.holdout}"
+    eval_len = [length[i] for i in eval_sel["episodes"]]
+    if not eval_len:
+        log.warning("%s: no held-out episodes (%s): the run reports no evaluation", where, what)
+    elif max(eval_len) < 2:
+        log.warning("%s: the held-out episodes (%s) have a single step each: nothing to evaluate",
+                    where, what)
+    for name, lens in (("training", train_len), ("held-out", eval_len)):
+        if lens and max(lens) < cfg.seq_len + 1:
+            log.warning("%s: windows of %d steps (--seq-len %d + 1) are longer than every %s episode "
+                        "(the longest has %d): each window is one whole episode, padded", where,
+                        cfg.seq_len + 1, cfg.seq_len, name, max(lens))
 
 
 def available_fields(ds) -> dict[str, str]:
@@ -76,16 +159,17 @@ def choose_fields(ds, cfg: PretrainConfig) -> tuple[str, str, list[str], list[st
     drop = set(cfg.drop)
     unknown = drop - set(avail)
     if unknown:
-        raise KeyError(f"{ds.name}: cannot drop {sorted(unknown)}: no such fields (fields: {sorted(avail)})")
+        raise ConfigError(f"--drop: {ds.name}: cannot drop {sorted(unknown)}: no such fields "
+                          f"(fields: {sorted(avail)})")
     encoder = cfg.model or default_encoder(avail)
     if encoder not in ENCODERS:
-        raise KeyError(f"unknown model {encoder!r}; known: {sorted(ENCODERS)}")
+        raise ConfigError(f"--model: unknown model {encoder!r}; known: {sorted(ENCODERS)}")
     target = cfg.target or ("tty_chars" if "tty_chars" in avail else
                             next((n for n, k in avail.items() if k == "grid"), "observation"))
     if target not in avail:
-        raise KeyError(f"{ds.name}: no target field {target!r} (fields: {sorted(avail)})")
+        raise ConfigError(f"--target: {ds.name}: no target field {target!r} (fields: {sorted(avail)})")
     if target in drop:
-        raise ValueError(f"--drop {target}: the prediction target cannot be dropped")
+        raise ConfigError(f"--drop {target}: the prediction target cannot be dropped")
     wanted = [n for n in ENCODERS[encoder].wants(avail) if n not in drop]
     if target not in wanted:
         wanted.insert(0, target)
@@ -136,14 +220,17 @@ def resolve_config(cfg: PretrainConfig, changed: set[str], resume: bool
     run = RunDir(out)
     step = run.last_step()
     if step is not None and not resume:
-        raise FileExistsError(f"{out} already holds a run (checkpoint {step}); pass --resume to continue it "
-                              f"or choose another --out")
+        raise ConfigError(f"{out} already holds a run (checkpoint {step}); pass --resume to continue it "
+                          f"or choose another --out")
+    if resume and step is None and not (run.path / "config.json").exists():
+        what = "no such directory" if not run.path.exists() else "no run there (no config.json or checkpoint)"
+        raise InputError(f"{out}: --resume: {what}; start a run there without --resume")
     if resume and (run.path / "config.json").exists():
         saved = from_dict(PretrainConfig, run.read_json("config.json")["config"])
         clash = {k: (getattr(saved, k), getattr(cfg, k)) for k in changed - RESUMABLE_CHANGES
                  if getattr(saved, k) != getattr(cfg, k) and k != "out"}
         if clash:
-            raise ValueError(f"--resume: these settings differ from the saved run {out}: {clash}")
+            raise ConfigError(f"--resume: these settings differ from the saved run {out}: {clash}")
         cfg = dataclasses.replace(saved, **{k: getattr(cfg, k) for k in changed & RESUMABLE_CHANGES})
     return cfg, run, step if resume else None
 
@@ -154,25 +241,31 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
     cfg, run, start = resolve_config(cfg, set(changed or ()), resume)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    device = torch.device(cfg.device)
+    try:
+        device = torch.device(cfg.device)
+    except RuntimeError as e:
+        raise ConfigError(f"--device {cfg.device}: {str(e).splitlines()[0]}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"--device {cfg.device}: this torch has no CUDA device (torch {torch.__version__})")
     if cfg.batch_size % world:
-        raise ValueError(f"--batch-size {cfg.batch_size} does not divide over {world} processes")
+        raise ConfigError(f"--batch-size {cfg.batch_size} does not divide over {world} processes")
     source = resolve(cfg.dataset)
     ds = ldd_data.open(source)
     encoder, target, step_fields, episode_text = choose_fields(ds, cfg)
     train_sel, eval_sel = episode_sets(ds, cfg)
+    check_episodes(ds, source, train_sel, eval_sel, cfg)
+    if rank == 0:
+        log.info("training on %s; held out: %s", selection_summary(train_sel), selection_summary(eval_sel))
 
     def stream(sel: dict, **kw) -> WindowStream:
         s = WindowStream(ds, batch_size=kw.pop("batch_size", cfg.batch_size // world),
                          seq_len=cfg.seq_len + 1, fields=step_fields, text_len=cfg.text_len,
                          episode_text=episode_text, episode_text_len=cfg.episode_text_len,
-                         split=sel.get("split"), episodes=sel.get("episodes"), **kw)
+                         **stream_selection(sel), **kw)
         return s
 
     train = stream(train_sel, mode=cfg.mode, seed=cfg.seed, rank=rank, world_size=world,
                    prefetch=cfg.prefetch)
-    if train.num_episodes == 0:
-        raise ValueError(f"{ds.name}: no training episodes (selection {train_sel})")
 
     def eval_stream() -> WindowStream | None:
         if eval_sel.get("episodes") == [] or cfg.eval_batches <= 0:
@@ -183,7 +276,12 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
 
     torch.manual_seed(cfg.seed)
     infos = field_infos(train, episode_text)
-    model = DynamicsModel(encoder, infos, target, cfg.model_args, cfg.head_args).to(device)
+    try:
+        model = DynamicsModel(encoder, infos, target, cfg.model_args, cfg.head_args).to(device)
+    except (TypeError, ValueError, RuntimeError) as e:  # a setting the encoder or decoder cannot take
+        why = f"{type(e).__name__}: {str(e).splitlines()[0][:160]}" if str(e) else type(e).__name__
+        raise ConfigError(f"--model-args {cfg.model_args} / --head-args {cfg.head_args}: the {encoder} "
+                          f"model cannot be built with them ({why})") from None
     ignore = 0 if infos[target].kind in ("text", "episode_text") else None
     inputs = model.inputs
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -193,11 +291,11 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
     if start is not None:
         ck = run.load(start)
         if ck.get("version") != CHECKPOINT_VERSION:
-            raise ValueError(f"{run.path}: checkpoint {start} has format {ck.get('version')}, this ldd reads "
+            raise InputError(f"{run.path}: checkpoint {start} has format {ck.get('version')}, this ldd reads "
                              f"format {CHECKPOINT_VERSION}")
         if len(ck["streams"]) != world:
-            raise ValueError(f"{run.path}: checkpoint {start} was written by {len(ck['streams'])} processes; "
-                             f"resume it with the same number (this run has {world})")
+            raise ConfigError(f"{run.path}: checkpoint {start} was written by {len(ck['streams'])} "
+                              f"processes; resume it with the same number (this run has {world})")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         train.load_state_dict(ck["streams"][rank])
@@ -208,10 +306,13 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
             "config": to_dict(cfg), "model": model.spec(), "parameters": model.parameter_counts(),
             "dataset": {"source": source, "name": ds.name, "fields": step_fields,
                         "episode_text": episode_text,
-                        "train": {k: (len(v) if k == "episodes" else v) for k, v in train_sel.items()},
-                        "eval": {k: (len(v) if k == "episodes" else v) for k, v in eval_sel.items()}},
+                        "train": selection_summary(train_sel), "eval": selection_summary(eval_sel)},
             "world_size": world, "ldd_version": __version__, "torch": torch.__version__,
             "command": " ".join(sys.argv)})
+        # exactly which episodes trained and which were held out (by id), so a result can be audited
+        run.write_json("episodes.json", {
+            "train": {**selection_summary(train_sel), "episode_ids": train_sel["episodes"]},
+            "eval": {**selection_summary(eval_sel), "episode_ids": eval_sel["episodes"]}})
         metrics = Metrics(run, METRIC_COLUMNS,
                           resume_step=start if start is not None else (-1 if resume else None))
     if start is not None and rank == 0:

@@ -156,7 +156,7 @@ def test_ddp_two_processes_match_one(tmp_path):
 
 def test_cli_errors_and_registry(tiny, tmp_path, monkeypatch):
     r = CliRunner().invoke(main, ["pretrain", "--dataset", str(tmp_path / "nope")])
-    assert r.exit_code == 2 and "neither a path nor a registered dataset" in r.output
+    assert r.exit_code == 1 and "neither a path nor a registered dataset" in r.output
     r = CliRunner().invoke(main, ["pretrain", "--dataset", tiny, "--drop", "hp", "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "cannot drop ['hp']" in r.output
     r = CliRunner().invoke(main, ["pretrain", "--dataset", tiny, "--drop", "grid", "--out", str(tmp_path / "x")])
@@ -167,7 +167,7 @@ def test_cli_errors_and_registry(tiny, tmp_path, monkeypatch):
     monkeypatch.setenv("LDD_DATASETS", str(reg))
     monkeypatch.setenv("LDD_DATA_ROOT", str(tmp_path / "root"))
     r = CliRunner().invoke(main, ["pretrain", "--dataset", "toy", "--out", str(tmp_path / "x")])
-    assert r.exit_code == 2 and "make toy" in r.output
+    assert r.exit_code == 1 and "make toy" in r.output
     (tmp_path / "root").mkdir()
     os.symlink(tiny, tmp_path / "root" / "toy")
     out = tmp_path / "reg"
@@ -197,7 +197,8 @@ def test_nethack_beats_copying_on_held_out_games(tmp_path):
                                   seq_len=4, lr=2e-3, log_every=20, eval_every=0, eval_batches=6, holdout=0.2,
                                   progress=False, threads=1, model_args={"hidden": 64, "channels": 16}))
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert cfg["dataset"]["eval"] == {"episodes": 2} and cfg["model"]["encoder"] == "nethack"
+    assert cfg["dataset"]["eval"] == {"holdout": 0.2, "of": "train", "episodes": 2}
+    assert cfg["model"]["encoder"] == "nethack"
     ev = res["eval"]
     assert ev["cells"] == 6 * 8 * 4 * 24 * 80
     assert ev["cell_acc"] > ev["copy_acc"], ev
@@ -278,4 +279,4 @@ def test_evaluate_a_teacher_on_another_dataset(tiny, tmp_path):
         w.add_episode(Episode(steps={"grid": synthetic.episode("up", (0, 0), 6, (1, 1)).steps["grid"]}, source="t"))
     r = CliRunner().invoke(main, ["evaluate", "--model", str(tmp_path / "run" / "teacher.pt"),
                                   "--dataset", str(tmp_path / "bare")])
-    assert r.exit_code == 2 and "note" in r.output and "does not have" in r.output
+    assert r.exit_code == 1 and "note" in r.output and "does not have" in r.output
