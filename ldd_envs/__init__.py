@@ -82,7 +82,8 @@ def make_policy(name: str, env: LddEnv, seed: int | None = None) -> Policy:
         from .checkpoint import CheckpointPolicy
         return CheckpointPolicy(name, seed=seed)
     extra = sorted(POLICIES.get(env.env_id, {}))
-    raise ValueError(f"policy {name!r} for {env.env_id}: use expert, random{''.join(', ' + p for p in extra)} "
+    raise ValueError(f"policy {name!r} for {env.env_id}: use expert, "
+                     f"random{''.join(', ' + p for p in extra)} "
                      f"or the path of an exported policy (ldd_envs/checkpoint.py)")
 
 
@@ -90,5 +91,5 @@ register("nethack", "ldd_envs.nethack:NetHackEnv", policies={"walk": "ldd_envs.n
 register("two-exits-v0", "ldd_envs.exits:TwoExitsEnv", expert="ldd_envs.exits:ExitsExpert")
 
 
-__all__ = ["LddEnv", "Policy", "RandomPolicy", "REGISTRY", "EXPERTS", "POLICIES", "register", "make", "make_policy",
-           "env_ids", "env_class"]
+__all__ = ["LddEnv", "Policy", "RandomPolicy", "REGISTRY", "EXPERTS", "POLICIES", "register", "make",
+           "make_policy", "env_ids", "env_class"]

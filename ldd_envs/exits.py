@@ -60,7 +60,8 @@ def texts(split: str) -> list[str]:
 class TwoExitsEnv(LddEnv):
     fields: ClassVar[list] = []  # set below (needs ldd_data)
 
-    def __init__(self, split: str = "train", max_steps: int = 8, width: int = W, render_mode: str | None = None):
+    def __init__(self, split: str = "train", max_steps: int = 8, width: int = W,
+                 render_mode: str | None = None):
         if split not in _SPLIT_INDEX:
             raise ValueError(f"split must be one of {SPLITS}, not {split!r}")
         if max_steps < 1:
@@ -130,7 +131,8 @@ class TwoExitsEnv(LddEnv):
         return {"task": self.task}
 
     def render(self) -> str:
-        chars = {FLOOR: ".", WALL: "#", AGENT: "@", **{DOOR_BASE + i: c[0].upper() for i, c in enumerate(COLOURS)}}
+        chars = {FLOOR: ".", WALL: "#", AGENT: "@",
+                 **{DOOR_BASE + i: c[0].upper() for i, c in enumerate(COLOURS)}}
         rows = [" ".join(chars[int(v)] for v in row) for row in self._obs()["symbols"]]
         return "\n".join([f"step {self.t}/{self.max_steps}  task: {self.task}"] + rows)
 

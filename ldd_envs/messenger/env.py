@@ -273,7 +273,8 @@ class MessengerEnv(LddEnv):
             if e.alive:
                 rows[e.pos[0]][e.pos[1]] = RENDER_CHAR[e.name]
         rows[self.agent[0]][self.agent[1]] = "&" if self.has_message else "@"
-        legend = ", ".join(f"{RENDER_CHAR[e.name]}={e.name} ({e.role}, {e.movement}{'' if e.alive else ', taken'})"
+        legend = ", ".join(f"{RENDER_CHAR[e.name]}={e.name} "
+                           f"({e.role}, {e.movement}{'' if e.alive else ', taken'})"
                            for e in self.entities)
         return "\n".join("".join(r) for r in rows) + \
             f"\n@/&=agent without/with message; {legend}; t={self.t}/{self.max_steps}\n"

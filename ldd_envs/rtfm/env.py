@@ -168,7 +168,8 @@ _CHARSET = string.ascii_lowercase + " ,."
 
 
 def _allowed_facts():
-    """Deterministic fact-level split: {'train'|'eval': (modifier -> allowed elements, kind -> allowed groups)}."""
+    """Deterministic fact-level split:
+    {'train'|'eval': (modifier -> allowed elements, kind -> allowed groups)}."""
     mods = list(range(len(MODIFIERS)))
     random.Random(2022).shuffle(mods)
     kinds = list(range(len(MONSTERS)))
@@ -261,11 +262,15 @@ class RtfmEnv(LddEnv):
         if split not in _SPLIT_INDEX:
             raise ValueError(f"split must be one of {SPLITS}, not {split!r}")
         self.stage, self.split = stage, split
-        self.max_steps, self.time_penalty, self.move_prob = int(max_steps), float(time_penalty), float(move_prob)
+        self.max_steps, self.time_penalty = int(max_steps), float(time_penalty)
+        self.move_prob = float(move_prob)
         self.render_mode = render_mode
         self._mod_pool, self._kind_pool = POOLS[_SPLIT_POOL[split]]
         self.action_space = gym.spaces.Discrete(N_ACTIONS)
-        text = lambda n: gym.spaces.Text(n, min_length=0, charset=_CHARSET)
+
+        def text(n):
+            return gym.spaces.Text(n, min_length=0, charset=_CHARSET)
+
         self.observation_space = gym.spaces.Dict({
             "symbols": gym.spaces.Box(0, N_IDS - 1, (H, W, 2), np.uint8),
             "manual": text(400), "task": text(40), "inventory": text(40),
@@ -343,7 +348,10 @@ class RtfmEnv(LddEnv):
 
         ``good`` / ``bad`` of None leave that item where it is; the inventory is emptied. Returns the
         new observation."""
-        cell = lambda rc: rc[0] * W + rc[1]
+
+        def cell(rc):
+            return rc[0] * W + rc[1]
+
         items = {it.role: (p, it) for p, it in self.items.items()}
         if self.inventory is not None:
             items.setdefault(self.inventory.role, (None, self.inventory))

@@ -109,7 +109,10 @@ class RtfmExpert(Policy):
             if dist is not None:
                 if q not in dist:
                     continue
-                step_cost = (1.0 + HAZARD_WEIGHT * hazard.get(a, 0.0)) if act == 0 else _enter_cost(q, goal, bad_items, hazard)
+                if act == 0:
+                    step_cost = 1.0 + HAZARD_WEIGHT * hazard.get(a, 0.0)
+                else:
+                    step_cost = _enter_cost(q, goal, bad_items, hazard)
                 key = (step_cost + dist[q], act)
             else:  # no reachable goal (e.g. the good item lies under a monster): stay safe and far
                 if q != a and q in bad_items:

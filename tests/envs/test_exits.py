@@ -60,7 +60,8 @@ def test_held_out_texts_are_never_seen_in_training_but_use_its_words():
     assert not train & test and set(exits.texts("dev")) == test
     words = {w for t in train for w in t.split()}
     assert {w for t in test for w in t.split()} <= words
-    seen = {s: {exits.TwoExitsEnv(split=s).reset(seed=i)[0]["task"] for i in range(300)} for s in exits.SPLITS}
+    seen = {s: {exits.TwoExitsEnv(split=s).reset(seed=i)[0]["task"] for i in range(300)}
+            for s in exits.SPLITS}
     assert seen["train"] == train and seen["test"] == test and seen["dev"] == test
     a, b = exits.TwoExitsEnv(split="dev"), exits.TwoExitsEnv(split="test")
     assert [a.reset(seed=i)[0]["task"] for i in range(20)] != [b.reset(seed=i)[0]["task"] for i in range(20)]
@@ -107,8 +108,10 @@ def test_rollouts_become_a_dataset(tmp_path):
 def test_width_sets_the_walk():
     env = exits.TwoExitsEnv(width=7)
     obs, _ = env.reset(seed=1)
-    assert obs["symbols"].shape == (3, 7) and env.fields[0].shape == (3, 7) and env.observation_space.contains(obs)
-    assert exits.TwoExitsEnv.fields[0].shape == (3, 3) == exits.TwoExitsEnv().reset(seed=0)[0]["symbols"].shape
+    assert obs["symbols"].shape == (3, 7) and env.fields[0].shape == (3, 7)
+    assert env.observation_space.contains(obs)
+    assert (exits.TwoExitsEnv.fields[0].shape == (3, 3)
+            == exits.TwoExitsEnv().reset(seed=0)[0]["symbols"].shape)
     for _ in range(2):
         env.step(exits.ExitsExpert().act(obs, env))
     _, r, term, _, info = env.step(exits.ExitsExpert().act(obs, env))

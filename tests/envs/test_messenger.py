@@ -38,7 +38,8 @@ def test_registry_observation_and_fields():
     for env_id in ("messenger-stage1", "messenger-stage2"):
         env = ldd_envs.make(env_id)
         obs, info = env.reset(seed=3)
-        assert set(obs) == {"symbols", "manual", "action_mask"} and {f.name for f in env.fields} == {"symbols"}
+        assert set(obs) == {"symbols", "manual", "action_mask"}
+        assert {f.name for f in env.fields} == {"symbols"}
         assert set(env.step_values(obs)) == {"symbols"}
         s = obs["symbols"]
         assert s.shape == (10, 10, 3) and s.dtype == np.uint8 and obs["action_mask"].dtype == bool
@@ -66,14 +67,16 @@ def test_stage1_layout_and_message_start_probability():
 def test_stage1_contacts():
     env = MessengerEnv(stage=1)
     cases = [(False, "message", 1.0, True, "message"), (True, "goal", 1.0, True, "delivered"),
-             (False, "goal", -1.0, False, "goal_without_message"), (True, "message", -1.0, False, "message_twice"),
+             (False, "goal", -1.0, False, "goal_without_message"),
+             (True, "message", -1.0, False, "message_twice"),
              (False, "enemy", -1.0, False, "enemy"), (True, "enemy", -1.0, False, "enemy")]
     for has, role, reward, won, reason in cases:
         env.reset(seed=0)
         others = far(env, *[r for r in ("enemy", "message", "goal") if r != role])
         obs = place(env, (5, 5), has, **{role: ((4, 5), "immovable")}, **others)
         obs, r, term, trunc, info = env.step(UP)
-        assert (r, term, trunc, info["won"], info["lost"], info["reason"]) == (reward, True, False, won, not won, reason)
+        assert ((r, term, trunc, info["won"], info["lost"], info["reason"])
+                == (reward, True, False, won, not won, reason))
 
 
 def test_stage2_pickup_then_delivery():
@@ -171,8 +174,9 @@ def test_timeout(stage, limit):
 @needs_data
 def test_split_role_assignments_match_games_json():
     games = json.loads((DATA / "games.json").read_text())
-    want = {"train": games["train_multi_comb"] + games["train_single_comb"], "train_mc": games["train_multi_comb"],
-            "train_sc": games["train_single_comb"], "val": games["val"], "test": games["test"]}
+    want = {"train": games["train_multi_comb"] + games["train_single_comb"],
+            "train_mc": games["train_multi_comb"], "train_sc": games["train_single_comb"],
+            "val": games["val"], "test": games["test"]}
     for split, triples in want.items():
         assert load_games(split, DATA / "games.json") == [tuple(t) for t in triples]
         env = MessengerEnv(stage=2, split=split, text_path=str(DATA))
@@ -191,20 +195,21 @@ def test_fallback_splits_are_disjoint():
 
 
 def test_identical_seeds_identical_trajectories():
+    def trajectory(stage, seed):
+        env = MessengerEnv(stage=stage)
+        pol = RandomPolicy(seed)
+        obs, _ = env.reset(seed=seed)
+        out = [(obs["symbols"].tobytes(), obs["manual"])]
+        done = False
+        while not done:
+            obs, r, term, trunc, info = env.step(pol.act(obs, env))
+            out.append((obs["symbols"].tobytes(), r, info["reason"]))
+            done = term or trunc
+        return out
+
     for stage in (1, 2):
-        def trajectory(seed):
-            env = MessengerEnv(stage=stage)
-            pol = RandomPolicy(seed)
-            obs, _ = env.reset(seed=seed)
-            out = [(obs["symbols"].tobytes(), obs["manual"])]
-            done = False
-            while not done:
-                obs, r, term, trunc, info = env.step(pol.act(obs, env))
-                out.append((obs["symbols"].tobytes(), r, info["reason"]))
-                done = term or trunc
-            return out
-        assert trajectory(11) == trajectory(11)
-        assert trajectory(11) != trajectory(12)
+        assert trajectory(stage, 11) == trajectory(stage, 11)
+        assert trajectory(stage, 11) != trajectory(stage, 12)
 
 
 def test_generated_descriptions():

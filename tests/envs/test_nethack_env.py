@@ -25,7 +25,8 @@ def test_observation_has_exactly_the_dataset_fields():
         frames.append(obs["tty_chars"])
         # the same functions a ttyrec ingest uses give the same language
         lang = language_fields(obs["tty_chars"][None])
-        assert all(obs[k] == lang[k][0] for k in lang), {k: (obs[k], lang[k][0]) for k in lang if obs[k] != lang[k][0]}
+        differ = {k: (obs[k], lang[k][0]) for k in lang if obs[k] != lang[k][0]}
+        assert not differ, differ
         assert info["key"] in env.keys and "won" in info
     assert len({f.tobytes() for f in frames}) > 1  # copies, not NLE's reused buffer
     assert "Agent the Candidate" in obs["status"] and obs["hp_max"] >= 1
@@ -45,13 +46,15 @@ def test_rollouts_resume_workers_and_actions(tmp_path):
     assert set(ep["action_source"]) == {"none"}  # action-free by default
     info = ds.episode_info(0)
     assert info["source"] == "rollout:nethack:walk" and info["metadata"]["end"] == "max_steps"
-    r = CliRunner().invoke(main, ["ingest", "rollouts", "--env", "nethack", "--policy", "walk", "--episodes", "1",
-                                  "--max-steps", "10", "--with-actions", "--out", str(tmp_path / "a")])
+    r = CliRunner().invoke(main, ["ingest", "rollouts", "--env", "nethack", "--policy", "walk",
+                                  "--episodes", "1", "--max-steps", "10", "--with-actions",
+                                  "--out", str(tmp_path / "a")])
     assert r.exit_code == 0, r.output
     ep = ldd_data.open(tmp_path / "a").episode(0)
     assert ep["action_source"] == ["logged"] * 10 + ["none"] and (ep["action"][:10] > 0).all()
-    r = CliRunner().invoke(main, ["ingest", "rollouts", "--env", "nope", "--episodes", "1", "--out", str(tmp_path / "b")])
+    r = CliRunner().invoke(main, ["ingest", "rollouts", "--env", "nope", "--episodes", "1",
+                                  "--out", str(tmp_path / "b")])
     assert r.exit_code == 1 and "unknown environment 'nope'" in r.output
-    r = CliRunner().invoke(main, ["ingest", "rollouts", "--env", "nethack", "--policy", "clever", "--episodes", "1",
-                                  "--out", str(tmp_path / "c")])
+    r = CliRunner().invoke(main, ["ingest", "rollouts", "--env", "nethack", "--policy", "clever",
+                                  "--episodes", "1", "--out", str(tmp_path / "c")])
     assert r.exit_code == 1 and "policy 'clever'" in r.output and "walk" in r.output

@@ -22,19 +22,26 @@ def test_expert_rollouts_into_a_dataset(env_id, tmp_path):
     ep = ds.episode(0)
     assert set(ep["action_source"]) == {"none"} and ep["symbols"].ndim == 4
     # identical seeds give identical trajectories; a rerun skips
-    again = ingest_rollouts(env_id, tmp_path / "again", 40, policy="expert", split="test", seed=3, progress=False)
+    again = ingest_rollouts(env_id, tmp_path / "again", 40, policy="expert", split="test", seed=3,
+                            progress=False)
     b = ldd_data.open(tmp_path / "again")
     np.testing.assert_array_equal(ds.steps(0, ds.num_steps)["symbols"], b.steps(0, b.num_steps)["symbols"])
     assert again["summary"]["steps"] == s["steps"]
-    assert ingest_rollouts(env_id, out, 40, policy="expert", split="test", seed=3, progress=False)["summary"]["skipped"] == 40
+    rerun = ingest_rollouts(env_id, out, 40, policy="expert", split="test", seed=3, progress=False)
+    assert rerun["summary"]["skipped"] == 40
 
 
 def test_random_rollouts_win_less_and_workers_agree(tmp_path):
     a = ingest_rollouts("rtfm-s1-v0", tmp_path / "one", 60, policy="random", progress=False)["summary"]
-    b = ingest_rollouts("rtfm-s1-v0", tmp_path / "two", 60, policy="random", workers=2, progress=False)["summary"]
+    b = ingest_rollouts("rtfm-s1-v0", tmp_path / "two", 60, policy="random", workers=2,
+                        progress=False)["summary"]
     assert a["win_rate"] < 0.4 and a["steps"] == b["steps"] and a["win_rate"] == b["win_rate"]
     x, y = ldd_data.open(tmp_path / "one"), ldd_data.open(tmp_path / "two")
-    key = lambda ds: sorted((ds.episode_info(e)["source_sha256"], ds.episode_info(e)["length"]) for e in ds.episode_ids())
+
+    def key(ds):
+        return sorted((ds.episode_info(e)["source_sha256"], ds.episode_info(e)["length"])
+                      for e in ds.episode_ids())
+
     assert key(x) == key(y) and validate(tmp_path / "two").ok
 
 
@@ -53,7 +60,8 @@ def test_checkpoint_policy(tmp_path):
     path = tmp_path / "stay.pt2"
     torch.export.save(torch.export.export(PreferStay(), example), str(path))
     out = tmp_path / "ds"
-    ingest_rollouts("messenger-stage2", out, 3, policy=str(path), max_steps=10, action_free=False, progress=False)
+    ingest_rollouts("messenger-stage2", out, 3, policy=str(path), max_steps=10, action_free=False,
+                    progress=False)
     ep = ldd_data.open(out).episode(0)
     logged = [a for a, s in zip(ep["action"], ep["action_source"]) if s == "logged"]
     assert len(logged) >= 1 and set(logged) == {0}

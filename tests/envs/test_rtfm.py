@@ -100,7 +100,8 @@ def test_item_pickup_equips_and_swaps():
     bad = next(it for it in env.items.values() if it.role == "bad")
     env.set_positions(agent=(1, 1), target=(4, 4), distractor=(4, 1), good=(1, 2), bad=(1, 3))
     obs, *_ = env.step(RIGHT)
-    assert obs["inventory"] == good.name and obs["symbols"][1, 2, 1] == EMPTY and obs["symbols"][1, 2, 0] == AGENT
+    assert obs["inventory"] == good.name
+    assert obs["symbols"][1, 2, 1] == EMPTY and obs["symbols"][1, 2, 0] == AGENT
     obs, *_ = env.step(RIGHT)  # onto the bad item: swap, the good one is left under the agent
     assert obs["inventory"] == bad.name and obs["symbols"][1, 3, 1] == good.id
     obs, *_ = env.step(STAY)  # standing on an item does not pick it up again
@@ -121,7 +122,8 @@ def _fight(env, item_role, victim_role):
         env.agent_pos, env.target.pos, env.distractor.pos = 2 * 6 + 3, 3 * 6 + 3, 4 * 6 + 1
     else:
         env.agent_pos, env.target.pos, env.distractor.pos = 2 * 6 + 4, 4 * 6 + 1, 3 * 6 + 4
-    env.items = {p: it for p, it in env.items.items() if p not in (env.agent_pos, env.target.pos, env.distractor.pos)}
+    taken = (env.agent_pos, env.target.pos, env.distractor.pos)
+    env.items = {p: it for p, it in env.items.items() if p not in taken}
     env._rebuild_grid()
     return env.step(DOWN)
 
@@ -145,7 +147,8 @@ def test_monster_is_only_hurt_by_its_weakness(item, victim, reason, reward):
         assert m.alive and not env.agent_alive and (obs["symbols"][..., 0] == AGENT).sum() == 0
         assert obs["symbols"][cell][0] == m.id
     else:
-        assert not m.alive and obs["symbols"][cell][0] == EMPTY and obs["symbols"][2, 3 if victim == "target" else 4, 0] == AGENT
+        assert not m.alive and obs["symbols"][cell][0] == EMPTY
+        assert obs["symbols"][2, 3 if victim == "target" else 4, 0] == AGENT
     with pytest.raises(RuntimeError):
         env.step(STAY)
 
