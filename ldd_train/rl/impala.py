@@ -226,9 +226,6 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
         if acting is not agent:
             acting.load_state_dict(agent.state_dict())
     write_config(setup, agent, {"algo": "impala", "batch": B, "synchronous": sync})
-    metrics = Metrics(run, TRAIN_COLUMNS, resume_step=setup.start if setup.start is not None else None)
-    evals = Metrics(run, EVAL_COLUMNS, resume_step=setup.start if setup.start is not None else None,
-                    tensorboard=False, file="eval.csv")
 
     probe_actor = AgentActor(acting, setup.convert, teacher if track_teacher else None)
     probe_env = EnvVector(cfg.env, 1, cfg.train_split, cfg.env_args, cfg.seed, stream=0)
@@ -252,6 +249,9 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
         acting.share_memory()
         pool = ActorPool(setup, acting, teacher if track_teacher else None, specs, T)
 
+    # after the fork: the actors inherit no TensorBoard writer thread
+    metrics = Metrics(run, TRAIN_COLUMNS, resume_step=setup.start)
+    evals = Metrics(run, EVAL_COLUMNS, resume_step=setup.start, tensorboard=False, file="eval.csv")
     bar = None
     if cfg.progress:
         from tqdm import tqdm
