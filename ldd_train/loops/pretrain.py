@@ -59,7 +59,8 @@ def episode_sets(ds, cfg: PretrainConfig) -> tuple[dict, dict]:
     ``--holdout`` fraction of the training split. Rule: train on ``--train-split``, else on ``train``
     when the dataset has it, else on every split whose name does not mean held-out; hold out
     ``--eval-split``, else the best held-out split other than the training one (dev before val*,
-    eval*, test*), else a ``--holdout`` fraction of the training episodes. The two never overlap."""
+    eval*, test*), else a ``--holdout`` fraction of the training episodes. The two never overlap; a
+    dataset whose every split is named held-out needs ``--train-split``."""
     ep = ds.episodes
     ids = ep["episode_id"].to_numpy()
     col = np.asarray(ep["split"].to_pylist(), dtype=object)
@@ -76,10 +77,11 @@ def episode_sets(ds, cfg: PretrainConfig) -> tuple[dict, dict]:
     eval_name = cfg.eval_split or next((n for n in held if n != train_name), None)
     if train_name is not None:
         rows = col == train_name
-    else:  # every split that is not held out; a dataset of held-out splits only trains on the others
+    else:  # every split whose name does not mean held-out
         rows = ~np.isin(col, [*held, eval_name])
-        if not rows.any():
-            rows = col != eval_name
+        if not rows.any() and len(names) > 1:
+            raise ConfigError(f"{ds.name}: each of its splits ({', '.join(names)}) is named as held-out data "
+                              f"and none is 'train': name the one to train on with --train-split")
         if not rows.any():  # one split, named like a held-out one: split it by --holdout
             if cfg.eval_split:
                 raise ConfigError(f"--eval-split {cfg.eval_split}: it is every episode of {ds.name}, "
@@ -99,7 +101,7 @@ def episode_sets(ds, cfg: PretrainConfig) -> tuple[dict, dict]:
     return ({"split": train_name, "episodes": sorted(perm[n_eval:].tolist()), "whole": n_eval == 0 and
              train_name is not None},
             {"split": train_name, "episodes": sorted(perm[:n_eval].tolist()), "holdout": cfg.holdout,
-             "of": train_name or "all"})
+             "of": train_name or "+".join(dict.fromkeys(col[rows].tolist()))})
 
 
 def selection_summary(sel: dict) -> dict:
