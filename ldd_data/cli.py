@@ -145,7 +145,8 @@ def validate(dataset, no_checksums):
 @main.command()
 @click.argument("dataset")
 @click.option("--episode", "episode_id", type=int, required=True, help="Episode id.")
-@click.option("--step", type=click.IntRange(min=0), default=0, show_default=True, help="Step within the episode.")
+@click.option("--step", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Step within the episode.")
 def show(dataset, episode_id, step):
     """Print one step: screens and grids as text, then its language fields."""
     from .show import render_step
@@ -263,7 +264,8 @@ def ingest_alfworld(roots, out, split, action_free, allow_empty, follow_symlinks
 @click.option("--split", default=None, callback=check_split,
               help="Override the split (default: from each file name).")
 @click.option("--out", required=True, type=OUT_DIR, help="Dataset directory (created, or resumed).")
-@click.option("--allow-empty", is_flag=True, help="A routes file with no route is a warning only (else exit 1).")
+@click.option("--allow-empty", is_flag=True,
+              help="A routes file with no route is a warning only (else exit 1).")
 @codec_option
 def ingest_touchdown(paths, graph_dir, segmentation, split, out, allow_empty, codec):
     """Touchdown routes (official JSON lines) into a dataset (docs/touchdown.md).
@@ -284,7 +286,8 @@ def record():
 
 @record.command("nethack")
 @click.option("--episodes", type=click.IntRange(min=1), required=True)
-@click.option("--out", required=True, type=OUT_DIR, help="Directory for nle.<pid>.<n>.ttyrec3.bz2 and nle.<pid>.xlogfile.")
+@click.option("--out", required=True, type=OUT_DIR,
+              help="Directory for nle.<pid>.<n>.ttyrec3.bz2 and nle.<pid>.xlogfile.")
 @click.option("--policy", type=click.Choice(["random", "walk"]), default="walk", show_default=True)
 @click.option("--max-steps", type=click.IntRange(min=1), default=1000, show_default=True,
               help="Stop a game after this many steps (it still gets an xlogfile row).")
@@ -302,7 +305,8 @@ def record_nethack(episodes, out, policy, max_steps, seed):
 
 @record.command("alfworld")
 @click.option("--episodes", type=click.IntRange(min=1), required=True)
-@click.option("--out", required=True, type=click.Path(dir_okay=False), help="JSON-lines trace file (appended to).")
+@click.option("--out", required=True, type=click.Path(dir_okay=False),
+              help="JSON-lines trace file (appended to).")
 @click.option("--data", default=None, help="ALFWorld game files (default: $ALFWORLD_DATA).")
 @click.option("--split", default="train", show_default=True)
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)

@@ -12,9 +12,10 @@ import json
 import os
 import re
 import shutil
-from functools import cached_property
+from collections.abc import Iterable
+from functools import cached_property, partial
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -41,7 +42,8 @@ def hf_feature(spec: FieldSpec):
         return datasets.Value(value)
     if len(spec.shape) == 1:
         return datasets.List(datasets.Value(value), length=spec.shape[0])
-    cls = {2: datasets.Array2D, 3: datasets.Array3D, 4: datasets.Array4D, 5: datasets.Array5D}.get(len(spec.shape))
+    cls = {2: datasets.Array2D, 3: datasets.Array3D, 4: datasets.Array4D,
+           5: datasets.Array5D}.get(len(spec.shape))
     if cls is None:
         raise DatasetError(f"field {spec.name}: {len(spec.shape)}-d arrays have no Hub feature type")
     return cls(spec.shape, value)
@@ -86,7 +88,8 @@ def _yaml_feature(name: str, spec: FieldSpec | None, arrow_type: pa.DataType) ->
         return {"name": name, "dtype": dtype}
     if len(spec.shape) == 1:
         return {"name": name, "list": spec.dtype, "length": spec.shape[0]}
-    return {"name": name, "dtype": {f"array{len(spec.shape)}_d": {"shape": list(spec.shape), "dtype": spec.dtype}}}
+    array = {"shape": list(spec.shape), "dtype": spec.dtype}
+    return {"name": name, "dtype": {f"array{len(spec.shape)}_d": array}}
 
 
 def _split_bytes(root: Path, sub: str, split: str) -> int:
@@ -121,12 +124,14 @@ def dataset_card(manifest: dict[str, Any], splits: list[str], rows: dict[str, in
     lines = ["---", yaml.safe_dump(header, sort_keys=False, allow_unicode=True).rstrip(), "---", ""]
     lines += [f"# {manifest['name']}", "",
               f"Trajectories in the ldd unified format (version {manifest['format_version']}), exported by "
-              f"ldd {__version__}. One row per step in the `steps` config, one per episode in `episodes`.", "",
+              f"ldd {__version__}. One row per step in the `steps` config, one per episode in `episodes`.",
+              "",
               "| split | episodes | steps |", "| --- | --- | --- |"]
     for s in splits:
         c = counts["splits"].get(s, {"episodes": 0, "steps": 0})
         lines.append(f"| {s} | {c['episodes']} | {c['steps']} |")
-    lines += ["", "## Fields", "", "| name | kind | dtype | shape | description |", "| --- | --- | --- | --- | --- |"]
+    lines += ["", "## Fields", "", "| name | kind | dtype | shape | description |",
+              "| --- | --- | --- | --- | --- |"]
     for f in fields:
         lines.append(f"| {f.name} | {f.kind} | {f.dtype} | {f.shape} | {f.description} |")
     licences = sorted({v.get("licence") for v in manifest["sources"].values() if v.get("licence")})
@@ -138,7 +143,8 @@ def dataset_card(manifest: dict[str, Any], splits: list[str], rows: dict[str, in
     return "\n".join(lines)
 
 
-def export_hf(ds: Dataset, out: str | Path, chunk_steps: int = 4096, progress: bool = False) -> dict[str, Any]:
+def export_hf(ds: Dataset, out: str | Path, chunk_steps: int = 4096,
+              progress: bool = False) -> dict[str, Any]:
     """Write ``ds`` as a Hub-ready folder at ``out`` (replaced atomically); returns row counts per split."""
     out = Path(out)
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
@@ -164,7 +170,7 @@ def export_hf(ds: Dataset, out: str | Path, chunk_steps: int = 4096, progress: b
         (tmp / "episodes" / split).mkdir(parents=True)
         writer, part, in_file, row = None, 0, 0, 0
         split_offsets = []
-        for eid, off, length in zip(sub["episode_id"].to_pylist(), sub["offset"].to_pylist(), sub["length"].to_pylist()):
+        for off, length in zip(sub["offset"].to_pylist(), sub["length"].to_pylist()):
             split_offsets.append(row)
             for a in range(off, off + length, chunk_steps):
                 b = min(off + length, a + chunk_steps)
@@ -173,8 +179,8 @@ def export_hf(ds: Dataset, out: str | Path, chunk_steps: int = 4096, progress: b
                         else columns[f.name] for f in storage_schema}
                 table = pa.Table.from_pydict(cols, schema=storage_schema)
                 if writer is None:
-                    writer = pq.ParquetWriter(tmp / "steps" / split / f"part-{part:05d}.parquet", storage_schema,
-                                              compression="zstd", write_page_checksum=True)
+                    writer = pq.ParquetWriter(tmp / "steps" / split / f"part-{part:05d}.parquet",
+                                              storage_schema, compression="zstd", write_page_checksum=True)
                 writer.write_table(table, row_group_size=ROWS_PER_GROUP)
                 in_file += table.num_rows
                 row += table.num_rows
@@ -191,7 +197,8 @@ def export_hf(ds: Dataset, out: str | Path, chunk_steps: int = 4096, progress: b
         rows_written[split] = row
     bar.close()
     manifest = json.loads(json.dumps(ds.manifest))
-    manifest["export"] = {"tool": "ldd", "version": __version__, "splits": rows_written, "layout": "hf-parquet-1"}
+    manifest["export"] = {"tool": "ldd", "version": __version__, "splits": rows_written,
+                          "layout": "hf-parquet-1"}
     atomic_write_json(tmp / EXPORT_MANIFEST, manifest)
     (tmp / "README.md").write_text(dataset_card(manifest, splits, rows_written, tmp), encoding="utf-8")
     if out.exists():
@@ -262,7 +269,10 @@ class HubDataset(Dataset):
                     parts.append(pq.read_table(f))
                 except (OSError, pa.ArrowException) as e:
                     raise DatasetError(f"{f}: unreadable Parquet ({e})") from None
-        t = pa.concat_tables(parts) if parts else episode_schema().append(pa.field("split_offset", pa.int64())).empty_table()
+        if parts:
+            t = pa.concat_tables(parts)
+        else:
+            t = episode_schema().append(pa.field("split_offset", pa.int64())).empty_table()
         return t.sort_by("offset") if t.num_rows else t
 
     @cached_property
@@ -293,7 +303,7 @@ class HubDataset(Dataset):
             first, path, pf, starts = files[fi]
             g = max(0, bisect.bisect_right(starts, a) - 1)
             while g < len(starts) and a < b:
-                t = self._groups.get((split, fi, g), lambda: _read_group(pf, path, g))
+                t = self._groups.get((split, fi, g), partial(_read_group, pf, path, g))
                 lo = a - starts[g]
                 hi = min(b - starts[g], t.num_rows)
                 pieces.append(t.slice(lo, hi - lo).select(names))
@@ -326,6 +336,7 @@ class HubDataset(Dataset):
         tables = [self._rows(s, a, b, names + [f.name for f in dense]) for s, a, b in runs]
         table = pa.concat_tables(tables) if tables else None
         if table is None:
-            return schema.empty_table().select(names), {f.name: np.zeros((0, *f.shape), f.np_dtype) for f in dense}
+            return (schema.empty_table().select(names),
+                    {f.name: np.zeros((0, *f.shape), f.np_dtype) for f in dense})
         out = {f.name: _arrow_to_dense(table[f.name], f) for f in dense}
         return table.select(names).cast(pa.schema([schema.field(n) for n in names])), out

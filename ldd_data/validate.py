@@ -69,8 +69,9 @@ def validate(path: str | Path, checksums: bool = True, progress: bool = False) -
             if p.is_file() and rel not in files:
                 top = "/".join(rel.split("/")[:2])
                 (rep.warnings if top not in listed_dirs else rep.problems).append(
-                    f"{p}: not in the manifest" + (" (left by an interrupted writer; the next writer removes it)"
-                                                   if top not in listed_dirs else ""))
+                    f"{p}: not in the manifest"
+                    + (" (left by an interrupted writer; the next writer removes it)"
+                       if top not in listed_dirs else ""))
 
     # Worker folders of a parallel run: in use while the run holds the lock, else left by one killed
     # before its merge (the next run of the same ingest merges them) or after it (removes them).
@@ -130,7 +131,8 @@ def validate(path: str | Path, checksums: bool = True, progress: bool = False) -
     expect = np.concatenate([[0], np.cumsum(lens)[:-1]])
     bad = np.nonzero(offs != expect)[0]
     for i in bad[:20]:
-        P(f"{root}: episode {ids[i]} has offset {offs[i]}, expected {expect[i]} (offsets must tile the steps)")
+        P(f"{root}: episode {ids[i]} has offset {offs[i]}, expected {expect[i]} "
+          "(offsets must tile the steps)")
     if lens.sum() != m["counts"]["steps"]:
         P(f"{root}: episode lengths sum to {lens.sum()}, counts say {m['counts']['steps']} steps")
     if len(ids) != m["counts"]["episodes"]:

@@ -11,9 +11,10 @@ lists of ``str | None`` (text). Null numeric values read as -1 (integers) or NaN
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from functools import cached_property
 from itertools import islice
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 import pyarrow as pa

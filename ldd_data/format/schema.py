@@ -102,12 +102,13 @@ class FieldSpec:
         return d
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "FieldSpec":
+    def from_json(cls, d: dict[str, Any]) -> FieldSpec:
         return cls(name=d["name"], dtype=d["dtype"], shape=tuple(d.get("shape", ())),
                    kind=d.get("kind", "grid"), description=d.get("description", ""))
 
 
-ACTION_DEFAULT = FieldSpec("action", "int64", (), "action", "logged or inferred action; null in action-free data")
+ACTION_DEFAULT = FieldSpec("action", "int64", (), "action",
+                           "logged or inferred action; null in action-free data")
 
 
 def normalise_fields(fields) -> list[FieldSpec]:
@@ -138,7 +139,8 @@ def step_schema(fields: list[FieldSpec]) -> pa.Schema:
 
 
 def episode_schema() -> pa.Schema:
-    cols = [pa.field("episode_id", pa.int64(), nullable=False), pa.field("split", pa.string(), nullable=False),
+    cols = [pa.field("episode_id", pa.int64(), nullable=False),
+            pa.field("split", pa.string(), nullable=False),
             pa.field("source", pa.string(), nullable=False), pa.field("length", pa.int64(), nullable=False),
             pa.field("offset", pa.int64(), nullable=False)]
     cols += [pa.field(n, pa.string()) for n in EPISODE_LANGUAGE]

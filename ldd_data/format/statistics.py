@@ -170,7 +170,7 @@ def _histogram(values: np.ndarray) -> dict[int, int]:
         return {int(k): int(counts[i]) for k, i in zip(keys, nz)}
     lo, hi = int(flat.min()), int(flat.max())
     if hi - lo < (1 << 20):
-        counts = np.bincount((flat.astype(np.int64) - lo))
+        counts = np.bincount(flat.astype(np.int64) - lo)
         nz = np.nonzero(counts)[0]
         return {int(i + lo): int(counts[i]) for i in nz}
     vals, counts = np.unique(flat, return_counts=True)

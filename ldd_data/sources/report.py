@@ -125,8 +125,8 @@ def stopped(out: str | os.PathLike, report: IngestReport, error: Exception) -> E
     or the error a parallel run ended with (a worker's)."""
     out = Path(out)
     if isinstance(error, OSError):  # (a parallel run lists its workers' errors in the problems itself)
-        report.problems.append(f"{error.filename or out}: {error.strerror or error}: the run stopped; what was "
-                               "committed before is kept, run again to go on")
+        report.problems.append(f"{error.filename or out}: {error.strerror or error}: the run stopped; "
+                               "what was committed before is kept, run again to go on")
     lock = WriterLock(out)
     try:
         lock.acquire()

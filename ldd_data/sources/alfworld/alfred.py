@@ -40,7 +40,8 @@ def parse(data: bytes) -> dict[str, Any]:
     missing = [k for k in ("task_type", "plan", "turk_annotations") if k not in traj]
     _need(missing != ["turk_annotations"], "no language annotations: missing required key turk_annotations")
     _need(not missing, f"missing required key(s): {', '.join(missing)}")
-    _need(isinstance(traj["task_type"], str) and traj["task_type"] != "", "task_type must be a non-empty string")
+    _need(isinstance(traj["task_type"], str) and traj["task_type"] != "",
+          "task_type must be a non-empty string")
 
     plan = traj["plan"]
     _need(isinstance(plan, dict), "plan must be an object")
@@ -54,11 +55,13 @@ def parse(data: bytes) -> dict[str, Any]:
         _need(isinstance(h, dict) and isinstance(h.get("discrete_action"), dict),
               f"{where}: missing discrete_action")
         da = h["discrete_action"]
-        _need(isinstance(da.get("action"), str) and da["action"] != "", f"{where}: missing discrete_action.action")
+        _need(isinstance(da.get("action"), str) and da["action"] != "",
+              f"{where}: missing discrete_action.action")
         _need("args" in da, f"{where}: missing discrete_action.args")
         args = [str(a) for a in _strings_or_scalars(da["args"], f"{where}.discrete_action.args")]
         idx = h.get("high_idx", i)
-        _need(isinstance(idx, int) and not isinstance(idx, bool) and idx >= 0, f"{where}: bad high_idx {idx!r}")
+        _need(isinstance(idx, int) and not isinstance(idx, bool) and idx >= 0,
+              f"{where}: bad high_idx {idx!r}")
         subgoals.append({"high_idx": idx, "action": da["action"], "args": args})
 
     low = plan.get("low_actions", [])
@@ -67,7 +70,8 @@ def parse(data: bytes) -> dict[str, Any]:
     for i, a in enumerate(low):
         where = f"plan.low_actions[{i}]"
         _need(isinstance(a, dict) and isinstance(a.get("discrete_action"), dict)
-              and isinstance(a["discrete_action"].get("action"), str), f"{where}: missing discrete_action.action")
+              and isinstance(a["discrete_action"].get("action"), str),
+              f"{where}: missing discrete_action.action")
         idx = a.get("high_idx")
         _need(isinstance(idx, int) and not isinstance(idx, bool), f"{where}: missing high_idx")
         low_by_idx.setdefault(idx, []).append(a["discrete_action"]["action"])
@@ -90,7 +94,8 @@ def parse(data: bytes) -> dict[str, Any]:
 
 
 def _strings_or_scalars(v, where: str) -> list:
-    _need(isinstance(v, list) and all(isinstance(s, (str, int, float)) and not isinstance(s, bool) for s in v),
+    _need(isinstance(v, list)
+          and all(isinstance(s, (str, int, float)) and not isinstance(s, bool) for s in v),
           f"{where} must be a list of names")
     return v
 

@@ -45,7 +45,8 @@ def need(cond: bool, reason: str, error: type[Exception] = ValueError) -> None:
 
 
 def string_list(v, where: str, error: type[Exception] = ValueError) -> list[str]:
-    need(isinstance(v, list) and all(isinstance(s, str) for s in v), f"{where} must be a list of strings", error)
+    need(isinstance(v, list) and all(isinstance(s, str) for s in v),
+         f"{where} must be a list of strings", error)
     return v
 
 

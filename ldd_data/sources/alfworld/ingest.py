@@ -57,7 +57,8 @@ def find_inputs(root_or_files, follow_symlinks: bool = False) -> Inputs:
     seen: set[Path] = set()
 
     def ignore(p, reason):
-        out.ignored.append({"source": str(p), "kind": _kind(p), "status": "ignored", "steps": 0, "reason": reason})
+        out.ignored.append({"source": str(p), "kind": _kind(p), "status": "ignored", "steps": 0,
+                            "reason": reason})
 
     for given in map(Path, root_or_files):
         if given.is_dir():
@@ -66,7 +67,8 @@ def find_inputs(root_or_files, follow_symlinks: bool = False) -> Inputs:
                 if not (p.name == TRAJ_NAME or p.name.endswith(TRACE_SUFFIX)) or p.is_dir():
                     continue
                 if p.is_symlink() and not p.resolve().is_relative_to(top) and not follow_symlinks:
-                    ignore(p, f"symlink out of {given} ({p.resolve()}): not followed (give --follow-symlinks)")
+                    ignore(p, f"symlink out of {given} ({p.resolve()}): not followed "
+                              "(give --follow-symlinks)")
                 elif not p.is_file():
                     ignore(p, "broken symlink" if p.is_symlink() and not p.exists() else "not a regular file")
                 elif p.resolve() not in seen:
@@ -126,7 +128,8 @@ def _convert(w: TrajectoryWriter, kind: str, data: bytes, rel: str, split: str |
 
 def ingest_alfworld(root_or_files: str | os.PathLike | Iterable[str | os.PathLike], out: str | os.PathLike,
                     split: str | None = None, action_free: bool = False, progress: bool = True,
-                    codec: str = "lz4", allow_empty: bool = False, follow_symlinks: bool = False) -> IngestReport:
+                    codec: str = "lz4", allow_empty: bool = False,
+                    follow_symlinks: bool = False) -> IngestReport:
     """Ingest ALFRED ``traj_data.json`` trees and ALFWorld ``.jsonl`` traces into dataset ``out``.
 
     ``split``: override the split (default: ALFRED's split folder, a trace's ``split`` key, else

@@ -69,7 +69,8 @@ def parse(line: bytes) -> dict[str, Any]:
             _need(isinstance(s.get(k), str), f"{where}: missing {k} (a string)")
         _commands(s.get("admissible"), f"{where}.admissible")
         r = s.get("reward")
-        _need(r is None or (isinstance(r, (int, float)) and not isinstance(r, bool)), f"{where}: reward must be a number")
+        _need(r is None or (isinstance(r, (int, float)) and not isinstance(r, bool)),
+              f"{where}: reward must be a number")
     for k in ("goal", "game", "split", "task_type"):
         _need(tr.get(k) is None or isinstance(tr[k], str), f"{k} must be a string")
     _need(tr.get("won") is None or isinstance(tr["won"], bool), "won must be true or false")

@@ -108,8 +108,8 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
             "seconds": round(time.perf_counter() - t0, 3)}
     if clock.negative or clock.backwards:
         done["timestamps"] = {"negative": clock.negative, "backwards": clock.backwards}
-        done["warnings"] = [(f"{game.parts[0]}: {clock.negative} negative and {clock.backwards} backwards frame "
-                             "timestamps (stored as recorded)")]
+        done["warnings"] = [(f"{game.parts[0]}: {clock.negative} negative and {clock.backwards} backwards "
+                             "frame timestamps (stored as recorded)")]
         log.warning("%s", done["warnings"][0])
     return done
 

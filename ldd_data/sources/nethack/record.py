@@ -47,12 +47,11 @@ def record(out: str | Path, episodes: int, policy: str = "walk", seed: int = 0, 
             walk = [index_of[k] for k in WALK_KEYS if k in index_of]
             start = int(time.time())
             ended, steps = False, 0
-            for steps in range(1, max_steps + 1):
+            while not ended and steps < max_steps:
                 a = choose_action(policy, rng, obs["tty_chars"], keys, index_of, walk)
                 obs, _, term, _, _ = env.step(a)
-                if term:
-                    ended = True
-                    break
+                steps += 1
+                ended = bool(term)
             summaries.append({"ttyrec": ttyrec.name, "steps": steps, "ended": ended})
             if not ended:
                 b = np.asarray(obs["blstats"])

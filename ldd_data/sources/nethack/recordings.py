@@ -107,7 +107,8 @@ def _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, 
     else:
         sizes = [sum(p.stat().st_size for p in g.parts if p.exists()) for g in games]
         chunks = parallel.split_by_size(games, sizes, max(1, workers))
-        following = {tuple(a.parts): b.parts for c in chunks for a, b in itertools.pairwise(c)} if prefetch else None
+        following = ({tuple(a.parts): b.parts for c in chunks for a, b in itertools.pairwise(c)}
+                     if prefetch else None)
         convert = functools.partial(_convert, split=split, salt=salt, known=known, following=following,
                                     codec=codec)
         try:

@@ -83,7 +83,8 @@ class TouchdownGraph:
     # ------------------------------------------------------------------ loading
     @classmethod
     def load(cls, graph_dir: str | os.PathLike, cache_size: int = 256) -> TouchdownGraph:
-        """Read ``nodes.txt`` and ``links.txt`` from ``graph_dir`` (about half a second for the real graph)."""
+        """Read ``nodes.txt`` and ``links.txt`` from ``graph_dir`` (about half a second for the real
+        graph)."""
         d = Path(graph_dir)
         digests, tables = [], {}
         for name, kinds in (("nodes.txt", (str, float, float, float)), ("links.txt", (str, float, str))):
@@ -99,7 +100,8 @@ class TouchdownGraph:
                     continue
                 parts = line.strip().split(",")
                 if len(parts) != len(kinds):
-                    raise GraphError(f"{p}:{no}: expected {len(kinds)} comma-separated values, got {len(parts)}")
+                    raise GraphError(f"{p}:{no}: expected {len(kinds)} comma-separated values, "
+                                     f"got {len(parts)}")
                 try:
                     rows.append(tuple(k(v) for k, v in zip(kinds, parts)))
                 except ValueError:

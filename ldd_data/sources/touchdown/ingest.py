@@ -207,7 +207,8 @@ def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.Pat
                 raise OSError(0, "not a regular file")
             files.append((p, sp, _read_lines(p)))
             if not files[-1][2]:
-                entries.append({"source": str(p), "status": "ignored", "steps": 0, "reason": "no routes in the file"})
+                entries.append({"source": str(p), "status": "ignored", "steps": 0,
+                                "reason": "no routes in the file"})
                 empty.append(str(p))
         except (OSError, UnicodeDecodeError) as e:
             entries.append({"source": str(p), "status": "failed", "steps": 0,

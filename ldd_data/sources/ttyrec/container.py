@@ -34,7 +34,8 @@ import zlib
 from dataclasses import dataclass
 
 import numpy as np
-from typing import IO, Any, Iterable, Iterator, NamedTuple, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from typing import IO, Any, NamedTuple
 
 __all__ = ["TtyrecError", "TtyrecInfo", "Record", "RecordBlock", "detect", "iter_records",
            "iter_parts", "iter_blocks", "open_decompressed", "MAX_RECORD_BYTES", "CH_OUTPUT",

@@ -199,7 +199,7 @@ class Terminal:
                 data = data[:-k]
         W = self.W
         ch, fg, bg = self._ch, self._fg, self._bg
-        for text, params, inter, final, einter, efinal, string, pending, _, ctl in _TOKEN.findall(data):
+        for text, params, inter, final, einter, efinal, _string, pending, _, ctl in _TOKEN.findall(data):
             if text:
                 if self.utf8:
                     if text.isascii():
