@@ -98,8 +98,10 @@ def test_ingest_commands_pass_the_codec(tmp_path, monkeypatch, command):
     monkeypatch.setattr(importlib.import_module(target[0]), target[1], fake)
     src = tmp_path / "src"
     src.mkdir()
-    args = {"ttyrec": ["ingest", "ttyrec", src], "rollouts": ["ingest", "rollouts", "--env", "x", "--episodes", 1],
-            "alfworld": ["ingest", "alfworld", src], "touchdown": ["ingest", "touchdown", src, "--graph", src]}[command]
+    args = {"ttyrec": ["ingest", "ttyrec", src],
+            "rollouts": ["ingest", "rollouts", "--env", "x", "--episodes", 1],
+            "alfworld": ["ingest", "alfworld", src],
+            "touchdown": ["ingest", "touchdown", src, "--graph", src]}[command]
     args = args + ["--out", tmp_path / "ds"]
     for extra, want in (([], "lz4"), (["--codec", "zstd"], "zstd")):
         r = run(*args, *extra)

@@ -74,7 +74,8 @@ def test_disk_full_stops_the_run_cleans_staging_and_writes_the_report(tmp_path, 
     def full(table, where, *a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")  # as a real write reports it: no path
     monkeypatch.setattr(pq, "write_table", full)
-    for out, cmd in ((tmp_path / "ds", ["ingest", "alfworld", trace]), (tmp_path / "nh", ["ingest", "ttyrec", NLE_GAME])):
+    for out, cmd in ((tmp_path / "ds", ["ingest", "alfworld", trace]),
+                     (tmp_path / "nh", ["ingest", "ttyrec", NLE_GAME])):
         cmd += ["--out", out]
         one_error(run(*cmd), 1, "no space left on device", str(out))
         staged = out / "_staging"
@@ -87,7 +88,8 @@ def test_disk_full_stops_the_run_cleans_staging_and_writes_the_report(tmp_path, 
         shutil.copy(NLE_GAME, games / f"nle.{n}.0.ttyrec3.bz2")
     (games / "nle.1.0.ttyrec3.bz2").write_bytes(NLE_GAME.read_bytes()[:-1] + b"\0")  # other bytes: new games
     (games / "nle.2.0.ttyrec3.bz2").write_bytes(NLE_GAME.read_bytes()[:-2] + b"\0\0")
-    one_error(run("ingest", "ttyrec", games, "--out", tmp_path / "par", "--workers", 2), 1, "No space left on device")
+    one_error(run("ingest", "ttyrec", games, "--out", tmp_path / "par", "--workers", 2), 1,
+              "No space left on device")
     rep = json.loads((tmp_path / "par" / "ingest-report.json").read_text())
     assert any("No space left on device" in p for p in rep["problems"]), rep
     monkeypatch.setattr(pq, "write_table", real)
@@ -103,7 +105,8 @@ def test_show_on_a_damaged_shard(dataset):
 
 def test_touchdown_graph_and_segmentation_problems(tmp_path):
     routes = tmp_path / "train.json"
-    routes.write_text(json.dumps({"route_id": 1, "navigation_text": "go", "route_panoids": ["a", "b"]}) + "\n")
+    routes.write_text(json.dumps({"route_id": 1, "navigation_text": "go", "route_panoids": ["a", "b"]})
+                      + "\n")
     empty = tmp_path / "empty"
     empty.mkdir()
     one_error(run("ingest", "touchdown", routes, "--graph", empty, "--out", tmp_path / "d1"), 1,
@@ -120,7 +123,8 @@ def test_touchdown_graph_and_segmentation_problems(tmp_path):
     (good / "links.txt").write_text("a,0,b\nb,180,a\n")
     seg = tmp_path / "seg.npz"
     seg.write_bytes(b"\x93NUMPY garbage, not a zip of maps" * 20)
-    one_error(run("ingest", "touchdown", routes, "--graph", good, "--segmentation", seg, "--out", tmp_path / "d3"),
+    one_error(run("ingest", "touchdown", routes, "--graph", good, "--segmentation", seg,
+                  "--out", tmp_path / "d3"),
               1, str(seg), "not a .npz")
 
 
@@ -135,10 +139,11 @@ def test_rollouts_ranges_are_refused_naming_the_option(tmp_path, option, value):
 
 
 @pytest.mark.parametrize("cmd", [["ingest", "ttyrec", NLE_GAME, "--workers", 0],
-                                 ["record", "nethack", "--episodes", -1], ["record", "nethack", "--episodes", 1,
-                                                                          "--max-steps", 0]])
+                                 ["record", "nethack", "--episodes", -1],
+                                 ["record", "nethack", "--episodes", 1, "--max-steps", 0]])
 def test_other_ranges_are_refused_naming_the_option(tmp_path, cmd):
-    one_error(run(*cmd, "--out", tmp_path / "x"), 2, next(str(a) for a in cmd[::-1] if str(a).startswith("--")))
+    one_error(run(*cmd, "--out", tmp_path / "x"), 2,
+              next(str(a) for a in cmd[::-1] if str(a).startswith("--")))
 
 
 def test_export_never_writes_outside_out_for_a_crafted_split(tmp_path, dataset):

@@ -26,7 +26,8 @@ def test_ingest_touchdown_command(tmp_path):
         route.append(nxt)
         cur = nxt
     good = {"route_id": 1, "navigation_text": "Go ahead past the café.", "route_panoids": route,
-            "start_heading": 0.0, "end_heading": 90.0, "main_pano": route[-1], "td_location_text": "under the sign"}
+            "start_heading": 0.0, "end_heading": 90.0, "main_pano": route[-1],
+            "td_location_text": "under the sign"}
     bad = dict(good, route_id=2, route_panoids=[start, "no-such-pano"])
     f = tmp_path / "train.json"
     f.write_text(json.dumps(good, ensure_ascii=False) + "\n" + json.dumps(bad) + "\n", encoding="utf-8")
@@ -39,9 +40,11 @@ def test_ingest_touchdown_command(tmp_path):
 
 
 def test_ingest_alfworld_command_and_record_without_data(tmp_path, monkeypatch):
-    line = {"format": "ldd-alfworld-trace", "version": 1, "scene": "You are in a room. Your task is to: put a mug on the desk.",
+    line = {"format": "ldd-alfworld-trace", "version": 1,
+            "scene": "You are in a room. Your task is to: put a mug on the desk.",
             "admissible": ["look", "go to desk 1"],
-            "steps": [{"command": "go to desk 1", "feedback": "You arrive at desk 1.", "admissible": ["look"]}]}
+            "steps": [{"command": "go to desk 1", "feedback": "You arrive at desk 1.",
+                       "admissible": ["look"]}]}
     f = tmp_path / "traces.jsonl"
     f.write_text(json.dumps(line) + "\n")
     r = run("ingest", "alfworld", f, "--out", tmp_path / "ds")

@@ -25,8 +25,8 @@ def exported(tmp_path_factory):
     root = tmp_path_factory.mktemp("hub")
     path = root / "ds"
     with TrajectoryWriter(path, fields=ALL_FIELDS, shard_bytes=40_000) as w:
-        for n, split, logged in [(12, "train", True), (1, "test", False), (30, "train", False), (9, "test", True),
-                                 (20, "dev", True)]:
+        for n, split, logged in [(12, "train", True), (1, "test", False), (30, "train", False),
+                                 (9, "test", True), (20, "dev", True)]:
             w.add_episode(make_episode(rng, n, split=split, logged=logged))
     rows = export_hf(ldd_data.open(path), root / "hf")
     return path, root / "hf", rows
@@ -45,9 +45,9 @@ def test_load_dataset_has_the_same_values(exported):
     assert feats["symbols"] == datasets.Array3D((3, 4, 2), "int16")
     for split in loaded:
         eids = ds.episode_ids(split)
-        cols, dense = zip(*[ds.read(int(ds.episodes["offset"][ds._row(e)].as_py()),
-                                    int(ds.episodes["offset"][ds._row(e)].as_py() + ds.episodes["length"][ds._row(e)].as_py()))
-                            for e in eids])
+        spans = [(ds.episodes["offset"][ds._row(e)].as_py(), ds.episodes["length"][ds._row(e)].as_py())
+                 for e in eids]
+        cols, dense = zip(*[ds.read(int(off), int(off + length)) for off, length in spans])
         want = pa.concat_tables(cols)
         got = loaded[split]
         for name in want.column_names:  # python values, nulls included
@@ -101,7 +101,8 @@ def test_open_repo_id_from_the_hub_cache_offline(exported, tmp_path):
     path, out, _ = exported
     cache = hub_cache(tmp_path, out)
     r = _run("import ldd_data\nds = ldd_data.open('ldd-test/tiny')\n"
-             "e = ds.episode(2)\nprint(type(ds).__name__, ds.num_steps, len(e['message']), int(e['tty_chars'].sum()))", cache)
+             "e = ds.episode(2)\n"
+             "print(type(ds).__name__, ds.num_steps, len(e['message']), int(e['tty_chars'].sum()))", cache)
     assert r.returncode == 0, r.stderr
     e = ldd_data.open(path).episode(2)
     assert r.stdout.split() == ["HubDataset", "72", "30", str(int(e["tty_chars"].sum()))]

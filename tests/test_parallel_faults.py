@@ -123,7 +123,8 @@ def _content(path: Path) -> dict[str, tuple[int, str]]:
     out = {}
     for e in ds.episode_ids():
         info = ds.episode_info(e)
-        out[info["source_sha256"]] = (info["length"], hashlib.sha256(ds.episode(e)["symbols"].tobytes()).hexdigest())
+        out[info["source_sha256"]] = (info["length"],
+                                      hashlib.sha256(ds.episode(e)["symbols"].tobytes()).hexdigest())
     return out
 
 
@@ -302,7 +303,8 @@ def _tty(tmp_path, out, fault="none", at="-"):
 
 def _tty_content(path):
     ds = ldd_data.open(path)
-    return {ds.episode_info(e)["source_sha256"]: hashlib.sha256(ds.episode(e)["tty_chars"].tobytes()).hexdigest()
+    return {ds.episode_info(e)["source_sha256"]:
+            hashlib.sha256(ds.episode(e)["tty_chars"].tobytes()).hexdigest()
             for e in ds.episode_ids()}
 
 

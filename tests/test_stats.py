@@ -19,7 +19,8 @@ FIELDS = [FieldSpec("g", "uint8", (2, 2), "grid"), FieldSpec("msg", "string", ()
 def known(tmp_path):
     path = tmp_path / "known"
     a = Episode(steps={"g": np.array([[[0, 1], [1, 1]], [[2, 2], [2, 2]]], np.uint8),
-                       "msg": ["Hello world", ""], "x": [1.0, 3.0]}, source="s1", split="train", task="Go north")
+                       "msg": ["Hello world", ""], "x": [1.0, 3.0]},
+                source="s1", split="train", task="Go north")
     b = Episode(steps={"g": np.zeros((3, 2, 2), np.uint8), "msg": [None, "hello HELLO there", "world"],
                        "x": [None, 2.0, 6.0], "action": [4, 5, 6], "action_source": "logged"},
                 source="s2", split="test")
@@ -35,7 +36,8 @@ def test_stats_numbers(known):
     assert (s["episodes"], s["steps"]) == (2, 5)
     assert s["splits"] == {"train": {"episodes": 1, "steps": 2}, "test": {"episodes": 1, "steps": 3}}
     assert s["sources"] == {"s1": {"episodes": 1, "steps": 2}, "s2": {"episodes": 1, "steps": 3}}
-    assert s["episode_length"]["min"] == 2 and s["episode_length"]["max"] == 3 and s["episode_length"]["mean"] == 2.5
+    length = s["episode_length"]
+    assert length["min"] == 2 and length["max"] == 3 and length["mean"] == 2.5
     g = s["fields"]["g"]
     assert g["histogram"] == {"0": 13, "1": 3, "2": 4} and g["count"] == 20
     m = s["fields"]["msg"]
@@ -49,7 +51,8 @@ def test_stats_numbers(known):
     assert (act["count"], act["nulls"], act["histogram"]) == (3, 2, {"4": 1, "5": 1, "6": 1})
     assert s["episode_fields"]["task"]["top_tokens"] == [["go", 1], ["north", 1]]
     assert s["episode_fields"]["task"]["nonempty"] == 1
-    assert s["bytes_on_disk"]["total"] > 0 and s["bytes_on_disk"]["zarr"] > 0 and s["bytes_on_disk"]["parquet"] > 0
+    assert s["bytes_on_disk"]["total"] > 0 and s["bytes_on_disk"]["zarr"] > 0
+    assert s["bytes_on_disk"]["parquet"] > 0
     assert s["source_files"] == 0
 
 
@@ -61,4 +64,5 @@ def test_stats_cli_json_and_text(known):
     r = CliRunner().invoke(main, ["stats", str(known)])
     assert r.exit_code == 0
     assert "2 episodes, 5 steps" in r.output
-    assert "msg              text  non-empty 60.0% of 5  tokens 6  vocab 3  top: hello:3, world:2, there:1" in r.output
+    assert ("msg              text  non-empty 60.0% of 5  tokens 6  vocab 3  "
+            "top: hello:3, world:2, there:1") in r.output

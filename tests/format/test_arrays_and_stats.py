@@ -11,8 +11,8 @@ from ldd_data.format.statistics import _histogram, tokenize
 @pytest.mark.parametrize("codec", ["lz4", "zstd"])
 def test_fast_reader_equals_zarr_python(tmp_path, codec):
     rng = np.random.default_rng(3)
-    fields = [FieldSpec("a", "uint8", (24, 80)), FieldSpec("b", "int16", (5, 5, 3)), FieldSpec("c", "float32", (2,), "scalar"),
-              FieldSpec("z", "uint8", (7, 7))]
+    fields = [FieldSpec("a", "uint8", (24, 80)), FieldSpec("b", "int16", (5, 5, 3)),
+              FieldSpec("c", "float32", (2,), "scalar"), FieldSpec("z", "uint8", (7, 7))]
     with TrajectoryWriter(tmp_path / "ds", fields=fields, shard_bytes=500_000, codec=codec) as w:
         for n in (1, 67, 68, 69, 300, 5):
             w.add_episode(ldd_data.Episode(steps={
@@ -42,8 +42,8 @@ def test_histogram_matches_numpy_unique(dtype):
 
 
 def test_tokenize():
-    assert tokenize("You see here 2 Élven-mithril coats.--More--") == ["you", "see", "here", "2", "élven", "mithril",
-                                                                       "coats", "more"]
+    assert tokenize("You see here 2 Élven-mithril coats.--More--") == ["you", "see", "here", "2", "élven",
+                                                                       "mithril", "coats", "more"]
 
 
 def test_byte_count_kernel_matches_numpy():

@@ -94,7 +94,8 @@ def test_corrupt_lz4_chunk_is_named(tmp_path, rng, monkeypatch, decoder, threads
     ds.decode_ahead([(0, 2 * c)], ["tty_chars"])
     out = np.zeros((c, 24, 80), np.uint8)
     ds.read_into(0, c, {"tty_chars": out})
-    with pytest.raises(DatasetError, match=r"arrays.zarr/tty_chars/c/0/0/0: chunk 1 does not decompress") as e:
+    with pytest.raises(DatasetError,
+                       match=r"arrays.zarr/tty_chars/c/0/0/0: chunk 1 does not decompress") as e:
         ds.read_into(c, c + 1, {"tty_chars": out[:1]})
     assert str(shard) in str(e.value)
     # a size header that disagrees with the chunk shape (crc fixed): named too
@@ -123,8 +124,8 @@ def _same_reads(path, eps):
         par.decode_ahead([(a, b)], names)
         outs = []
         for d in (serial, par):
-            o = {"tty_chars": np.zeros((b - a, 24, 80), np.uint8), "symbols": np.zeros((b - a, 3, 4, 2), np.int16),
-                 "cursor": np.zeros((b - a, 2), np.int16)}
+            o = {"tty_chars": np.zeros((b - a, 24, 80), np.uint8),
+                 "symbols": np.zeros((b - a, 3, 4, 2), np.int16), "cursor": np.zeros((b - a, 2), np.int16)}
             d.read_into(a, b, o)
             outs.append(o)
         for n in names:

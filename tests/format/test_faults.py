@@ -1,4 +1,5 @@
-"""Killed writers, flipped bytes, missing and truncated files: errors name the file, nothing committed is lost."""
+"""Killed writers, flipped bytes, missing and truncated files: errors name the file, nothing committed
+is lost."""
 import hashlib
 import json
 import shutil
@@ -23,7 +24,8 @@ CHILD = textwrap.dedent("""
     import hashlib, sys
     import numpy as np
     import ldd_data
-    F = [ldd_data.FieldSpec("tty_chars", "uint8", (24, 80)), ldd_data.FieldSpec("message", "string", (), "text")]
+    F = [ldd_data.FieldSpec("tty_chars", "uint8", (24, 80)),
+         ldd_data.FieldSpec("message", "string", (), "text")]
     path, n = sys.argv[1], int(sys.argv[2])
     with ldd_data.TrajectoryWriter(path, fields=F, shard_bytes=300_000, commit_interval=0) as w:
         print("ready", flush=True)
@@ -77,7 +79,8 @@ def test_killed_writer_keeps_last_commit_and_resumes(tmp_path):
         counts.append(len(seen))
     assert counts == sorted(counts)  # resumed runs only add
     assert counts[-1] > counts[0]
-    r = subprocess.run([sys.executable, str(script), str(path), str(N_SOURCES)], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, str(script), str(path), str(N_SOURCES)], capture_output=True,
+                       text=True)
     assert r.returncode == 0, r.stderr
     ds = ldd_data.open(path)
     seen = check_content(ds)
@@ -190,7 +193,8 @@ def test_validate_catches_a_wrong_offset(dataset):
     def shift(t):
         offs = t["offset"].to_numpy().copy()
         offs[-1] += 3
-        return t.set_column(t.schema.get_field_index("offset"), t.schema.field("offset"), pa.array(offs, pa.int64()))
+        return t.set_column(t.schema.get_field_index("offset"), t.schema.field("offset"),
+                            pa.array(offs, pa.int64()))
     _rewrite_parquet(dataset, rel, shift)
     rep = validate(dataset)
     assert any("has offset" in p and "expected" in p for p in rep.problems), rep.problems

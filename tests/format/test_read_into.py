@@ -142,7 +142,8 @@ def test_decode_ahead_reads_the_same(ds_path, threads):
         used += _pending(par)
         outs = []
         for d in (serial, par):
-            o = {"tty_chars": np.zeros((b - a, 24, 80), np.uint8), "symbols": np.zeros((b - a, 3, 4, 2), np.int16),
+            o = {"tty_chars": np.zeros((b - a, 24, 80), np.uint8),
+                 "symbols": np.zeros((b - a, 3, 4, 2), np.int16),
                  "cursor": np.zeros((b - a, 2), np.int16), "hp": np.zeros(b - a, np.int32),
                  "message": np.zeros(b - a, np.int32)}
             d.read_into(a, b, o)

@@ -30,7 +30,7 @@ def assert_episode_equal(ep, got):
 
 @pytest.mark.parametrize("codec", ["lz4", "zstd"])
 def test_every_field_kind_round_trips(tmp_path, rng, codec):
-    eps = [make_episode(rng, n, split=s, logged=l) for n, s, l in
+    eps = [make_episode(rng, n, split=s, logged=logged) for n, s, logged in
            [(5, "train", True), (1, "train", False), (37, "test", True), (12, "dev", False)]]
     with TrajectoryWriter(tmp_path / "ds", fields=ALL_FIELDS, shard_bytes=40_000, codec=codec) as w:
         ids = [w.add_episode(e) for e in eps]
@@ -83,7 +83,8 @@ def test_ragged_lengths_1_and_100k_streamed(tmp_path):
         h = w.begin_episode("s")
         for a in range(0, n, batch):
             idx = np.arange(a, a + batch)
-            h.append({"tty_chars": np.broadcast_to((idx % 251).astype(np.uint8)[:, None, None], (batch, 24, 80)),
+            h.append({"tty_chars": np.broadcast_to((idx % 251).astype(np.uint8)[:, None, None],
+                                                   (batch, 24, 80)),
                       "message": [str(i) for i in idx]})
         h.finish(won=True)
         w.add_episode(ldd_data.Episode(steps={"tty_chars": frame(9)[None], "message": [""]}, source="s"))
@@ -118,7 +119,8 @@ def test_resume_appends_and_skips_sources(tmp_path, rng):
     assert ds.num_episodes == 2 and ds.num_steps == 7
     assert set(ds.manifest["sources"]) == {"aa" * 32, "bb" * 32}
     info = ds.episode_info(1)  # provenance defaults to the source's where the episode gives none
-    assert (info["source_path"], info["source_sha256"], info["converter"]) == ("two.ttyrec", "bb" * 32, "mine")
+    assert ((info["source_path"], info["source_sha256"], info["converter"])
+            == ("two.ttyrec", "bb" * 32, "mine"))
     assert ds.episode_info(0)["source_path"] == "a/b.ttyrec"  # the episode's own wins
     assert ds.manifest["sources"]["aa" * 32]["episodes"] == 1
     with pytest.raises(WriterError, match="other specs"):
@@ -275,4 +277,5 @@ def test_masked_arrays_and_arrow_arrays_are_accepted(tmp_path, rng):
     cols, _ = ldd_data.open(tmp_path / "ds").read(0, 4)
     assert cols["action"].to_pylist() == [5, None, 7, None]
     assert cols["action_source"].to_pylist() == ["logged", "none", "pseudo:idm", "none"]
-    assert cols["reward"].to_pylist() == [1.0, None, 2.0, None] and cols["hp"].to_pylist() == [1, None, 3, None]
+    assert cols["reward"].to_pylist() == [1.0, None, 2.0, None]
+    assert cols["hp"].to_pylist() == [1, None, 3, None]

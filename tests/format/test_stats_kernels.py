@@ -64,7 +64,8 @@ def test_text_stats_by_chunks_equal_tokenising_whole_strings():
     rng = np.random.default_rng(4)
     pieces = ["HP:12(12)", "T:", "Dlvl:1", "the", "The", "ÉTÉ", "ΟΔΟΣ", "naïve", "a_b", "x-y", "", " ", "  ",
               "\t", "\n", "ΣΑΣ", "İx", "K", "3", "--More--", "é\xa0é"]
-    values = ["".join(rng.choice(pieces, int(rng.integers(0, 8)))) + str(rng.integers(0, 50)) * int(rng.integers(0, 2))
+    values = ["".join(rng.choice(pieces, int(rng.integers(0, 8))))
+              + str(rng.integers(0, 50)) * int(rng.integers(0, 2))
               for _ in range(3000)]
     values += [None] * 20 + [""] * 30
     values = [values[i] for i in rng.permutation(len(values))]

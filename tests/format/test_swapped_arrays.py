@@ -43,7 +43,8 @@ def test_two_fields_chunk_files_swapped(dataset):
     z = _arrays(dataset, 0)
     _swap(z / "glyphs" / CHUNK, z / "colors" / CHUNK)
     ds = ldd_data.open(dataset)
-    with pytest.raises(DatasetError, match=r"arrays.zarr/(glyphs|colors)/c/0/0/0: \d+ bytes, the manifest says"):
+    with pytest.raises(DatasetError,
+                       match=r"arrays.zarr/(glyphs|colors)/c/0/0/0: \d+ bytes, the manifest says"):
         ds.episode(0)
     with pytest.raises(DatasetError, match=r"arrays.zarr/colors/c/0/0/0: \d+ bytes, the manifest says"):
         ds.steps(0, 3, fields=["colors"])
@@ -56,7 +57,8 @@ def test_two_fields_chunk_files_swapped(dataset):
 def test_one_fields_arrays_of_two_shards_swapped(dataset):
     a, b = _arrays(dataset, 0) / "glyphs", _arrays(dataset, 1) / "glyphs"
     _swap(a, b)
-    with pytest.raises(DatasetError, match=r"shards/00000[01]/arrays.zarr/glyphs/\S+: \d+ bytes, the manifest"):
+    with pytest.raises(DatasetError,
+                       match=r"shards/00000[01]/arrays.zarr/glyphs/\S+: \d+ bytes, the manifest"):
         ldd_data.open(dataset).episode(0)
 
 
@@ -71,7 +73,8 @@ def test_zarr_json_checked_against_the_field_spec(dataset):
             m["files"][rel]["bytes"] = (dataset / rel).stat().st_size
     (dataset / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(DatasetError, match=r"000000/arrays.zarr/glyphs/zarr.json: declares shape and type "
-                                           r"\(\[5, 6, 7\], 'uint8'\), field 'glyphs' of shard 0 is \(\[3, 6, 7\]"):
+                                           r"\(\[5, 6, 7\], 'uint8'\), "
+                                           r"field 'glyphs' of shard 0 is \(\[3, 6, 7\]"):
         ldd_data.open(dataset).episode(0)
     meta = _arrays(dataset, 0) / "colors" / "zarr.json"
     j = json.loads(meta.read_text())
@@ -79,5 +82,6 @@ def test_zarr_json_checked_against_the_field_spec(dataset):
     meta.write_text(json.dumps(j))
     m["files"]["shards/000000/arrays.zarr/colors/zarr.json"]["bytes"] = meta.stat().st_size
     (dataset / "manifest.json").write_text(json.dumps(m))
-    with pytest.raises(DatasetError, match=r"colors/zarr.json: declares shape and type \(\[3, 6, 7\], 'int8'\)"):
+    with pytest.raises(DatasetError,
+                       match=r"colors/zarr.json: declares shape and type \(\[3, 6, 7\], 'int8'\)"):
         ldd_data.open(dataset).steps(0, 3, fields=["colors"])

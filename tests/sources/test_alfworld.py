@@ -25,13 +25,15 @@ def _high(action, args, i, planner=None):
 def _low(action, i):
     da = {"action": action, "args": {}} if "_" in action else \
         {"action": action, "args": {"bbox": [180, 346, 332, 421], "point": [256, 383], "mask": [[1000, 20]]}}
-    return {"api_action": {"action": action.split("_")[0], "forceAction": True}, "discrete_action": da, "high_idx": i}
+    return {"api_action": {"action": action.split("_")[0], "forceAction": True}, "discrete_action": da,
+            "high_idx": i}
 
 
 HEAT_PLAN = [
     _high("GotoLocation", ["diningtable"], 0, {"action": "GotoLocation", "location": "loc|-1|3|0|45"}),
     _high("PickupObject", ["apple"], 1, {"action": "PickupObject", "objectId": "Apple|-00.47|+01.15|+00.48",
-                                         "coordinateObjectId": ["Apple", [-1, 3, 0, 45]], "forceVisible": True}),
+                                         "coordinateObjectId": ["Apple", [-1, 3, 0, 45]],
+                                         "forceVisible": True}),
     _high("GotoLocation", ["microwave"], 2),
     _high("HeatObject", ["apple", "microwave"], 3),
     _high("GotoLocation", ["fridge"], 4),
@@ -41,17 +43,19 @@ HEAT_PLAN = [
 HEAT_LOW = ([_low("MoveAhead_25", 0)] * 3 + [_low("RotateLeft_90", 0), _low("PickupObject", 1)]
             + [_low("MoveAhead_25", 2), _low("OpenObject", 3), _low("PutObject", 3), _low("CloseObject", 3),
                _low("ToggleObjectOn", 3), _low("ToggleObjectOff", 3), _low("OpenObject", 3),
-               _low("PickupObject", 3), _low("CloseObject", 3), _low("RotateRight_90", 4), _low("OpenObject", 5),
-               _low("PutObject", 5), _low("CloseObject", 5)])
+               _low("PickupObject", 3), _low("CloseObject", 3), _low("RotateRight_90", 4),
+               _low("OpenObject", 5), _low("PutObject", 5), _low("CloseObject", 5)])
 HEAT_ANNS = [  # the first annotator left the goal blank, so the second gives the episode's goal
     {"assignment_id": "A1", "task_desc": "", "votes": [1, 1, 0],
      "high_descs": ["Go to the table.", "Pick up the apple.", "", "Heat the apple.", "Go to the fridge.",
                     "Put the apple in the fridge."]},
     {"assignment_id": "A2", "task_desc": "Put a heated äpple in the fridge 🍎.", "votes": [1, 1, 1],
-     "high_descs": ["Wälk to the dining table.", "Take the apple — the red one.", "Carry it to the microwave.",
-                    "Heat it up.", "Turn to the fridge.", "Put the apple in the fridge."]},
+     "high_descs": ["Wälk to the dining table.", "Take the apple — the red one.",
+                    "Carry it to the microwave.", "Heat it up.", "Turn to the fridge.",
+                    "Put the apple in the fridge."]},
     {"assignment_id": "A3", "task_desc": "把苹果加热后放进冰箱。", "votes": [1, 1, 1],
-     "high_descs": ["走到桌子。", "拿起苹果。", "去微波炉。", "加热苹果。", "去冰箱。"]},  # one description short
+     # one description short
+     "high_descs": ["走到桌子。", "拿起苹果。", "去微波炉。", "加热苹果。", "去冰箱。"]},
 ]
 
 
@@ -61,8 +65,9 @@ def traj_data(plan=HEAT_PLAN, low=HEAT_LOW, anns=HEAT_ANNS, task_type="pick_heat
             "pddl_params": {"mrecep_target": "", "object_sliced": False, "object_target": "Apple",
                             "parent_target": "Fridge", "toggle_target": ""},
             "plan": {"high_pddl": plan, "low_actions": low},
-            "scene": {"dirty_and_empty": False, "floor_plan": "FloorPlan1", "init_action": {"action": "TeleportFull"},
-                      "object_poses": [], "object_toggles": [], "random_seed": 3810970210, "scene_num": 1},
+            "scene": {"dirty_and_empty": False, "floor_plan": "FloorPlan1",
+                      "init_action": {"action": "TeleportFull"}, "object_poses": [], "object_toggles": [],
+                      "random_seed": 3810970210, "scene_num": 1},
             "task_id": task_id, "task_type": task_type, "turk_annotations": {"anns": anns}}
 
 
@@ -84,7 +89,8 @@ def write_alfred(root: Path) -> dict[str, Path]:
         "empty_plan": ("train", TASK, "trial_T5", json.dumps(traj_data(plan=[], low=[]))),
         "not_json": ("train", TASK, "trial_T6", '{"task_type": "pick_and_place_simple", "plan": {'),
         "no_keys": ("train", TASK, "trial_T7", json.dumps({"task_id": "trial_T7", "images": []})),
-        "bad_step": ("train", TASK, "trial_T8", json.dumps(traj_data(plan=[{"high_idx": 0, "discrete_action": {}}]))),
+        "bad_step": ("train", TASK, "trial_T8",
+                     json.dumps(traj_data(plan=[{"high_idx": 0, "discrete_action": {}}]))),
     }
     out = {}
     for name, (split, task, trial, text) in files.items():
@@ -95,8 +101,9 @@ def write_alfred(root: Path) -> dict[str, Path]:
     return out
 
 
-SCENE = ("-= Welcome to TextWorld, ALFRED! =-\n\nYou are in the middle of a room. Looking quickly around you, you "
-         "see a countertop 1, a fridge 1, and a microwave 1.\n\nYour task is to: heat some égg and put it in fridge.")
+SCENE = ("-= Welcome to TextWorld, ALFRED! =-\n\nYou are in the middle of a room. "
+         "Looking quickly around you, you see a countertop 1, a fridge 1, and a microwave 1.\n\n"
+         "Your task is to: heat some égg and put it in fridge.")
 
 
 def trace(steps, **kw):
@@ -109,7 +116,8 @@ def trace(steps, **kw):
 
 
 GOOD_STEPS = [
-    {"command": "go to countertop 1", "feedback": "You arrive at countertop 1. On the countertop 1, you see a égg 1.",
+    {"command": "go to countertop 1",
+     "feedback": "You arrive at countertop 1. On the countertop 1, you see a égg 1.",
      "admissible": ["take égg 1 from countertop 1", "go to fridge 1", "look"], "reward": 0.0, "done": False},
     {"command": "take égg 1 from countertop 1", "feedback": "",  # empty feedback round-trips as ""
      "admissible": [], "reward": 0.0, "done": False},
@@ -125,7 +133,8 @@ def write_traces(root: Path) -> Path:
              "",  # blank lines are not traces
              "this is not json",
              json.dumps({"format": "ldd-alfworld-trace", "version": 1, "scene": "x", "admissible": []}),
-             json.dumps(trace([], split="valid_unseen", won=False))]  # no command: one step, goal from the scene
+             # no command: one step, goal from the scene
+             json.dumps(trace([], split="valid_unseen", won=False))]
     p.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return p
 
@@ -151,13 +160,16 @@ def test_ingest_reports_bad_files_keeps_the_rest_and_resumes(tree, tmp_path):
         f"json_2.1.1/train/{TASK}/trial_T4/traj_data.json": "no language annotations",
         f"json_2.1.1/train/{TASK}/trial_T5/traj_data.json": "empty plan",
         f"json_2.1.1/train/{TASK}/trial_T6/traj_data.json": "not JSON",
-        f"json_2.1.1/train/{TASK}/trial_T7/traj_data.json": "missing required key(s): task_type, plan, turk_annotations",
-        f"json_2.1.1/train/{TASK}/trial_T8/traj_data.json": "plan.high_pddl[0]: missing discrete_action.action",
+        f"json_2.1.1/train/{TASK}/trial_T7/traj_data.json":
+            "missing required key(s): task_type, plan, turk_annotations",
+        f"json_2.1.1/train/{TASK}/trial_T8/traj_data.json":
+            "plan.high_pddl[0]: missing discrete_action.action",
         "traces/games.jsonl:3": "not JSON",
         "traces/games.jsonl:4": "missing required key(s): steps",
     }
     for src, why in reasons.items():
-        assert by[src]["status"] == "failed" and why in by[src]["reason"] and by[src]["error"].startswith(src), by[src]
+        assert (by[src]["status"] == "failed" and why in by[src]["reason"]
+                and by[src]["error"].startswith(src)), by[src]
     assert by[f"json_2.1.1/train/{TASK}/trial_T1/traj_data.json"]["split_from"] == "folder"
     assert validate(out).ok
 
@@ -165,7 +177,8 @@ def test_ingest_reports_bad_files_keeps_the_rest_and_resumes(tree, tmp_path):
     assert ds.num_episodes == 4 and ds.num_steps == 16
     infos = [ds.episode_info(e) for e in ds.episode_ids()]
     assert [(i["source"], i["split"], i["length"]) for i in infos] == [
-        ("alfred", "train", 7), ("alfred", "valid_seen", 4), ("alfworld", "train", 4), ("alfworld", "valid_unseen", 1)]
+        ("alfred", "train", 7), ("alfred", "valid_seen", 4), ("alfworld", "train", 4),
+        ("alfworld", "valid_unseen", 1)]
 
     # rerun: everything that is in is skipped, the bad files are retried (and fail again)
     again = ingest_alfworld(tree, out, progress=False)["summary"]
@@ -186,14 +199,17 @@ def test_alfred_episode_fields_goal_choice_and_unicode(tree, tmp_path):
     info = ds.episode_info(heat)
     assert info["goal"] == "Put a heated äpple in the fridge 🍎."  # first non-blank task_desc: annotator 2
     assert info["instruction"].split("\n")[1] == "Take the apple — the red one."
-    assert info["source_path"] == f"train/{TASK}/trial_T1/traj_data.json" and info["converter"] == "ldd.alfred"
+    assert info["source_path"] == f"train/{TASK}/trial_T1/traj_data.json"
+    assert info["converter"] == "ldd.alfred"
     assert info["licence"].startswith("MIT")
     m = info["metadata"]
-    assert m["annotation_index"] == 1 and [a["task_desc"] for a in m["annotations"]] == [a["task_desc"] for a in HEAT_ANNS]
+    assert m["annotation_index"] == 1
+    assert [a["task_desc"] for a in m["annotations"]] == [a["task_desc"] for a in HEAT_ANNS]
     assert m["task_id"] == "trial_T20190908_231731_054988" and m["num_low_actions"] == len(HEAT_LOW)
     ep = ds.episode(heat)
     assert ep["action"] == ["GotoLocation diningtable", "PickupObject apple", "GotoLocation microwave",
-                            "HeatObject apple microwave", "GotoLocation fridge", "PutObject apple fridge", "NoOp"]
+                            "HeatObject apple microwave", "GotoLocation fridge", "PutObject apple fridge",
+                            "NoOp"]
     assert ep["action_source"] == ["logged"] * 7
     assert list(ep["subgoal"]) == list(range(7))
     assert ep["description"][:2] == ["Wälk to the dining table.", "Take the apple — the red one."]
@@ -214,12 +230,14 @@ def test_traces_text_observations_logged_and_action_free(tree, tmp_path):
     assert ds.num_episodes == 2
     e0, e1 = ds.episode_ids()
     info = ds.episode_info(e0)
-    assert info["goal"] == "heat some égg and put it in fridge." and info["task"] == "pick_heat_then_place_in_recep"
+    assert info["goal"] == "heat some égg and put it in fridge."
+    assert info["task"] == "pick_heat_then_place_in_recep"
     assert info["won"] is True and info["score"] == 1.0 and info["converter"] == "ldd.alfworld-trace"
     ep = ds.episode(e0)
     assert ep["observation"] == [SCENE] + [s["feedback"] for s in GOOD_STEPS]
     assert ep["observation"][2] == ""
-    assert [json.loads(a) for a in ep["admissible"]] == [trace([])["admissible"]] + [s["admissible"] for s in GOOD_STEPS]
+    assert ([json.loads(a) for a in ep["admissible"]]
+            == [trace([])["admissible"]] + [s["admissible"] for s in GOOD_STEPS])
     assert ep["action"] == [s["command"] for s in GOOD_STEPS] + [None]
     assert ep["action_source"] == ["logged", "logged", "logged", "none"]
     np.testing.assert_array_equal(ep["reward"][:3], [0, 0, 1]) and np.isnan(ep["reward"][3])
@@ -242,7 +260,8 @@ def test_hub_export_loads_with_datasets(tree, tmp_path):
     ingest_alfworld(tree, out, progress=False)
     rows = export_hf(ldd_data.open(out), tmp_path / "hf")
     loaded = datasets.load_dataset(str(tmp_path / "hf"))
-    assert rows == {s: loaded[s].num_rows for s in loaded} == {"train": 11, "valid_unseen": 1, "valid_seen": 4}
+    assert (rows == {s: loaded[s].num_rows for s in loaded}
+            == {"train": 11, "valid_unseen": 1, "valid_seen": 4})
     train = loaded["train"]
     assert train["observation"][0] is None and train["action"][0] == "GotoLocation diningtable"
     assert "égg" in train["observation"][7] and train["observation"][9] == "" and train["action"][10] is None
@@ -266,7 +285,8 @@ def test_record_without_alfworld_data_says_what_is_missing(tmp_path, monkeypatch
     with pytest.raises(AlfworldUnavailable) as e:
         record_alfworld(1, out, progress=False)
     msg = str(e.value)
-    assert f"no playable games in {data / 'json_2.1.1' / 'train'}" in msg and "found 6 traj_data.json, 0 game.tw-pddl" in msg
+    assert f"no playable games in {data / 'json_2.1.1' / 'train'}" in msg
+    assert "found 6 traj_data.json, 0 game.tw-pddl" in msg
     assert not out.exists()
 
 
@@ -280,14 +300,16 @@ def test_record_names_missing_packages(tmp_path, monkeypatch):
     with pytest.raises(AlfworldUnavailable) as e:
         record_alfworld(1, tmp_path / "x.jsonl", progress=False)
     msg = str(e.value)
-    assert "'textworld'" in msg and PINS[1] in msg and "alfworld.agents.environment.alfred_tw_env" in msg and PINS[0] in msg
+    assert "'textworld'" in msg and PINS[1] in msg
+    assert "alfworld.agents.environment.alfred_tw_env" in msg and PINS[0] in msg
 
 
 def test_package_imports_without_the_optional_extra():
     """The ALFWorld modules import nothing of alfworld/textworld until record is called."""
     import subprocess
     code = ("import sys; import ldd_data.sources.alfworld as a; "
-            "assert not any(m.split('.')[0] in ('alfworld', 'textworld') for m in sys.modules), sorted(sys.modules)")
+            "assert not any(m.split('.')[0] in ('alfworld', 'textworld') for m in sys.modules), "
+            "sorted(sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False,
                        env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])})
     assert r.returncode == 0, r.stderr
@@ -325,7 +347,7 @@ loc_bar_0_bar_0_bar_0_bar_0 - location
 )
 (:goal (and (exists (?r - receptacle) (exists (?o - object) (and (inReceptacle ?o ?r) (objectType ?o AppleType) (receptacleType ?r FridgeType))))))
 )
-"""
+"""  # noqa: E501 (a PDDL file's text, kept as ALFWorld writes it: one fact a line)
 
 
 def test_record_plays_a_real_alfworld_game_and_ingests(tmp_path, monkeypatch):
@@ -353,7 +375,8 @@ def test_record_plays_a_real_alfworld_game_and_ingests(tmp_path, monkeypatch):
     tr = json.loads(rec.read_text().splitlines()[0])
     commands = [s["command"] for s in tr["steps"]]
     assert "go to countertop 1" in commands and commands[-1] == "move apple 1 to fridge 1"
-    assert all(s["command"] in adm for s, adm in zip(tr["steps"], [tr["admissible"]] + [s["admissible"] for s in tr["steps"]]))
+    offered = [tr["admissible"]] + [s["admissible"] for s in tr["steps"]]
+    assert all(s["command"] in adm for s, adm in zip(tr["steps"], offered))
     assert tr["steps"][-1]["reward"] == 1.0 and tr["steps"][-1]["done"] is True
     r = ingest_alfworld(rec, tmp_path / "ds", progress=False)["summary"]
     assert (r["ok"], r["steps"]) == (1, len(commands) + 1) and validate(tmp_path / "ds").ok

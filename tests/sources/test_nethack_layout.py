@@ -34,7 +34,8 @@ def test_xlogfile_lines_both_separators():
     new = parse_line("version=3.6.3\tpoints=1254\tname=Bob\tdeath=killed by an elf zombie\twhile=frozen\t"
                      "turns=2662\tstarttime=1564092226\tendtime=1564100187\trole=Kni")
     old = parse_line("version=3.4.3:points=537:name=Ann:death=ascended:turns=1346:starttime=1:endtime=2")
-    assert new.fields["points"] == 1254 and new.death == "killed by an elf zombie while frozen" and not new.won
+    assert new.fields["points"] == 1254 and not new.won
+    assert new.death == "killed by an elf zombie while frozen"
     assert old.fields["version"] == "3.4.3" and old.won and old.fields["turns"] == 1346
     meta = episode_metadata(new, salt="s")
     assert meta["player"] == pseudonym("Bob", "s") != pseudonym("Bob", "t") and "Bob" not in json.dumps(meta)
@@ -49,14 +50,16 @@ def test_nle_directory_and_loose_files(tmp_path):
     for n in (0, 1, 2, 10):
         (d / f"nle.77.{n}.ttyrec3.bz2").write_bytes(b"")
     (d / "nle.77.xlogfile").write_text(
-        "version=3.6.6\tname=Agent\tdeath=quit\tturns=9\tstarttime=1\tendtime=2\tttyrecname=nle.77.1.ttyrec3.bz2\n"
-        "version=3.6.6\tname=Agent\tdeath=died\tturns=5\tstarttime=3\tendtime=4\tttyrecname=nle.77.10.ttyrec3.bz2\n")
+        "version=3.6.6\tname=Agent\tdeath=quit\tturns=9\tstarttime=1\tendtime=2\t"
+        "ttyrecname=nle.77.1.ttyrec3.bz2\n"
+        "version=3.6.6\tname=Agent\tdeath=died\tturns=5\tstarttime=3\tendtime=4\t"
+        "ttyrecname=nle.77.10.ttyrec3.bz2\n")
     loose = tmp_path / "x.ttyrec"
     loose.write_bytes(b"")
     games, problems = discover([d, loose, tmp_path / "missing"])
     assert problems == [f"{tmp_path / 'missing'}: no such file or directory"]
-    assert [g.rel for g in games] == [["nle.77.0.ttyrec3.bz2"], ["nle.77.1.ttyrec3.bz2"], ["nle.77.2.ttyrec3.bz2"],
-                                      ["nle.77.10.ttyrec3.bz2"], ["x.ttyrec"]]
+    assert [g.rel for g in games] == [["nle.77.0.ttyrec3.bz2"], ["nle.77.1.ttyrec3.bz2"],
+                                      ["nle.77.2.ttyrec3.bz2"], ["nle.77.10.ttyrec3.bz2"], ["x.ttyrec"]]
     assert [g.game and g.game.fields["turns"] for g in games] == [None, 9, None, 5, None]
     assert [g.layout for g in games] == ["nle"] * 4 + ["loose"]
 
@@ -65,7 +68,8 @@ def test_bad_xlogfile_line_is_reported_not_fatal(tmp_path):
     root = tmp_path / "srv"
     (root / "bob").mkdir(parents=True)
     (root / "bob" / "2020-01-01.10:00:00.ttyrec").write_bytes(b"")
-    (root / "xlogfile").write_text("name=bob\tstarttime=1577872800\tendtime=1577880000\tturns=3\ngarbage line\n")
+    (root / "xlogfile").write_text("name=bob\tstarttime=1577872800\tendtime=1577880000\tturns=3\n"
+                                   "garbage line\n")
     games, problems = discover([root])
     assert len(games) == 1 and games[0].game.fields["turns"] == 3  # the good line still counts
     assert len(problems) == 1 and "xlogfile:2" in problems[0] and "not key=value" in problems[0]
@@ -79,7 +83,8 @@ def test_record_lists_every_game_in_the_xlogfile(tmp_path):
                                   "--max-steps", "50", "--policy", "random"])
     assert r.exit_code == 0, r.output
     files = sorted(p.name for p in (tmp_path / "rec").iterdir())
-    assert len([f for f in files if f.endswith(".ttyrec3.bz2")]) == 3 and len([f for f in files if f.endswith(".xlogfile")]) == 1
+    assert len([f for f in files if f.endswith(".ttyrec3.bz2")]) == 3
+    assert len([f for f in files if f.endswith(".xlogfile")]) == 1
     games, problems = discover([tmp_path / "rec"])
     assert problems == [] and len(games) == 3
     for g in games:

@@ -31,7 +31,8 @@ def _v1(records):
 
 def bad_files(root: Path) -> dict[str, Path]:
     root.mkdir(parents=True, exist_ok=True)
-    good = _v1([b"\x1b[2J\x1b[HHello", b"\x1b[2;1Hworld", b"\x1b[24;1HDlvl:1 $:0 HP:1(1) Pw:0(0) AC:9 Xp:1/0 T:1"])
+    good = _v1([b"\x1b[2J\x1b[HHello", b"\x1b[2;1Hworld",
+                b"\x1b[24;1HDlvl:1 $:0 HP:1(1) Pw:0(0) AC:9 Xp:1/0 T:1"])
     files = {
         "empty": b"",
         "random": np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes(),
@@ -67,7 +68,8 @@ def test_recorded_games_ingest_validate_and_resume(recorded, tmp_path):
         assert x["role"] == "Mon" and x["death"] and x["player"].startswith("player-")
         assert info["metadata"]["ttyrec_version"] == 3 and info["licence"] == "NetHack General Public License"
         ep = ds.episode(eid)
-        assert "logged" in ep["action_source"] and (ep["action"][np.array(ep["action_source"]) == "logged"] > 0).all()
+        assert "logged" in ep["action_source"]
+        assert (ep["action"][np.array(ep["action_source"]) == "logged"] > 0).all()
         assert any("Dlvl:" in s for s in ep["status"]) and ep["timestamp"][0] > 1.6e9
         assert ep["tty_chars"].shape[1:] == (24, 80)
     on_disk = json.loads((out / REPORT).read_text())
@@ -101,7 +103,10 @@ def test_two_workers_give_the_same_dataset(recorded, tmp_path):
     assert two["summary"]["ok"] == 4 and not (tmp_path / "two" / "_workers").exists()
     a, b = ldd_data.open(tmp_path / "one"), ldd_data.open(tmp_path / "two")
     assert a.num_steps == b.num_steps and validate(tmp_path / "two").ok
-    by_path = lambda ds: {ds.episode_info(e)["source_path"]: e for e in ds.episode_ids()}
+
+    def by_path(ds):
+        return {ds.episode_info(e)["source_path"]: e for e in ds.episode_ids()}
+
     pa, pb = by_path(a), by_path(b)
     assert set(pa) == set(pb)
     for path in pa:
@@ -144,19 +149,22 @@ def test_public_server_layout_multipart_game_with_xlogfile(tmp_path):
     (root / "Zed" / "2017-07-28.18:44:17.ttyrec").write_bytes(raw[:mid])
     (root / "Zed" / "2017-07-28.19:30:00.ttyrec.gz").write_bytes(gzip.compress(raw[mid:]))
     start = int(altorg_time("2017-07-28.18:44:17.ttyrec"))
-    (root / "xlogfile").write_text(f"version=3.6.0\tpoints=1234\tname=Zed\trole=Val\trace=Hum\tgender=Fem\talign=Neu\t"
-                                   f"death=ascended\tturns=50000\tmaxlvl=50\tstarttime={start - 60}\tendtime={start + 7200}\n")
+    (root / "xlogfile").write_text("version=3.6.0\tpoints=1234\tname=Zed\trole=Val\trace=Hum\tgender=Fem\t"
+                                   "align=Neu\tdeath=ascended\tturns=50000\tmaxlvl=50\t"
+                                   f"starttime={start - 60}\tendtime={start + 7200}\n")
     r = ingest_ttyrec([root], tmp_path / "ds", progress=False)
     assert r["summary"]["ok"] == 1, r["sources"]
     ds = ldd_data.open(tmp_path / "ds")
     info = ds.episode_info(0)
     whole = sum(len(b) for b in decode([src]))
     assert ds.num_episodes == 1 and info["length"] == whole
-    assert info["metadata"]["parts"] == ["Zed/2017-07-28.18:44:17.ttyrec", "Zed/2017-07-28.19:30:00.ttyrec.gz"]
+    assert info["metadata"]["parts"] == ["Zed/2017-07-28.18:44:17.ttyrec",
+                                         "Zed/2017-07-28.19:30:00.ttyrec.gz"]
     assert info["won"] is True and info["score"] == 1234.0 and info["death"] == "ascended"
     x = info["metadata"]["xlogfile"]
     # the xlogfile name is pseudonymised; the file paths (provenance) keep the server's layout
-    assert x["role"] == "Val" and x["maxlvl"] == 50 and "Zed" not in json.dumps(x) and x["player"].startswith("player-")
+    assert x["role"] == "Val" and x["maxlvl"] == 50
+    assert "Zed" not in json.dumps(x) and x["player"].startswith("player-")
     assert set(ds.episode(0)["action_source"]) == {"none"}  # v1: action-free
     ref = np.concatenate([b.tty_chars for b in decode([src])])
     np.testing.assert_array_equal(ds.episode(0)["tty_chars"], ref)  # joined exactly as the whole file
@@ -170,7 +178,8 @@ def test_interrupted_parallel_run_is_recovered(recorded, tmp_path):
     from ldd_data.sources.nethack.screen import NETHACK_TTY_FIELDS
     out = tmp_path / "ds"
     games, _ = discover([recorded])
-    with TrajectoryWriter(out / WORKERS_DIR / "w000", fields=NETHACK_TTY_FIELDS) as w:  # finished, never merged
+    # finished, never merged
+    with TrajectoryWriter(out / WORKERS_DIR / "w000", fields=NETHACK_TTY_FIELDS) as w:
         for g in games[:2]:
             assert convert_game(w, g)["status"] == "ok"
     (out / WORKERS_DIR / "w001").mkdir(parents=True)  # one that died before its first commit

@@ -21,17 +21,19 @@ def test_message_strips_more_and_status_parses():
     c = screen({0: (0, "You hit the jackal.--More--"), 22: TOP, 23: BOTTOM, 5: (10, "|..@..|")})
     assert message_line(c) == "You hit the jackal."
     assert status_lines(c) == TOP[1] + "\n" + BOTTOM[1]
-    assert parse_status(status_lines(c)) == {"dlvl": 3, "gold": 120, "hp": 9, "hp_max": 14, "pw": 4, "pw_max": 6,
-                                             "ac": -2, "xp_level": 5, "turn": 4021, "hunger": "Hungry",
-                                             "encumbrance": "Burdened"}
+    assert parse_status(status_lines(c)) == {"dlvl": 3, "gold": 120, "hp": 9, "hp_max": 14, "pw": 4,
+                                             "pw_max": 6, "ac": -2, "xp_level": 5, "turn": 4021,
+                                             "hunger": "Hungry", "encumbrance": "Burdened"}
     assert overlay_text(c) is None
 
 
 def test_status_variants():
     old = parse_status("x\nDlvl:1 $:0 HP:14(14) Pw:4(4) AC:4 Exp:1 Satiated Overloaded")
-    assert (old["xp_level"], old["turn"], old["hunger"], old["encumbrance"]) == (1, None, "Satiated", "Overloaded")
+    assert ((old["xp_level"], old["turn"], old["hunger"], old["encumbrance"])
+            == (1, None, "Satiated", "Overloaded"))
     odd = parse_status("x\nHome 1 $:7 HP:3(10) Pw:0(0) AC:9 HD:2 T:55 Weak")  # general path
-    assert (odd["dlvl"], odd["gold"], odd["hp"], odd["xp_level"], odd["turn"], odd["hunger"]) == (None, 7, 3, 2, 55, "Weak")
+    assert ((odd["dlvl"], odd["gold"], odd["hp"], odd["xp_level"], odd["turn"], odd["hunger"])
+            == (None, 7, 3, 2, 55, "Weak"))
     assert parse_status("") == dict.fromkeys(parse_status(""))
 
 
@@ -65,7 +67,8 @@ def test_window_candidates_kernel_matches_a_plain_search():
     rng = np.random.default_rng(0)
     frames = np.stack([screen({r: (int(rng.integers(0, 60)), str(w))})
                        for r, w in zip(rng.integers(0, 24, 300),
-                                       rng.choice(["(end)", "--More--", "(1 of 2)", "plain", "-More-", "(en d)"], 300))])
+                                       rng.choice(["(end)", "--More--", "(1 of 2)", "plain", "-More-",
+                                                   "(en d)"], 300))])
     # the kernel looks within rows: a marker split across two rows does not count
     want = [any(m in row.tobytes() for row in f[1:] for m in markers) for f in frames]
     assert window_candidates(frames).tolist() == want and 0 < sum(want) < 300
@@ -82,12 +85,14 @@ def test_language_fields_arrays_mode_matches_lists():
 def _variants(rng, n):
     """Status lines around the usual bottom line: odd spacing, signs, missing parts, long numbers,
     extra words, non-ASCII, text before it."""
-    words = ["Hungry", "Burdened", "Weak", "Satiated", "Overloaded", "Stressed", "Blind", "Hungryx", "Fainted"]
+    words = ["Hungry", "Burdened", "Weak", "Satiated", "Overloaded", "Stressed", "Blind", "Hungryx",
+             "Fainted"]
     out = []
     for _ in range(n):
         parts = [f"Dlvl:{rng.integers(-3, 60)}", "$:" + "7" * int(rng.integers(1, 22)),
-                 f"HP:{rng.integers(-5, 300)}({rng.integers(0, 300)})", f"Pw:{rng.integers(-5, 99)}({rng.integers(0, 99)})",
-                 f"AC:{rng.integers(-20, 11)}", str(rng.choice(["Xp", "Exp", "HD"])) + f":{rng.integers(0, 30)}"]
+                 f"HP:{rng.integers(-5, 300)}({rng.integers(0, 300)})",
+                 f"Pw:{rng.integers(-5, 99)}({rng.integers(0, 99)})", f"AC:{rng.integers(-20, 11)}",
+                 str(rng.choice(["Xp", "Exp", "HD"])) + f":{rng.integers(0, 30)}"]
         if rng.random() < 0.5:
             parts[-1] += str(rng.choice(["/1234", "/-5", "/", "/x"]))
         if rng.random() < 0.7:
@@ -126,8 +131,10 @@ def test_screen_kernels_compiled_equal_python():
     from ldd_data.sources.nethack import kernels as sc, status as st
     rng = np.random.default_rng(2)
     lines = _variants(rng, 60)
-    frames = np.stack([screen({0: (0, "You see--More--"), 22: TOP, 23: (0, t), 5: (3, "(end)")}) for t in lines]
-                      + [screen({0: (int(rng.integers(0, 5)), "é--More--  "), 7: (0, "(1 of 2)")}), screen({})])
+    frames = np.stack([screen({0: (0, "You see--More--"), 22: TOP, 23: (0, t), 5: (3, "(end)")})
+                       for t in lines]
+                      + [screen({0: (int(rng.integers(0, 5)), "é--More--  "), 7: (0, "(1 of 2)")}),
+                         screen({})])
     frames[::7, 0, 79] = 0xA0  # a trailing non-breaking space: rstrip() removes it
     words = sc._words(frames)
     assert (sc._window_kernel(frames, words) == _py(sc._window_kernel)(frames, words)).all()

@@ -6,14 +6,15 @@ from ldd_data.sources.report import REPORT, IngestReport
 
 def test_counts_json_and_line(tmp_path):
     r = IngestReport({"files": 2, "routes": 3}, "steps",
-                     [{"source": "a", "status": "ok", "steps": 5}, {"source": "b", "status": "skipped", "steps": 0},
+                     [{"source": "a", "status": "ok", "steps": 5},
+                      {"source": "b", "status": "skipped", "steps": 0},
                       {"source": "c", "status": "failed", "steps": 0, "error": "c: bad"}],
                      seconds=2.0, details={"graph": {"links": 7}})
     assert r.write(tmp_path) is r
     on_disk = json.loads((tmp_path / REPORT).read_text())
     assert on_disk == r.to_dict() and r["summary"] == on_disk["summary"]
-    assert list(on_disk["summary"]) == ["files", "routes", "ok", "skipped", "failed", "ignored", "warnings", "steps",
-                                        "seconds", "graph"]
+    assert list(on_disk["summary"]) == ["files", "routes", "ok", "skipped", "failed", "ignored", "warnings",
+                                        "steps", "seconds", "graph"]
     assert [on_disk["summary"][k] for k in ("ok", "skipped", "failed", "steps")] == [1, 1, 1, 5]
     assert r.failures() == ["c: bad"] and r.any_failed
     assert r.headline("ds") == ("ds: 2 files, 3 routes: 1 ingested, 1 already in, 1 failed; 5 steps in 2.0 s "

@@ -10,8 +10,8 @@ import pytest
 
 import ldd_data
 from ldd_data.hub import export_hf
-from ldd_data.sources.touchdown import (CLASS_NAMES, REPORT, GraphError, TouchdownGraph, caption, facing_column,
-                                        ingest_touchdown, split_from_name, view_window)
+from ldd_data.sources.touchdown import (CLASS_NAMES, REPORT, GraphError, TouchdownGraph, caption,
+                                        facing_column, ingest_touchdown, split_from_name, view_window)
 from ldd_data.sources.touchdown.views import describe_part
 from ldd_data.validate import validate
 
@@ -61,7 +61,8 @@ def route(rid, pans, i=0, end_heading=None):
 
 
 def write_jsonl(path: Path, rows) -> Path:
-    path.write_text("".join((r if isinstance(r, str) else json.dumps(r, ensure_ascii=False)) + "\n" for r in rows),
+    path.write_text("".join((r if isinstance(r, str) else json.dumps(r, ensure_ascii=False)) + "\n"
+                            for r in rows),
                     encoding="utf-8")
     return path
 
@@ -138,7 +139,8 @@ def test_heading_to_column_and_caption_template():
     assert describe_part(part) == "lots of building, some car, a bit of person"
     assert describe_part(np.full((47, 15), 255, np.uint8)) == "nothing recognised"
     many = np.repeat(np.arange(8, dtype=np.uint8), 2)[None].repeat(47, 0)  # eight classes, 12.5% each
-    assert describe_part(many) == "some road, some sidewalk, some building, some wall"  # at most 4, by id on ties
+    # at most 4, by id on ties
+    assert describe_part(many) == "some road, some sidewalk, some building, some wall"
     assert len(CLASS_NAMES) == 19
 
 
@@ -161,13 +163,15 @@ def test_walked_routes_ingest_validate_resume_and_export(graph, walked, tmp_path
     r = ingest_touchdown([d / "train.json", d / "touchdown_dev.jsonl"], GRAPH, out, progress=False)
     s = r["summary"]
     n_steps = sum(len(x["route_panoids"]) for x in train + dev)
-    assert (s["routes"], s["ok"], s["failed"], s["skipped"], s["steps"]) == (7, 7, 0, 0, n_steps) == (7, 7, 0, 0, 86)
+    assert ((s["routes"], s["ok"], s["failed"], s["skipped"], s["steps"])
+            == (7, 7, 0, 0, n_steps) == (7, 7, 0, 0, 86))
     assert s["graph"]["sha256"] == graph.sha256 and s["graph"]["panoramas"] == 29641
     assert validate(out).ok
     ds = ldd_data.open(out)
     assert {f.name for f in ds.fields} == {"panoid", "heading", "yaw", "lat", "lng", "action"}
     assert ds.num_episodes == 7 and ds.num_steps == 86
-    assert ds.manifest["counts"]["splits"] == {"train": {"episodes": 5, "steps": 73}, "dev": {"episodes": 2, "steps": 13}}
+    assert ds.manifest["counts"]["splits"] == {"train": {"episodes": 5, "steps": 73},
+                                               "dev": {"episodes": 2, "steps": 13}}
     by_id = {ds.episode_info(e)["metadata"]["route_id"]: e for e in ds.episode_ids()}
     for x in train + dev:
         info, ep = ds.episode_info(by_id[x["route_id"]]), ds.episode(by_id[x["route_id"]])
@@ -188,7 +192,8 @@ def test_walked_routes_ingest_validate_resume_and_export(graph, walked, tmp_path
     rep = json.loads((out / REPORT).read_text())
     assert [e["status"] for e in rep["sources"]] == ["ok"] * 7 and rep["sources"][0]["route_id"] == "tr0"
 
-    again = ingest_touchdown([d / "train.json", d / "touchdown_dev.jsonl"], graph, out, progress=False)["summary"]
+    again = ingest_touchdown([d / "train.json", d / "touchdown_dev.jsonl"], graph, out,
+                             progress=False)["summary"]
     assert (again["ok"], again["skipped"], again["steps"]) == (0, 7, 0)
     assert ldd_data.open(out).num_steps == 86
 
@@ -208,7 +213,8 @@ def test_broken_routes_are_reported_and_the_rest_kept(graph, tmp_path):
     unknown = walk(graph, rng, 4)
     unknown[2] = "NOT_A_PANO_ünï"
     lines = [route("gap", gap), good, route("unknown", unknown), '{"route_id": "cut", "navigation_text": "go',
-             "[1, 2]", {"route_id": "nopath", "navigation_text": "x"}, "", route("good2", walk(graph, rng, 3))]
+             "[1, 2]", {"route_id": "nopath", "navigation_text": "x"}, "",
+             route("good2", walk(graph, rng, 3))]
     f = write_jsonl(tmp_path / "test.json", lines)
     other = write_jsonl(tmp_path / "routes.json", [route("nosplit", walk(graph, rng, 3))])
     r = ingest_touchdown([f, other, tmp_path / "missing_train.json"], graph, tmp_path / "ds", progress=False)
@@ -227,7 +233,8 @@ def test_broken_routes_are_reported_and_the_rest_kept(graph, tmp_path):
     assert "cannot tell the split" in files[str(other)]["error"]
     assert "unreadable" in files[str(tmp_path / "missing_train.json")]["error"]
     ds = ldd_data.open(tmp_path / "ds")
-    assert ds.num_episodes == 2 and ds.episodes["split"].to_pylist() == ["test", "test"] and validate(tmp_path / "ds").ok
+    assert ds.num_episodes == 2 and ds.episodes["split"].to_pylist() == ["test", "test"]
+    assert validate(tmp_path / "ds").ok
     # an explicit split takes any file name; the broken routes fail again, nothing is duplicated
     r2 = ingest_touchdown([f, other], graph, tmp_path / "ds", split="dev", progress=False)["summary"]
     assert (r2["ok"], r2["skipped"], r2["failed"]) == (1, 2, 5)
@@ -235,8 +242,8 @@ def test_broken_routes_are_reported_and_the_rest_kept(graph, tmp_path):
 
 
 def test_split_from_file_names():
-    assert [split_from_name(n) for n in ("train.json", "dev.json", "test.json", "td_Dev.jsonl", "x/train_v2.json",
-                                         "routes.json", "train_dev.json")] == \
+    assert [split_from_name(n) for n in ("train.json", "dev.json", "test.json", "td_Dev.jsonl",
+                                         "x/train_v2.json", "routes.json", "train_dev.json")] == \
         ["train", "dev", "test", "dev", "train", None, None]
 
 
@@ -266,7 +273,8 @@ def test_segmentation_views_and_captions(graph, tmp_path):
     datasets = pytest.importorskip("datasets")
     rng = np.random.default_rng(11)
     used: set = set()
-    routes = [route(f"seg{i}", walk(graph, rng, n, used), i, end_heading=33.3 * i) for i, n in enumerate((7, 4, 1))]
+    routes = [route(f"seg{i}", walk(graph, rng, n, used), i, end_heading=33.3 * i)
+              for i, n in enumerate((7, 4, 1))]
     maps, expected, views = {}, {}, {}
     for x in routes:
         pans = x["route_panoids"]
@@ -286,7 +294,8 @@ def test_segmentation_views_and_captions(graph, tmp_path):
     s = r["summary"]
     assert (s["ok"], s["failed"], s["steps"]) == (3, 1, 12) and s["segmentation"]["shape"] == [47, 128]
     bad = r["sources"][-1]
-    assert bad["route_id"] == "lacking" and f"no segmentation map for panorama {lacking['route_panoids'][0]}" in bad["error"]
+    assert bad["route_id"] == "lacking"
+    assert f"no segmentation map for panorama {lacking['route_panoids'][0]}" in bad["error"]
     assert validate(out).ok
     ds = ldd_data.open(out)
     spec = {f.name: f for f in ds.fields}
@@ -297,7 +306,8 @@ def test_segmentation_views_and_captions(graph, tmp_path):
         np.testing.assert_array_equal(ep["segmentation"], np.stack([views[p] for p in ep["panoid"]]))
     assert caption(views[routes[0]["route_panoids"][0]]) == f"{LEFT} {AHEAD} {RIGHT_EMPTY}"
     # resume with the same maps: every route already in is skipped, the one lacking a map fails again
-    again = ingest_touchdown([f], graph, out, segmentation=tmp_path / "maj_ds_a10.npz", progress=False)["summary"]
+    again = ingest_touchdown([f], graph, out, segmentation=tmp_path / "maj_ds_a10.npz",
+                             progress=False)["summary"]
     assert (again["ok"], again["skipped"], again["failed"]) == (0, 3, 1)
     rows = export_hf(ldd_data.open(out), tmp_path / "hf")
     loaded = datasets.load_dataset(str(tmp_path / "hf"))
