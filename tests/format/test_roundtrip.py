@@ -77,7 +77,10 @@ def test_window_and_global_steps_cross_shards(tmp_path, rng):
 def test_ragged_lengths_1_and_100k_streamed(tmp_path):
     fields = [FieldSpec("tty_chars", "uint8", (24, 80)), FieldSpec("message", "string", (), "text")]
     n, batch = 100_000, 10_000
-    frame = lambda i: np.full((24, 80), i % 251, np.uint8)  # noqa: E731
+
+    def frame(i):
+        return np.full((24, 80), i % 251, np.uint8)
+
     with TrajectoryWriter(tmp_path / "ds", fields=fields, shard_bytes=32 << 20) as w:
         w.add_episode(ldd_data.Episode(steps={"tty_chars": frame(7)[None], "message": ["one"]}, source="s"))
         h = w.begin_episode("s")
