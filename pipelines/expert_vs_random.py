@@ -56,15 +56,17 @@ def main(argv=None) -> dict:
                                      seq_len=a.seq_len, seed=a.seed, eval_every=0, holdout=0.0, progress=True,
                                      log_every=50, lr=1e-3)
                 pretrain(cfg, resume=True)
-            ev = evaluate_teacher(str(run / "teacher.pt"), held, batches=a.eval_batches, batch_size=a.batch_size,
-                                  seed=a.seed + 1)
-            results[env][policy] = {k: ev[k] for k in ("cell_acc", "changed_acc", "copy_acc", "cells", "changed")}
-    print("\n| environment | trained on | held-out expert cell acc | changed-cell acc | copy-last-frame acc |")
+            ev = evaluate_teacher(str(run / "teacher.pt"), held, batches=a.eval_batches,
+                                  batch_size=a.batch_size, seed=a.seed + 1)
+            results[env][policy] = {k: ev[k] for k in
+                                    ("cell_acc", "changed_acc", "copy_acc", "cells", "changed")}
+    print("\n| environment | trained on | held-out expert cell acc | changed-cell acc "
+          "| copy-last-frame acc |")
     print("| --- | --- | --- | --- | --- |")
     for env, by in results.items():
         for policy, r in by.items():
-            print(f"| {env} | {policy} ({a.episodes} episodes) | {r['cell_acc']:.4f} | {r['changed_acc']:.4f} "
-                  f"| {r['copy_acc']:.4f} |")
+            print(f"| {env} | {policy} ({a.episodes} episodes) | {r['cell_acc']:.4f} "
+                  f"| {r['changed_acc']:.4f} | {r['copy_acc']:.4f} |")
     summary = {"steps": a.steps, "episodes": a.episodes, "results": results}
     print(json.dumps(summary))
     return summary

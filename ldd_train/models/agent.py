@@ -114,7 +114,8 @@ class Agent(nn.Module):
     def initial_state(self, batch_size: int, device=None):
         return self.encoder.initial_state(batch_size, device)
 
-    def forward(self, obs: dict[str, torch.Tensor], state=None, done: torch.Tensor | None = None) -> AgentOutput:
+    def forward(self, obs: dict[str, torch.Tensor], state=None,
+                done: torch.Tensor | None = None) -> AgentOutput:
         """obs: ``[T, B, ...]`` tensors by field name, plus ``action_mask`` bool ``[T, B, A]`` when the
         environment has one; state: from ``initial_state`` or the previous call; done ``[T, B]``."""
         out = self.encoder(batch_major(obs, self.encoder.inputs), state,

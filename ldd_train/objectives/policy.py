@@ -41,7 +41,8 @@ def baseline_loss(values: torch.Tensor, targets: torch.Tensor, reduction: str = 
     return _reduce(0.5 * (targets.detach() - values) ** 2, reduction, mask)
 
 
-def entropy_loss(logits: torch.Tensor, reduction: str = "mean", mask: torch.Tensor | None = None) -> torch.Tensor:
+def entropy_loss(logits: torch.Tensor, reduction: str = "mean",
+                 mask: torch.Tensor | None = None) -> torch.Tensor:
     """Negative entropy ``sum_a pi(a) log pi(a)`` of each step's policy (logits [T, B, A]). Actions
     masked with a large negative finite logit get probability 0 and add nothing."""
     logp = F.log_softmax(logits, -1)
@@ -55,7 +56,8 @@ class PPOPolicyTerms(NamedTuple):
 
 
 def ppo_policy_loss(log_probs: torch.Tensor, old_log_probs: torch.Tensor, advantages: torch.Tensor,
-                    clip: float = 0.2, reduction: str = "mean", mask: torch.Tensor | None = None) -> PPOPolicyTerms:
+                    clip: float = 0.2, reduction: str = "mean",
+                    mask: torch.Tensor | None = None) -> PPOPolicyTerms:
     """PPO's clipped surrogate (Schulman et al. 2017, eq. 7), negated:
     ``-min(r A, clip(r, 1 - clip, 1 + clip) A)`` with ``r = exp(log_probs - old_log_probs)``.
     log_probs [N] or [T, B] (with gradient), old_log_probs and advantages the same shape."""

@@ -76,9 +76,11 @@ class ObservationConverter:
                 rows = [vocab.encode(self._value(o, n), L) for o in observations]
                 out[n] = torch.from_numpy(np.stack(rows))
             else:
-                out[n] = _tensor(np.stack([np.asarray(self._value(o, n), dtype=f.dtype) for o in observations]))
+                out[n] = _tensor(np.stack([np.asarray(self._value(o, n), dtype=f.dtype)
+                                           for o in observations]))
         if "action_mask" in observations[0]:
-            out["action_mask"] = torch.from_numpy(np.stack([np.asarray(o["action_mask"], bool) for o in observations]))
+            out["action_mask"] = torch.from_numpy(np.stack([np.asarray(o["action_mask"], bool)
+                                                            for o in observations]))
         return out
 
     def _value(self, obs: dict[str, Any], name: str):

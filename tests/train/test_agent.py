@@ -110,7 +110,8 @@ def test_from_teacher_copies_the_encoder_and_init_none_does_not(exits_conv):
     student = Agent.from_teacher(teacher, exits.N_ACTIONS)
     t_sd, s_sd = teacher.encoder.state_dict(), student.encoder.state_dict()
     assert t_sd.keys() == s_sd.keys() and all(torch.equal(t_sd[k], s_sd[k]) for k in t_sd)
-    assert all(p.data_ptr() != q.data_ptr() for p, q in zip(teacher.parameters(), student.encoder.parameters()))
+    assert all(p.data_ptr() != q.data_ptr()
+               for p, q in zip(teacher.parameters(), student.encoder.parameters()))
     fresh = Agent.from_teacher(teacher, exits.N_ACTIONS, init="none")
     assert fresh.spec() == student.spec()
     assert not all(torch.equal(t_sd[k], v) for k, v in fresh.encoder.state_dict().items())
@@ -180,7 +181,8 @@ def test_a_teacher_that_reads_fields_the_environment_lacks_is_refused(exits_conv
 
 def test_a_dataset_step_and_the_live_observation_of_that_state_give_identical_tensors(tmp_path):
     """RTFM: a symbol grid, step text (inventory) and episode text (manual, task)."""
-    ingest_rollouts("rtfm-s1-v0", tmp_path / "ds", 4, policy="expert", seed=5, action_free=False, progress=False)
+    ingest_rollouts("rtfm-s1-v0", tmp_path / "ds", 4, policy="expert", seed=5, action_free=False,
+                    progress=False)
     ds = ldd_data.open(tmp_path / "ds")
     vocabs = {n: load_vocab(ds, n) for n in ("inventory", "manual", "task")}
     total = ds.num_steps

@@ -1,4 +1,5 @@
-"""GAE against brute force, the time-limit bootstrap, the actor-critic losses, distillation and reward shaping."""
+"""GAE against brute force, the time-limit bootstrap, the actor-critic losses, distillation and reward
+shaping."""
 from __future__ import annotations
 
 import pytest
@@ -37,7 +38,8 @@ def brute_force_gae(rewards, values, bootstrap, discounts, lam):
 @pytest.mark.parametrize("T,B,lam", [(1, 2, 0.95), (8, 3, 0.95), (25, 4, 0.5), (10, 2, 1.0), (10, 2, 0.0)])
 def test_gae_equals_brute_force(T, B, lam):
     g = torch.Generator().manual_seed(T + B)
-    rewards, values, bootstrap = torch.randn(T, B, generator=g), torch.randn(T, B, generator=g), torch.randn(B, generator=g)
+    rewards, values = torch.randn(T, B, generator=g), torch.randn(T, B, generator=g)
+    bootstrap = torch.randn(B, generator=g)
     discounts = episode_discounts(torch.rand(T, B, generator=g) < 0.2, None, 0.99)
     out = gae(rewards, values, bootstrap, discounts, lam)
     want = brute_force_gae(rewards, values, bootstrap, discounts, lam)
@@ -48,7 +50,8 @@ def test_gae_equals_brute_force(T, B, lam):
 def test_gae_lambda_one_is_the_discounted_return():
     T, B = 6, 2
     g = torch.Generator().manual_seed(0)
-    rewards, values, bootstrap = torch.randn(T, B, generator=g), torch.randn(T, B, generator=g), torch.randn(B, generator=g)
+    rewards, values = torch.randn(T, B, generator=g), torch.randn(T, B, generator=g)
+    bootstrap = torch.randn(B, generator=g)
     discounts = torch.full((T, B), 0.9)
     ret = gae(rewards, values, bootstrap, discounts, 1.0).returns
     want = bootstrap.clone()
@@ -69,7 +72,8 @@ def test_truncation_bootstraps_from_the_final_value_and_terminal_does_not():
     final_values[2] = 5.0
     discounts = episode_discounts(terminated, None, gamma)
     r, d = bootstrap_truncated(rewards, discounts, truncated, final_values, gamma)
-    assert d[2].item() == 0 and d[0].item() == pytest.approx(gamma) and r[2].item() == pytest.approx(1 + gamma * 5)
+    assert d[2].item() == 0 and d[0].item() == pytest.approx(gamma)
+    assert r[2].item() == pytest.approx(1 + gamma * 5)
     ret = gae(r, values, torch.tensor([123.0]), d, 1.0).returns[:, 0]
     want = [1 + gamma * (1 + gamma * (1 + gamma * 5)), 1 + gamma * (1 + gamma * 5), 1 + gamma * 5,
             2 + gamma * 3, 3]  # the episode after the cut starts from scratch; terminal ignores bootstrap
@@ -89,10 +93,12 @@ def test_actor_critic_losses_by_hand():
     lp = torch.log_softmax(logits.detach(), -1)
     pg = policy_gradient_loss(logits, actions, adv)
     assert pg.item() == pytest.approx(-(lp[0, 0, 1] * 2 + lp[1, 0, 0] * -1).item() / 2, rel=1e-6)
-    assert policy_gradient_loss(logits, actions, adv, reduction="sum").item() == pytest.approx(2 * pg.item(), rel=1e-6)
+    pg_sum = policy_gradient_loss(logits, actions, adv, reduction="sum")
+    assert pg_sum.item() == pytest.approx(2 * pg.item(), rel=1e-6)
     p = lp.exp()
     ent = entropy_loss(logits)
-    assert torch.isfinite(ent) and ent.item() == pytest.approx(((p * lp).nan_to_num().sum(-1)).mean().item(), rel=1e-6)
+    assert torch.isfinite(ent)
+    assert ent.item() == pytest.approx(((p * lp).nan_to_num().sum(-1)).mean().item(), rel=1e-6)
     ent.backward()
     assert torch.isfinite(logits.grad).all() and logits.grad[0, 0, 2] == 0   # masked action: no gradient
     v = torch.tensor([[1.0], [0.0]], requires_grad=True)
@@ -155,5 +161,6 @@ def test_reward_shaping_on_a_hand_made_transition():
         got = shaped_reward(reward, pred[None, None], real_next[None, None], beta)
         assert got.shape == (1, 1) and got.item() == pytest.approx(expected)
     assert prediction_mismatch(real_next[None, None], real_next[None, None]).item() == 0
-    kept = shaped_reward(reward, predicted[None, None], real_next[None, None], beta, valid=torch.tensor([[False]]))
+    kept = shaped_reward(reward, predicted[None, None], real_next[None, None], beta,
+                         valid=torch.tensor([[False]]))
     assert kept.item() == 0.5

@@ -12,7 +12,10 @@ def reference(log_rhos, discounts, rewards, values, bootstrap, rho_bar, pg_rho_b
     lr, d, r, v, b = (x.double() for x in (log_rhos, discounts, rewards, values, bootstrap))
     T, B = lr.shape
     rhos = lr.exp()
-    clip = lambda x, m: x if m is None else x.clamp(max=m)
+
+    def clip(x, m):
+        return x if m is None else x.clamp(max=m)
+
     rho, c, pg = clip(rhos, rho_bar), clip(rhos, c_bar), clip(rhos, pg_rho_bar)
     V = torch.cat([v, b[None]])
     vs = torch.zeros(T + 1, B, dtype=torch.float64)
@@ -45,7 +48,8 @@ def random_inputs(T, B, seed, end_prob=0.2, gamma=0.9):
 def test_matches_the_papers_definition(T, B, rho_bar, pg_rho_bar):
     inputs = random_inputs(T, B, seed=T * 100 + B)
     assert (inputs[1] == 0).any() or T < 5, "the test should cover episode ends"
-    got = vtrace.from_importance_weights(*inputs, clip_rho_threshold=rho_bar, clip_pg_rho_threshold=pg_rho_bar)
+    got = vtrace.from_importance_weights(*inputs, clip_rho_threshold=rho_bar,
+                                         clip_pg_rho_threshold=pg_rho_bar)
     want_vs, want_adv = reference(*inputs, rho_bar, pg_rho_bar)
     assert isinstance(got, vtrace.VTraceReturns)
     assert got.vs.shape == got.pg_advantages.shape == (T, B)
@@ -72,7 +76,8 @@ def test_on_policy_it_is_the_n_step_return():
         ret = ret + weight * bootstrap
         torch.testing.assert_close(got.vs[s], ret, atol=1e-5, rtol=1e-5)
     next_vs = torch.cat([got.vs[1:], bootstrap[None]])
-    torch.testing.assert_close(got.pg_advantages, rewards + discounts * next_vs - values, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(got.pg_advantages, rewards + discounts * next_vs - values,
+                               atol=1e-5, rtol=1e-5)
 
 
 def test_an_episode_end_cuts_the_return():
@@ -82,7 +87,8 @@ def test_an_episode_end_cuts_the_return():
     rewards[4] = 100.0
     discounts = torch.ones(T, B)
     discounts[2] = 0.0
-    got = vtrace.from_importance_weights(torch.zeros(T, B), discounts, rewards, torch.zeros(T, B), torch.zeros(B))
+    got = vtrace.from_importance_weights(torch.zeros(T, B), discounts, rewards, torch.zeros(T, B),
+                                         torch.zeros(B))
     assert got.vs[:3].abs().max() == 0 and (got.vs[3:5] == 100).all()
 
 
@@ -94,7 +100,10 @@ def test_from_logits_weights_and_gradients():
     actions = torch.randint(0, A, (T, B), generator=g)
     _, discounts, rewards, values, bootstrap = random_inputs(T, B, seed=2)
     out = vtrace.from_logits(behaviour, target, actions, discounts, rewards, values, bootstrap)
-    lp = lambda x: torch.log_softmax(x, -1).gather(-1, actions[..., None])[..., 0]
+
+    def lp(x):
+        return torch.log_softmax(x, -1).gather(-1, actions[..., None])[..., 0]
+
     torch.testing.assert_close(out.log_rhos, (lp(target) - lp(behaviour)).detach())
     torch.testing.assert_close(out.behaviour_action_log_probs, lp(behaviour))
     plain = vtrace.from_importance_weights(out.log_rhos, discounts, rewards, values, bootstrap)
