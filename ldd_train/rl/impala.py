@@ -227,9 +227,7 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
             acting.load_state_dict(agent.state_dict())
     write_config(setup, agent, {"algo": "impala", "batch": B, "synchronous": sync})
 
-    probe_actor = AgentActor(acting, setup.convert, teacher if track_teacher else None)
     probe_env = EnvVector(cfg.env, 1, cfg.train_split, cfg.env_args, cfg.seed, stream=0)
-    probe_actor.start(1)
     probe_obs = setup.convert(probe_env.reset(0))
     specs = buffer_specs(probe_obs, setup.n_actions, acting.initial_state(E),
                          teacher.initial_state(E) if track_teacher else None)
