@@ -120,9 +120,10 @@ def stream_selection(sel: dict) -> dict:
     return {"split": None, "episodes": sel["episodes"]}
 
 
-def check_episodes(ds, where: str, train_sel: dict, eval_sel: dict, cfg: PretrainConfig) -> None:
-    """Refuse a training set without a transition to learn; warn at start about an empty held-out set
-    and about windows longer than every episode."""
+def check_episodes(ds, where: str, train_sel: dict, eval_sel: dict, cfg: PretrainConfig,
+                   warn: bool = True) -> None:
+    """Refuse a training set without a transition to learn; warn (``warn``: this process is the one
+    that reports) about an empty held-out set and about windows longer than every episode."""
     ep = ds.episodes
     length = dict(zip(ep["episode_id"].to_numpy().tolist(), ep["length"].to_numpy().tolist()))
     train_len = [length[i] for i in train_sel["episodes"]]
@@ -131,6 +132,8 @@ def check_episodes(ds, where: str, train_sel: dict, eval_sel: dict, cfg: Pretrai
     if max(train_len) < 2:
         raise InputError(f"{where}: no trainable transition: each of the {len(train_len)} training "
                          f"episodes has a single step (a transition needs two)")
+    if not warn:
+        return
     what = f"split {eval_sel['split']!r}" if "holdout" not in eval_sel else f"--holdout {cfg.holdout}"
     eval_len = [length[i] for i in eval_sel["episodes"]]
     if not eval_len:
@@ -255,7 +258,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
     ds = ldd_data.open(source)
     encoder, target, step_fields, episode_text = choose_fields(ds, cfg)
     train_sel, eval_sel = episode_sets(ds, cfg)
-    check_episodes(ds, source, train_sel, eval_sel, cfg)
+    check_episodes(ds, source, train_sel, eval_sel, cfg, warn=rank == 0)
     if rank == 0:
         log.info("training on %s; held out: %s", selection_summary(train_sel), selection_summary(eval_sel))
 
@@ -300,7 +303,11 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
                               f"processes; resume it with the same number (this run has {world})")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
-        train.load_state_dict(ck["streams"][rank])
+        try:
+            train.load_state_dict(ck["streams"][rank])
+        except ValueError as e:  # another dataset, or episodes chosen by another rule
+            raise InputError(f"{run.path}: checkpoint {start} was read from other data than this run "
+                             f"selects ({e})") from None
         set_rng_state(ck["rng"][rank])
         step, acc = ck["step"], dict(ck["acc"][rank])
     if rank == 0:
