@@ -135,7 +135,8 @@ def evaluate_policy(policy, env_id, episodes, split, seed, n_envs, env_args):
         res = run(policy, env_id, episodes, split=split, seed=seed, env_args=_parse_kv(env_args, "--env-arg"),
                   n_envs=n_envs)
     except (FileNotFoundError, KeyError, ValueError) as e:
-        click.echo(f"ldd-train evaluate-policy: {e.args[0] if isinstance(e, KeyError) and e.args else e}", err=True)
+        message = e.args[0] if isinstance(e, KeyError) and e.args else e
+        click.echo(f"ldd-train evaluate-policy: {message}", err=True)
         sys.exit(2)
     click.echo(json.dumps(res))
 

@@ -46,7 +46,8 @@ def check_against_steps(ds, batch, fields):
                 continue
             e, t = int(batch["episode_id"][b, j]), int(batch["t"][b, j])
             ref = ds.window(e, t, 1)
-            assert bool(batch["done"][b, j]) == bool(ref["done"][0]) == (t == ds.episode_info(e)["length"] - 1)
+            last = t == ds.episode_info(e)["length"] - 1
+            assert bool(batch["done"][b, j]) == bool(ref["done"][0]) == last
             for f in fields:
                 assert np.array_equal(batch[f][b, j].numpy(), ref[f][0]), (f, e, t)
 
@@ -289,7 +290,9 @@ def test_vocab_settings_through_the_stream(rtfm, tmp_path):
     assert set(next(iter(rare))["inventory"].unique().tolist()) <= {PAD_ID, UNK_ID}
     # each setting has its own cache file, and each is read back, not rebuilt
     names = {p.name for p in (ds_path / "cache").iterdir()}
-    assert {cache_name("inventory"), cache_name("inventory", 1, 6), cache_name("inventory", 10 ** 9, None)} <= names
+    expected = {cache_name("inventory"), cache_name("inventory", 1, 6),
+                cache_name("inventory", 10 ** 9, None)}
+    assert expected <= names
     assert cache_name("inventory", 2, 6) == "vocab-inventory-v1-min2-max6.json"
     for mc, ms in ((1, None), (1, 6)):
         p = ds_path / "cache" / cache_name("inventory", mc, ms)

@@ -73,7 +73,8 @@ def test_language_matters_and_drop_removes_it(tmp_path):
     varied = synthetic.make(tmp_path / "ds", 240, 12, seed=1)
     runs = {}
     for name, drop in (("with", []), ("without", ["task", "note"])):
-        pretrain(small(dataset=varied, out=str(tmp_path / name), steps=150, seq_len=1, batch_size=16, drop=drop))
+        pretrain(small(dataset=varied, out=str(tmp_path / name), steps=150, seq_len=1, batch_size=16,
+                       drop=drop))
         runs[name] = [r for r in read_metrics(tmp_path / name) if r["split"] == "train"][-1]
     cfg = json.loads((tmp_path / "without" / "config.json").read_text())
     assert cfg["dataset"]["fields"] == ["grid"] and cfg["dataset"]["episode_text"] == []
@@ -92,7 +93,8 @@ def _proc(args, **kw):
 def _args(ds, out, steps):
     return ["--dataset", ds, "--out", str(out), "--steps", str(steps), "--batch-size", "8", "--seq-len", "4",
             "--lr", "3e-3", "--log-every", "5", "--checkpoint-every", "5", "--keep-checkpoints", "2",
-            "--eval-every", "20", "--eval-batches", "2", "--holdout", "0.25", "--threads", "1", "--no-progress",
+            "--eval-every", "20", "--eval-batches", "2", "--holdout", "0.25", "--threads", "1",
+            "--no-progress",
             "--model-args", "hidden=32", "--model-args", "channels=16", "--head-args", "hidden=32"]
 
 
@@ -132,9 +134,11 @@ def test_ddp_two_processes_match_one(tmp_path):
     ds = synthetic.make(tmp_path / "ds", 8, 5)
     args = ["--dataset", ds, "--steps", "12", "--batch-size", "8", "--seq-len", "4", "--mode", "lanes",
             "--lr", "3e-3", "--log-every", "3", "--eval-every", "0", "--holdout", "0", "--threads", "1",
-            "--no-progress", "--model-args", "hidden=32", "--model-args", "channels=16", "--head-args", "hidden=32"]
+            "--no-progress", "--model-args", "hidden=32", "--model-args", "channels=16",
+            "--head-args", "hidden=32"]
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    one = subprocess.run([sys.executable, "-m", "ldd_train.cli", "pretrain", *args, "--out", str(tmp_path / "one")],
+    one = subprocess.run([sys.executable, "-m", "ldd_train.cli", "pretrain", *args,
+                          "--out", str(tmp_path / "one")],
                          env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert one.returncode == 0, one.stderr
     two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
@@ -157,9 +161,11 @@ def test_ddp_two_processes_match_one(tmp_path):
 def test_cli_errors_and_registry(tiny, tmp_path, monkeypatch):
     r = CliRunner().invoke(main, ["pretrain", "--dataset", str(tmp_path / "nope")])
     assert r.exit_code == 1 and "neither a path nor a registered dataset" in r.output
-    r = CliRunner().invoke(main, ["pretrain", "--dataset", tiny, "--drop", "hp", "--out", str(tmp_path / "x")])
+    r = CliRunner().invoke(main, ["pretrain", "--dataset", tiny, "--drop", "hp",
+                                  "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "cannot drop ['hp']" in r.output
-    r = CliRunner().invoke(main, ["pretrain", "--dataset", tiny, "--drop", "grid", "--out", str(tmp_path / "x")])
+    r = CliRunner().invoke(main, ["pretrain", "--dataset", tiny, "--drop", "grid",
+                                  "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "target cannot be dropped" in r.output
     # a registry name resolves to a local dataset under LDD_DATA_ROOT
     reg = tmp_path / "datasets.toml"
@@ -178,7 +184,8 @@ def test_cli_errors_and_registry(tiny, tmp_path, monkeypatch):
     # an existing run is not overwritten; --resume with a different setting is refused
     r = CliRunner().invoke(main, ["pretrain", "--dataset", "toy", "--out", str(out), "--steps", "2"])
     assert r.exit_code == 2 and "--resume" in r.output
-    r = CliRunner().invoke(main, ["pretrain", "--dataset", "toy", "--out", str(out), "--lr", "0.5", "--resume"])
+    r = CliRunner().invoke(main, ["pretrain", "--dataset", "toy", "--out", str(out), "--lr", "0.5",
+                                  "--resume"])
     assert r.exit_code == 2 and "lr" in r.output
     # resuming a finished run with more steps continues it
     r = CliRunner().invoke(main, ["pretrain", "--out", str(out), "--steps", "4", "--resume", "--no-progress"])
@@ -193,7 +200,8 @@ def test_nethack_beats_copying_on_held_out_games(tmp_path):
     from ldd_data.sources.nethack.recordings import ingest_ttyrec
     record(tmp_path / "rec", 10, "walk", 0, 300, progress=False)
     ingest_ttyrec([tmp_path / "rec"], tmp_path / "ds", progress=False)
-    res = pretrain(PretrainConfig(dataset=str(tmp_path / "ds"), out=str(tmp_path / "run"), steps=120, batch_size=8,
+    res = pretrain(PretrainConfig(dataset=str(tmp_path / "ds"), out=str(tmp_path / "run"), steps=120,
+                                  batch_size=8,
                                   seq_len=4, lr=2e-3, log_every=20, eval_every=0, eval_batches=6, holdout=0.2,
                                   progress=False, threads=1, model_args={"hidden": 64, "channels": 16}))
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())
@@ -209,7 +217,8 @@ def test_text_only_dataset_trains_the_text_model(tmp_path):
     """ALFWorld-shaped data (observation / admissible commands / goal, no grid): the default model
     is the text-only one and its target the next observation's tokens (padding not counted)."""
     from ldd_data import Episode, FieldSpec, TrajectoryWriter
-    fields = [FieldSpec("observation", "string", (), "text", ""), FieldSpec("admissible", "string", (), "text", "")]
+    fields = [FieldSpec("observation", "string", (), "text", ""),
+              FieldSpec("admissible", "string", (), "text", "")]
     with TrajectoryWriter(tmp_path / "ds", fields=fields) as w:
         for e in range(6):
             n = 6 + e
@@ -267,7 +276,8 @@ def test_evaluate_a_teacher_on_another_dataset(tiny, tmp_path):
     and refuses a dataset without the fields the model reads."""
     pretrain(small(dataset=tiny, out=str(tmp_path / "run"), steps=60))
     other = synthetic.make(tmp_path / "other", 8, 12, seed=5)
-    r = CliRunner().invoke(main, ["evaluate", "--model", str(tmp_path / "run" / "teacher.pt"), "--dataset", other,
+    r = CliRunner().invoke(main, ["evaluate", "--model", str(tmp_path / "run" / "teacher.pt"),
+                                  "--dataset", other,
                                   "--batches", "4", "--batch-size", "8"])
     assert r.exit_code == 0, r.output
     ev = json.loads(r.output.strip().splitlines()[-1])
@@ -276,7 +286,8 @@ def test_evaluate_a_teacher_on_another_dataset(tiny, tmp_path):
     assert ev["cell_acc"] > ev["copy_acc"]
     from ldd_data import Episode, FieldSpec, TrajectoryWriter
     with TrajectoryWriter(tmp_path / "bare", fields=[FieldSpec("grid", "uint8", (6, 6), "grid", "")]) as w:
-        w.add_episode(Episode(steps={"grid": synthetic.episode("up", (0, 0), 6, (1, 1)).steps["grid"]}, source="t"))
+        grid = synthetic.episode("up", (0, 0), 6, (1, 1)).steps["grid"]
+        w.add_episode(Episode(steps={"grid": grid}, source="t"))
     r = CliRunner().invoke(main, ["evaluate", "--model", str(tmp_path / "run" / "teacher.pt"),
                                   "--dataset", str(tmp_path / "bare")])
     assert r.exit_code == 1 and "note" in r.output and "does not have" in r.output
