@@ -22,15 +22,6 @@ from ldd_train.rl import observations
 SMALL = {"emb": 8, "channels": 8, "layers": 2, "text_emb": 8, "text_hidden": 8, "hidden": 16}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    # tiny models: with 2+ threads on a shared machine, synchronisation costs ~10x the work
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def exits_conv():
     env = ldd_envs.make("two-exits-v0")

@@ -30,14 +30,6 @@ def tiny(tmp_path_factory):
     return synthetic.make(tmp_path_factory.mktemp("syn") / "ds", 8, 12)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def small(**kw) -> PretrainConfig:
     base = dict(batch_size=8, seq_len=4, lr=3e-3, log_every=10, eval_every=0, holdout=0.0, progress=False,
                 threads=1, model_args={"hidden": 32, "channels": 16, "text_hidden": 16},

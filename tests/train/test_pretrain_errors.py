@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 
 import pytest
-import torch
 from click.testing import CliRunner
 
 import synthetic
@@ -15,14 +14,6 @@ from ldd_train.cli import main
 
 QUICK = ["--no-progress", "--threads", "1", "--log-every", "1", "--eval-every", "0", "--model-args",
          "hidden=16", "--model-args", "channels=8", "--model-args", "text_hidden=8"]
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")

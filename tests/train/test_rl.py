@@ -35,14 +35,6 @@ LEARN = {"recurrent": False, "layers": 2, "hidden": 64}
 WIDE = {"width": 5}   # doors two steps from the start
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def toy(out, **kw) -> RLConfig:
     base = dict(env="two-exits-v0", out=str(out), actors=0, envs_per_actor=8, unroll=4, frames=256, lr=3e-3,
                 eval_episodes=20, eval_envs=10, log_every=2, checkpoint_every=4, progress=False, export=False,

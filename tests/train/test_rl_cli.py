@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import json
 
-import pytest
-import torch
 from click.testing import CliRunner
 
 from ldd_train.cli import main
@@ -18,14 +16,6 @@ SMALL = ["--model-args", "recurrent=false", "--model-args", "layers=1", "--model
          "--model-args", "channels=16"]
 QUICK = ["--actors", "0", "--envs-per-actor", "4", "--unroll", "4", "--frames", "32", "--eval-episodes", "10",
          "--eval-envs", "5", "--no-progress", *SMALL]
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def run(*args):

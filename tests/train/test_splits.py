@@ -8,7 +8,6 @@ import json
 import logging
 
 import pytest
-import torch
 from click.testing import CliRunner
 
 import ldd_data
@@ -37,14 +36,6 @@ NAMINGS = {
     "messenger": (MESSENGER_SPLITS, "train", "val"),
     "ttyrec": (("train",), "train", None),  # ingest ttyrec writes one --split: a --holdout fraction of it
 }
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def make(path, splits: dict[str, int], length: int = 7) -> str:
