@@ -53,20 +53,32 @@ def os_error_message(e: OSError, where: str | None = None) -> str:
 
 
 class Command(click.Command):
-    """A command whose expected failures end as one ``Error:`` line and exit 1, never a traceback."""
+    """A command whose expected failures end as one ``Error:`` line and exit 1, never a traceback.
+    Other packages' CLIs subclass it (``ldd_train.cli``) and add their own error types."""
+
+    def usage_errors(self) -> tuple[type[Exception], ...]:
+        """Errors that are a usage error (exit 2)."""
+        return ()
+
+    def input_errors(self) -> tuple[type[Exception], ...]:
+        """Errors whose message is the whole story (one ``Error:`` line, exit 1)."""
+        return _project_errors()
+
+    def os_error(self, e: OSError, ctx: click.Context) -> str:
+        where = next((str(ctx.params[k]) for k in PATH_PARAMS if ctx.params.get(k)), None)
+        return os_error_message(e, where)
 
     def invoke(self, ctx: click.Context):
         try:
             return super().invoke(ctx)
         except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
             raise
+        except self.usage_errors() as e:
+            raise click.UsageError(str(e), ctx) from None
         except OSError as e:
-            where = next((str(ctx.params[k]) for k in PATH_PARAMS if ctx.params.get(k)), None)
-            raise click.ClickException(os_error_message(e, where)) from None
-        except Exception as e:
-            if isinstance(e, _project_errors()):
-                raise click.ClickException(str(e)) from None
-            raise
+            raise click.ClickException(self.os_error(e, ctx)) from None
+        except self.input_errors() as e:
+            raise click.ClickException(str(e)) from None
 
 
 class Group(click.Group):

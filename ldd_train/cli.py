@@ -17,30 +17,22 @@ from .config import ConfigError, InputError, PretrainConfig, click_options, from
 from .rl.config import RLConfig
 
 
-class Command(click.Command):
+class Command(data_cli.Command):
     """A command whose expected failures end as one line, never a traceback: a ``ConfigError`` is a
     usage error (exit 2); ldd_train's ``InputError``, a refused model file, ``ldd_data``'s own errors
     (a dataset it refuses, a held lock) and OS errors are ``Error: PATH: problem`` and exit 1."""
 
-    def invoke(self, ctx: click.Context):
-        from .runs import UnsafeFileError
-        try:
-            return super().invoke(ctx)
-        except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
-            raise
-        except ConfigError as e:
-            raise click.UsageError(str(e), ctx) from None
-        except OSError as e:
-            if e.errno is None and e.filename is None:  # ours: the message names its path already
-                raise click.ClickException(str(e)) from None
-            where = next((str(ctx.params[k]) for k in data_cli.PATH_PARAMS if ctx.params.get(k)), None)
-            raise click.ClickException(data_cli.os_error_message(e, where)) from None
-        except (InputError, UnsafeFileError) as e:
-            raise click.ClickException(str(e)) from None
-        except Exception as e:
-            if isinstance(e, data_cli._project_errors()):
-                raise click.ClickException(str(e)) from None
-            raise
+    def usage_errors(self):
+        return (ConfigError,)
+
+    def input_errors(self):
+        from .runs import UnsafeFileError  # runs imports torch: only when a command fails
+        return (InputError, UnsafeFileError, *super().input_errors())
+
+    def os_error(self, e: OSError, ctx: click.Context) -> str:
+        if e.errno is None and e.filename is None:  # ours: the message names its path already
+            return str(e)
+        return super().os_error(e, ctx)
 
 
 class Group(click.Group):
