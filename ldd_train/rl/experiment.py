@@ -2,8 +2,11 @@
 teacher (its identity, its fit to the environment), the agent, the observation converter, the
 optimiser, checkpoints and metric columns.
 
-A learner reads: ``setup = prepare(cfg, resume, changed)``, then builds its agent with
-``setup.new_agent()`` and converts observations with ``setup.convert``.
+A learner reads: ``setup = prepare(cfg, resume, changed)``, ``learner = make_learner(setup, ...)``
+(agent, optimiser, acting copy, teacher), ``state = LoopState.begin(setup, learner)`` (counters, restored
+from the checkpoint on ``--resume``), ``log = RunLog(setup, state, ...)`` (train.csv, eval.csv, the
+progress bar); its loop then calls ``log.row``, ``log.evaluate`` and ``state.save``, and ends with
+``finish``. The algorithm itself stays in its own file.
 """
 from __future__ import annotations
 
@@ -11,6 +14,8 @@ import dataclasses
 import hashlib
 import logging
 import sys
+import copy
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,9 +25,12 @@ import torch
 
 from .. import __version__
 from ..config import from_dict, to_dict
-from ..runs import RunDir
+from ..runs import Metrics, RunDir, rng_state, set_rng_state
+from .acting import AgentActor
 from .config import RLConfig
-from .envs import make_env
+from .envs import episode_seed, make_env
+from .evaluation import EVAL_COLUMNS, evaluate
+from .export import export_policy
 from .methods import METHODS, needs_teacher, resolve_method
 
 log = logging.getLogger(__name__)
@@ -207,3 +215,161 @@ class Tally:
 
     def reset(self) -> None:
         self.d = dict.fromkeys(self.KEYS, 0.0)
+
+
+# --------------------------------------------------------------------------- what both loops hold
+@dataclass
+class Learner:
+    agent: Any                        # the agent that learns, on cfg.device
+    opt: torch.optim.Optimizer
+    acting: Any                       # the CPU agent that acts: ``agent`` itself when it may be
+    teacher: Any                      # the frozen teacher on the CPU when the method uses it, else None
+    learner_teacher: Any              # the same on cfg.device
+    gen: torch.Generator              # the acting (and minibatch) generator
+
+    def push_weights(self) -> None:
+        """The learner's weights to the acting copy (nothing to do when they are one agent)."""
+        if self.acting is not self.agent:
+            with torch.no_grad():
+                for p, q in zip(self.acting.parameters(), self.agent.parameters()):
+                    p.copy_(q.detach().to("cpu"))
+
+
+def make_learner(setup: Setup, device: torch.device, acts_in_turn: bool) -> Learner:
+    """``acts_in_turn``: acting and learning alternate in this process, so on the CPU one agent does both."""
+    cfg = setup.cfg
+    agent = setup.new_agent().to(device)
+    opt = make_optimizer(cfg, agent.parameters())
+    acting = agent if (acts_in_turn and device.type == "cpu") else copy.deepcopy(agent).to("cpu")
+    uses = setup.teacher is not None and (cfg.alpha_d > 0 or cfg.shaping_beta > 0)
+    teacher = setup.teacher if uses else None
+    learner_teacher = copy.deepcopy(teacher).to(device) if uses and device.type != "cpu" else teacher
+    gen = torch.Generator().manual_seed(episode_seed(cfg.seed, 1, 0xAC7))
+    return Learner(agent, opt, acting, teacher, learner_teacher, gen)
+
+
+@dataclass
+class LoopState:
+    """The loop's counters; with the learner's weights, optimiser and RNGs, all a checkpoint holds."""
+    frames: int = 0
+    updates: int = 0
+    next_eval: int | None = None
+    tally: Tally = field(default_factory=Tally)
+
+    @classmethod
+    def begin(cls, setup: Setup, learner: Learner) -> LoopState:
+        """Fresh counters, or (``--resume``) the checkpoint's, with the learner restored from it too."""
+        state = cls(next_eval=setup.cfg.eval_every or None)
+        if setup.start is not None:
+            ck = setup.run.load(setup.start)
+            learner.agent.load_state_dict(ck["model"])
+            learner.opt.load_state_dict(ck["optimizer"])
+            learner.gen.set_state(ck["generator"])
+            set_rng_state(ck["rng"])
+            state = cls(ck["frames"], ck["updates"], ck["next_eval"], Tally(ck["tally"]))
+            if learner.acting is not learner.agent:
+                learner.acting.load_state_dict(learner.agent.state_dict())
+        return state
+
+    def count(self, finished, terms: dict[str, float], frames: int, learner_s: float, actor_wait_s: float
+              ) -> None:
+        """One update done: its frames, finished episodes, loss terms and timings."""
+        self.updates += 1
+        self.frames += frames
+        self.tally.episodes(finished)
+        self.tally.losses(terms)
+        self.tally.d["frames"] += frames
+        self.tally.d["learner_s"] += learner_s
+        self.tally.d["actor_wait_s"] += actor_wait_s
+
+    def save_due(self, cfg: RLConfig) -> bool:
+        every = bool(cfg.checkpoint_every and self.updates % cfg.checkpoint_every == 0)
+        return every or self.frames >= cfg.frames
+
+    def save(self, run: RunDir, learner: Learner, algo: str, keep: int) -> None:
+        run.save(self.updates, {"version": 1, "updates": self.updates, "frames": self.frames,
+                                "next_eval": self.next_eval, "model": learner.agent.state_dict(),
+                                "optimizer": learner.opt.state_dict(), "generator": learner.gen.get_state(),
+                                "rng": rng_state(), "tally": dict(self.tally.d), "algo": algo}, keep=keep)
+
+
+class RunLog:
+    """train.csv (and TensorBoard), eval.csv and the progress bar of one run."""
+
+    def __init__(self, setup: Setup, state: LoopState, desc: str):
+        self.setup, self.cfg = setup, setup.cfg
+        self.metrics = Metrics(setup.run, TRAIN_COLUMNS, resume_step=setup.start)
+        self.evals = Metrics(setup.run, EVAL_COLUMNS, resume_step=setup.start, tensorboard=False,
+                             file="eval.csv")
+        self.bar = None
+        if self.cfg.progress:
+            from tqdm import tqdm
+            self.bar = tqdm(total=self.cfg.frames, initial=state.frames, desc=desc, unit="frame",
+                            dynamic_ncols=True)
+        self.t_start = self.t_row = time.perf_counter()
+        self.last_eval: dict = {}
+
+    def advance(self, frames: int) -> None:
+        if self.bar is not None:
+            self.bar.update(frames)
+
+    def row(self, state: LoopState, extra: dict | None = None) -> None:
+        """A train row every ``--log-every`` updates and at the end (then the tally starts again)."""
+        cfg = self.cfg
+        if not (state.updates % cfg.log_every == 0 or state.frames >= cfg.frames):
+            return
+        now = time.perf_counter()
+        row = state.tally.row(now - self.t_row)
+        self.metrics.log(state.updates, "train", {**row, "frames": state.frames, "updates": state.updates,
+                                                  **(extra or {}), "lr": lr_at(cfg, state.frames),
+                                                  "elapsed_s": now - self.t_start})
+        if self.bar is not None and "win_rate" in row:
+            self.bar.set_postfix(ret=f"{row['return']:.2f}", win=f"{row['win_rate']:.2f}")
+        state.tally.reset()
+        self.t_row = now
+
+    def evaluate(self, state: LoopState, acting) -> None:
+        """A held-out evaluation every ``--eval-every`` frames and at the end."""
+        cfg = self.cfg
+        due = state.next_eval is not None and state.frames >= state.next_eval
+        if not (due or state.frames >= cfg.frames):
+            return
+        self.last_eval = run_eval(self.setup, acting, self.evals, self.metrics, state.frames, state.updates)
+        while state.next_eval is not None and state.next_eval <= state.frames:
+            state.next_eval += cfg.eval_every
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        self.metrics.close()
+        self.evals.close()
+
+
+def run_eval(setup: Setup, acting, evals: Metrics, metrics: Metrics, frames: int, updates: int) -> dict:
+    """Held-out evaluation with its own generator (it never moves the training RNG)."""
+    cfg = setup.cfg
+    if cfg.eval_episodes <= 0:
+        return {}
+    was = acting.training
+    acting.eval()
+    chooser = AgentActor(acting, setup.convert, None, torch.Generator().manual_seed(cfg.seed + 7919))
+    res = evaluate(chooser, cfg.env, cfg.eval_split, cfg.eval_episodes, seed=cfg.seed, n_envs=cfg.eval_envs,
+                   env_args=cfg.env_args)
+    acting.train(was)
+    for mode, r in res.items():
+        evals.log(updates, mode, {"frames": frames, **r})  # split column: greedy | sampled
+        if metrics.tb is not None:
+            for k in ("win_rate", "mean_return", "mean_length"):
+                metrics.tb.add_scalar(f"eval_{mode}/{k}", r[k], frames)
+    return res
+
+
+def finish(setup: Setup, acting, state: LoopState, last_eval: dict) -> dict[str, Any]:
+    """The end of a run: policy.pt2 (with ``--export``) and result.json."""
+    cfg, run = setup.cfg, setup.run
+    if cfg.export:
+        export_policy(acting, setup, run.path / "policy.pt2")
+    result = {"run": str(run.path), "frames": state.frames, "updates": state.updates, "eval": last_eval,
+              "policy": str(run.path / "policy.pt2") if cfg.export else None}
+    run.write_json("result.json", result)
+    return result

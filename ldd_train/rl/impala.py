@@ -23,7 +23,6 @@ covers, so ``alpha_d`` weighs one step's distance against one step's policy loss
 """
 from __future__ import annotations
 
-import copy
 import logging
 import os
 import queue
@@ -36,14 +35,11 @@ import torch.multiprocessing as mp
 
 from ..objectives import (LossTerms, baseline_loss, distillation_loss, entropy_loss, policy_gradient_loss,
                           shaped_reward, vtrace)
-from ..runs import Metrics, rng_state, set_rng_state
 from .acting import (AgentActor, Unroller, buffer_specs, new_buffer, state_leaves, transition_targets,
                      with_leaves)
 from .config import RLConfig
 from .envs import EnvVector, episode_seed
-from .experiment import TRAIN_COLUMNS, Setup, Tally, lr_at, make_optimizer, prepare, write_config
-from .export import export_policy
-from .evaluation import EVAL_COLUMNS, evaluate
+from .experiment import LoopState, RunLog, Setup, finish, lr_at, make_learner, prepare, write_config
 
 log = logging.getLogger(__name__)
 
@@ -201,64 +197,35 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
     B = E if sync else (cfg.batch_size or E)
     if B % E:
         raise ValueError(f"--batch-size {B} is not a multiple of --envs-per-actor {E}")
-    agent = setup.new_agent().to(device)
-    opt = make_optimizer(cfg, agent.parameters())
-    # the acting copy: the learner's own agent when it is on the CPU and acts in turn
-    acting = agent if (sync and device.type == "cpu") else copy.deepcopy(agent).to("cpu")
-    teacher = setup.teacher
-    learner_teacher = teacher
-    if teacher is not None and device.type != "cpu":
-        learner_teacher = copy.deepcopy(teacher).to(device)
-    track_teacher = teacher is not None and (cfg.alpha_d > 0 or cfg.shaping_beta > 0)
-    gen = torch.Generator().manual_seed(episode_seed(cfg.seed, 1, 0xAC7))
-
-    frames = updates = 0
-    next_eval = cfg.eval_every or None
-    tally = Tally()
-    if setup.start is not None:
-        ck = run.load(setup.start)
-        agent.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        gen.set_state(ck["generator"])
-        set_rng_state(ck["rng"])
-        frames, updates, next_eval = ck["frames"], ck["updates"], ck["next_eval"]
-        tally = Tally(ck["tally"])
-        if acting is not agent:
-            acting.load_state_dict(agent.state_dict())
+    learner = make_learner(setup, device, acts_in_turn=sync)
+    agent, opt, acting = learner.agent, learner.opt, learner.acting
+    teacher, learner_teacher = learner.teacher, learner.learner_teacher   # None unless the method uses it
+    state = LoopState.begin(setup, learner)
     write_config(setup, agent, {"algo": "impala", "batch": B, "synchronous": sync})
 
     probe_env = EnvVector(cfg.env, 1, cfg.train_split, cfg.env_args, cfg.seed, stream=0)
     probe_obs = setup.convert(probe_env.reset(0))
     specs = buffer_specs(probe_obs, setup.n_actions, acting.initial_state(E),
-                         teacher.initial_state(E) if track_teacher else None)
+                         teacher.initial_state(E) if teacher is not None else None)
     probe_env.close()
     obs_keys = list(probe_obs)
     n_state = len(state_leaves(acting.initial_state(1)))
-    n_tstate = len(state_leaves(teacher.initial_state(1))) if track_teacher else 0
+    n_tstate = len(state_leaves(teacher.initial_state(1))) if teacher is not None else 0
 
     pool = unroller = buf = None
     if sync:
         envs = EnvVector(cfg.env, E, cfg.train_split, cfg.env_args, cfg.seed, stream=1)
-        unroller = Unroller(AgentActor(acting, setup.convert, teacher if track_teacher else None, gen), envs,
-                            T)
-        unroller.start(segment=updates)
+        unroller = Unroller(AgentActor(acting, setup.convert, teacher, learner.gen), envs, T)
+        unroller.start(segment=state.updates)
         buf = new_buffer(specs, T, E)
     else:
         acting.share_memory()
-        pool = ActorPool(setup, acting, teacher if track_teacher else None, specs, T)
+        pool = ActorPool(setup, acting, teacher, specs, T)
 
     # after the fork: the actors inherit no TensorBoard writer thread
-    metrics = Metrics(run, TRAIN_COLUMNS, resume_step=setup.start)
-    evals = Metrics(run, EVAL_COLUMNS, resume_step=setup.start, tensorboard=False, file="eval.csv")
-    bar = None
-    if cfg.progress:
-        from tqdm import tqdm
-        bar = tqdm(total=cfg.frames, initial=frames, desc=f"rl {cfg.env} {cfg.method}", unit="frame",
-                   dynamic_ncols=True)
-    t_start = t_row = time.perf_counter()
-    last_eval: dict = {}
+    log = RunLog(setup, state, f"rl {cfg.env} {cfg.method}")
     try:
-        while frames < cfg.frames:
+        while state.frames < cfg.frames:
             t0 = time.perf_counter()
             if sync:
                 finished = unroller.unroll(buf)
@@ -272,72 +239,20 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
                 t_act = time.perf_counter() - t0
             t1 = time.perf_counter()
             for g in opt.param_groups:
-                g["lr"] = lr_at(cfg, frames)
+                g["lr"] = lr_at(cfg, state.frames)
             terms = learn(agent, learner_teacher, opt, batch, cfg, obs_keys, n_state, n_tstate, device)
-            if acting is not agent:
-                with torch.no_grad():
-                    for p, q in zip(acting.parameters(), agent.parameters()):
-                        p.copy_(q.detach().to("cpu"))
-            updates += 1
-            frames += T * B
-            tally.episodes(finished)
-            tally.losses(terms)
-            tally.d["frames"] += T * B
-            tally.d["learner_s"] += time.perf_counter() - t1
-            tally.d["actor_wait_s"] += t_act
-            if bar is not None:
-                bar.update(T * B)
-            if updates % cfg.log_every == 0 or frames >= cfg.frames:
-                now = time.perf_counter()
-                row = tally.row(now - t_row)
-                metrics.log(updates, "train", {**row, "frames": frames, "updates": updates,
-                                               "episodes_total": tally.d["episodes"],
-                                               "lr": lr_at(cfg, frames),
-                                               "elapsed_s": now - t_start})
-                if bar is not None and "win_rate" in row:
-                    bar.set_postfix(ret=f"{row['return']:.2f}", win=f"{row['win_rate']:.2f}")
-                tally.reset()
-                t_row = now
-            if next_eval is not None and frames >= next_eval or frames >= cfg.frames:
-                last_eval = run_eval(setup, acting, evals, metrics, frames, updates)
-                while next_eval is not None and next_eval <= frames:
-                    next_eval += cfg.eval_every
-            if (cfg.checkpoint_every and updates % cfg.checkpoint_every == 0) or frames >= cfg.frames:
-                run.save(updates, {"version": 1, "updates": updates, "frames": frames, "next_eval": next_eval,
-                                   "model": agent.state_dict(), "optimizer": opt.state_dict(),
-                                   "generator": gen.get_state(), "rng": rng_state(), "tally": dict(tally.d),
-                                   "algo": "impala"}, keep=cfg.keep_checkpoints)
+            learner.push_weights()
+            state.count(finished, terms, T * B, learner_s=time.perf_counter() - t1, actor_wait_s=t_act)
+            log.advance(T * B)
+            log.row(state, {"episodes_total": state.tally.d["episodes"]})
+            log.evaluate(state, acting)
+            if state.save_due(cfg):
+                state.save(run, learner, "impala", cfg.keep_checkpoints)
                 if sync:  # the next segment: new seeded episodes, so the checkpoint alone continues the run
-                    unroller.start(segment=updates)
+                    unroller.start(segment=state.updates)
     finally:
         if pool is not None:
             pool.close()
-        if bar is not None:
-            bar.close()
-        metrics.close()
-        evals.close()
-    if cfg.export:
-        export_policy(acting, setup, run.path / "policy.pt2")
-    result = {"run": str(run.path), "frames": frames, "updates": updates, "eval": last_eval,
-              "policy": str(run.path / "policy.pt2") if cfg.export else None}
-    run.write_json("result.json", result)
-    return result
+        log.close()
+    return finish(setup, acting, state, log.last_eval)
 
-
-def run_eval(setup: Setup, acting, evals: Metrics, metrics: Metrics, frames: int, updates: int) -> dict:
-    """Held-out evaluation with its own generator (it never moves the training RNG)."""
-    cfg = setup.cfg
-    if cfg.eval_episodes <= 0:
-        return {}
-    was = acting.training
-    acting.eval()
-    chooser = AgentActor(acting, setup.convert, None, torch.Generator().manual_seed(cfg.seed + 7919))
-    res = evaluate(chooser, cfg.env, cfg.eval_split, cfg.eval_episodes, seed=cfg.seed, n_envs=cfg.eval_envs,
-                   env_args=cfg.env_args)
-    acting.train(was)
-    for mode, r in res.items():
-        evals.log(updates, mode, {"frames": frames, **r})  # split column: greedy | sampled
-        if metrics.tb is not None:
-            for k in ("win_rate", "mean_return", "mean_length"):
-                metrics.tb.add_scalar(f"eval_{mode}/{k}", r[k], frames)
-    return res

@@ -11,7 +11,6 @@ run equals an uninterrupted one (each checkpoint starts new seeded episodes, as 
 """
 from __future__ import annotations
 
-import copy
 import time
 from typing import Any
 
@@ -20,16 +19,12 @@ import torch
 from ..objectives import (LossTerms, distillation_loss, entropy_loss, gae, ppo_policy_loss, ppo_value_loss,
                           shaped_reward)
 from ..objectives.vtrace import action_log_probs
-from ..runs import Metrics, rng_state, set_rng_state
 from .acting import (AgentActor, Unroller, buffer_specs, map_state, new_buffer, state_leaves,
                      transition_targets,
                      with_leaves)
 from .config import RLConfig
-from .envs import EnvVector, episode_seed
-from .evaluation import EVAL_COLUMNS
-from .experiment import TRAIN_COLUMNS, Tally, lr_at, make_optimizer, prepare, write_config
-from .export import export_policy
-from .impala import run_eval
+from .envs import EnvVector
+from .experiment import LoopState, RunLog, finish, lr_at, make_learner, prepare, write_config
 
 
 def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) -> dict[str, Any]:
@@ -38,50 +33,25 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
     device = torch.device(cfg.device)
     T, E = cfg.unroll, cfg.envs_per_actor
     n_mb = max(1, min(cfg.ppo_minibatches, E))
-    agent = setup.new_agent().to(device)
-    opt = make_optimizer(cfg, agent.parameters())
-    acting = agent if device.type == "cpu" else copy.deepcopy(agent).to("cpu")
-    teacher = setup.teacher
-    use_teacher = teacher is not None and (cfg.alpha_d > 0 or cfg.shaping_beta > 0)
-    learner_teacher = (copy.deepcopy(teacher).to(device) if use_teacher and device.type != "cpu" else teacher)
-    gen = torch.Generator().manual_seed(episode_seed(cfg.seed, 1, 0xAC7))
-
-    frames = updates = 0
-    next_eval = cfg.eval_every or None
-    tally = Tally()
-    if setup.start is not None:
-        ck = run.load(setup.start)
-        agent.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        gen.set_state(ck["generator"])
-        set_rng_state(ck["rng"])
-        frames, updates, next_eval = ck["frames"], ck["updates"], ck["next_eval"]
-        tally = Tally(ck["tally"])
-        if acting is not agent:
-            acting.load_state_dict(agent.state_dict())
+    learner = make_learner(setup, device, acts_in_turn=True)
+    agent, opt, acting, gen = learner.agent, learner.opt, learner.acting, learner.gen
+    teacher, learner_teacher = learner.teacher, learner.learner_teacher   # None unless the method uses it
+    state = LoopState.begin(setup, learner)
     write_config(setup, agent, {"algo": "ppo"})
-    metrics = Metrics(run, TRAIN_COLUMNS, resume_step=setup.start)
-    evals = Metrics(run, EVAL_COLUMNS, resume_step=setup.start, tensorboard=False, file="eval.csv")
 
     envs = EnvVector(cfg.env, E, cfg.train_split, cfg.env_args, cfg.seed, stream=1)
-    unroller = Unroller(AgentActor(acting, setup.convert, teacher if use_teacher else None, gen), envs, T)
-    unroller.start(segment=updates)
+    unroller = Unroller(AgentActor(acting, setup.convert, teacher, gen), envs, T)
+    unroller.start(segment=state.updates)
     specs = buffer_specs(unroller.obs_t, setup.n_actions, acting.initial_state(E),
-                         teacher.initial_state(E) if use_teacher else None)
+                         teacher.initial_state(E) if teacher is not None else None)
     buf = new_buffer(specs, T, E)
     obs_keys = list(unroller.obs_t)
     n_state = len(state_leaves(acting.initial_state(1)))
-    n_tstate = len(state_leaves(teacher.initial_state(1))) if use_teacher else 0
+    n_tstate = len(state_leaves(teacher.initial_state(1))) if teacher is not None else 0
 
-    bar = None
-    if cfg.progress:
-        from tqdm import tqdm
-        bar = tqdm(total=cfg.frames, initial=frames, desc=f"ppo {cfg.env} {cfg.method}", unit="frame",
-                   dynamic_ncols=True)
-    t_start = t_row = time.perf_counter()
-    last_eval: dict = {}
+    log = RunLog(setup, state, f"ppo {cfg.env} {cfg.method}")
     try:
-        while frames < cfg.frames:
+        while state.frames < cfg.frames:
             t0 = time.perf_counter()
             finished = unroller.unroll(buf)
             t1 = time.perf_counter()
@@ -97,7 +67,7 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
                 old_logp = action_log_probs(batch["logits"][:-1], actions)
                 rewards, discounts = transition_targets(batch, cfg.gamma, cfg.reward_clip)
                 t_rep, shaping = None, 0.0
-                if use_teacher:
+                if teacher is not None:
                     tstate = with_leaves(teacher.initial_state(E, device),
                                          [batch[f"teacher_state/{i}"] for i in range(n_tstate)])
                     t_out = learner_teacher(obs, tstate, done)
@@ -109,7 +79,7 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
                         rewards = shaped
                 adv, returns = gae(rewards, old_values, bootstrap, discounts, cfg.gae_lambda)
             for g in opt.param_groups:
-                g["lr"] = lr_at(cfg, frames)
+                g["lr"] = lr_at(cfg, state.frames)
             sums = dict.fromkeys(("loss", "policy_loss", "baseline_loss", "entropy", "distill_loss",
                                   "clip_fraction",
                                   "approx_kl"), 0.0)
@@ -144,48 +114,16 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
                                  ("approx_kl", float(pol.approx_kl))):
                         sums[k] += v
                     n_steps += 1
-            if acting is not agent:
-                with torch.no_grad():
-                    for p, q in zip(acting.parameters(), agent.parameters()):
-                        p.copy_(q.detach().to("cpu"))
-            updates += 1
-            frames += T * E
-            tally.episodes(finished)
-            tally.losses({**{k: v / n_steps for k, v in sums.items()}, "shaping": shaping})
-            tally.d["frames"] += T * E
-            tally.d["learner_s"] += time.perf_counter() - t1
-            tally.d["actor_wait_s"] += t1 - t0
-            if bar is not None:
-                bar.update(T * E)
-            if updates % cfg.log_every == 0 or frames >= cfg.frames:
-                now = time.perf_counter()
-                row = tally.row(now - t_row)
-                metrics.log(updates, "train", {**row, "frames": frames, "updates": updates,
-                                               "lr": lr_at(cfg, frames),
-                                               "elapsed_s": now - t_start})
-                if bar is not None and "win_rate" in row:
-                    bar.set_postfix(ret=f"{row['return']:.2f}", win=f"{row['win_rate']:.2f}")
-                tally.reset()
-                t_row = now
-            if next_eval is not None and frames >= next_eval or frames >= cfg.frames:
-                last_eval = run_eval(setup, acting, evals, metrics, frames, updates)
-                while next_eval is not None and next_eval <= frames:
-                    next_eval += cfg.eval_every
-            if (cfg.checkpoint_every and updates % cfg.checkpoint_every == 0) or frames >= cfg.frames:
-                run.save(updates, {"version": 1, "updates": updates, "frames": frames, "next_eval": next_eval,
-                                   "model": agent.state_dict(), "optimizer": opt.state_dict(),
-                                   "generator": gen.get_state(), "rng": rng_state(), "tally": dict(tally.d),
-                                   "algo": "ppo"}, keep=cfg.keep_checkpoints)
-                unroller.start(segment=updates)
+            learner.push_weights()
+            state.count(finished, {**{k: v / n_steps for k, v in sums.items()}, "shaping": shaping}, T * E,
+                        learner_s=time.perf_counter() - t1, actor_wait_s=t1 - t0)
+            log.advance(T * E)
+            log.row(state)
+            log.evaluate(state, acting)
+            if state.save_due(cfg):
+                state.save(run, learner, "ppo", cfg.keep_checkpoints)
+                unroller.start(segment=state.updates)
     finally:
-        if bar is not None:
-            bar.close()
-        metrics.close()
-        evals.close()
+        log.close()
         envs.close()
-    if cfg.export:
-        export_policy(acting, setup, run.path / "policy.pt2")
-    result = {"run": str(run.path), "frames": frames, "updates": updates, "eval": last_eval,
-              "policy": str(run.path / "policy.pt2") if cfg.export else None}
-    run.write_json("result.json", result)
-    return result
+    return finish(setup, acting, state, log.last_eval)
