@@ -42,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ldd_data.sources.ttyrec import charmaps, decode, scan_geometry  # noqa: E402
 from ldd_data.sources.ttyrec.container import CH_KEY, CH_OUTPUT, _iter_tuples, detect  # noqa: E402
+from ldd_data.sources.ttyrec.reference import nle_converter_batches  # noqa: E402
 
 ROWS, COLS = 24, 80
 
@@ -109,26 +110,11 @@ def run_ldd(path, keep, engine, sgr="xterm"):
 
 
 def run_nle(path, keep, rows=ROWS, cols=COLS):
-    from nle.dataset import Converter
-    v = detect(path).version
-    B = 1024
-    conv = Converter(rows, cols, v)
-    conv.load_ttyrec(str(path))
     n, frames = 0, []
-    while True:
-        ch = np.zeros((B, rows, cols), np.uint8)
-        co = np.zeros((B, rows, cols), np.int8)
-        cu = np.zeros((B, 2), np.int16)
-        ts = np.zeros(B, np.int64)
-        ac = np.zeros(B, np.uint8)
-        sc = np.zeros(B, np.int32)
-        rem = conv.convert(ch, co, cu, ts, ac, sc)
-        m = B - rem
-        n += m
+    for batch in nle_converter_batches(path, detect(path).version, rows, cols, batch=1024):
+        n += len(batch[0])
         if keep:
-            frames.append((ch[:m], co[:m], cu[:m], ts[:m], ac[:m], sc[:m]))
-        if rem:
-            break
+            frames.append(batch)
     return n, frames
 
 

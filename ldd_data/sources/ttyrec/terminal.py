@@ -297,37 +297,35 @@ class Terminal:
         self._fg[start:end] = bytes(n)
         self._bg[start:end] = self._bg_byte * n
 
-    def _scroll_up(self, top: int, bot: int, n: int) -> None:
+    def _scroll(self, top: int, bot: int, n: int) -> None:
+        """Scroll rows ``top..bot`` by ``n`` lines: up (rows move to lower numbers) for ``n > 0``, down
+        for ``n < 0``; the rows uncovered are blanked."""
         W = self.W
-        n = min(n, bot - top + 1)
-        if n <= 0:
+        lines = min(abs(n), bot - top + 1)
+        if lines <= 0:
             return
-        s, e, k = top * W, (bot + 1) * W, n * W
+        s, e, k = top * W, (bot + 1) * W, lines * W
         for buf in (self._ch, self._fg, self._bg):
-            buf[s:e - k] = buf[s + k:e]
-        self._fill(e - k, e)
-
-    def _scroll_down(self, top: int, bot: int, n: int) -> None:
-        W = self.W
-        n = min(n, bot - top + 1)
-        if n <= 0:
-            return
-        s, e, k = top * W, (bot + 1) * W, n * W
-        for buf in (self._ch, self._fg, self._bg):
-            buf[s + k:e] = buf[s:e - k]
-        self._fill(s, s + k)
+            if n > 0:
+                buf[s:e - k] = buf[s + k:e]
+            else:
+                buf[s + k:e] = buf[s:e - k]
+        if n > 0:
+            self._fill(e - k, e)
+        else:
+            self._fill(s, s + k)
 
     def _linefeed(self) -> None:
         self.wrap_pending = False
         if self.y == self.bot:
-            self._scroll_up(self.top, self.bot, 1)
+            self._scroll(self.top, self.bot, 1)
         elif self.y < self.H - 1:
             self.y += 1
 
     def _reverse_index(self) -> None:
         self.wrap_pending = False
         if self.y == self.top:
-            self._scroll_down(self.top, self.bot, 1)
+            self._scroll(self.top, self.bot, -1)
         elif self.y > 0:
             self.y -= 1
 
@@ -509,19 +507,19 @@ class Terminal:
             self.wrap_pending = False
         elif f == 0x4C:  # L IL
             if self.top <= self.y <= self.bot:
-                self._scroll_down(self.y, self.bot, n1)
+                self._scroll(self.y, self.bot, -n1)
                 self.x = 0
                 self.wrap_pending = False
         elif f == 0x4D:  # M DL
             if self.top <= self.y <= self.bot:
-                self._scroll_up(self.y, self.bot, n1)
+                self._scroll(self.y, self.bot, n1)
                 self.x = 0
                 self.wrap_pending = False
         elif f == 0x53:  # S SU
-            self._scroll_up(self.top, self.bot, n1)
+            self._scroll(self.top, self.bot, n1)
         elif f == 0x54:  # T SD
             if len(args) <= 1:
-                self._scroll_down(self.top, self.bot, n1)
+                self._scroll(self.top, self.bot, -n1)
         elif f == 0x62:  # b REP: repeat the preceding character
             if self.x > 0 or self.wrap_pending:
                 x = self.x if self.wrap_pending else self.x - 1

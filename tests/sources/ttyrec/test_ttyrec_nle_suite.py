@@ -20,6 +20,7 @@ import pytest
 
 from _ttyrec_build import frames, nle_tests_dir, screen_text
 from ldd_data.sources.ttyrec import decode, iter_records
+from ldd_data.sources.ttyrec.reference import nle_converter_batches
 
 V1_FRAME_10 = ["2009-02-05.10_33_51", "2012-02-16.21_09_51", "2017-07-28.18_44_17",
                "2019-11-18.08_52_15"]
@@ -134,29 +135,13 @@ def test_v3_frame_44_actions_scores():
     assert k["score"].tolist() == scores[:69]  # the score logged before each key
 
 
-def _nle_converter_frames(path, version, rows=24, cols=80):
-    from nle.dataset import Converter
-    n = 4096
-    conv = Converter(rows, cols, version)
-    conv.load_ttyrec(str(path))
-    ch = np.zeros((n, rows, cols), np.uint8)
-    co = np.zeros((n, rows, cols), np.int8)
-    cu = np.zeros((n, 2), np.int16)
-    ts = np.zeros(n, np.int64)
-    ac = np.zeros(n, np.uint8)
-    sc = np.zeros(n, np.int32)
-    remaining = conv.convert(ch, co, cu, ts, ac, sc)
-    m = n - remaining
-    return ch[:m], co[:m], cu[:m], ts[:m], ac[:m]
-
-
 @pytest.mark.parametrize("name,version", [("nle.2734875.0.ttyrec2.bz2", 2),
                                           ("nle.2783801.0.ttyrec3.bz2", 3)])
 def test_nle_recordings_match_nle_converter_at_every_keypress(name, version):
     # NLE's own recordings are plain 80x24 ASCII, where NLE's converter is right: every frame
     # of its per-keypress view must match ours (chars, colours, cursor, time, key).
     d = nle_tests_dir()
-    ch, co, cu, ts, ac = _nle_converter_frames(d / name, version)
+    ch, co, cu, ts, ac, _ = next(nle_converter_batches(d / name, version, batch=4096))
     k = _one(d / name).by_keypress()
     m = len(ch)
     assert m >= 69
