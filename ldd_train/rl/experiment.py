@@ -163,6 +163,15 @@ def make_optimizer(cfg: RLConfig, params) -> torch.optim.Optimizer:
     return torch.optim.Adam(params, lr=cfg.lr, betas=(cfg.adam_beta1, 0.999), eps=cfg.optim_eps)
 
 
+def gradient_step(opt: torch.optim.Optimizer, loss: torch.Tensor, params, grad_clip: float) -> None:
+    """Backward, clip the gradients' global norm (when ``grad_clip > 0``), one optimiser step."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if grad_clip:
+        torch.nn.utils.clip_grad_norm_(params, grad_clip)
+    opt.step()
+
+
 def lr_at(cfg: RLConfig, frames: int) -> float:
     return cfg.lr * max(0.0, 1.0 - frames / max(cfg.frames, 1)) if cfg.lr_decay else cfg.lr
 

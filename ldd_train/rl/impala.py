@@ -39,7 +39,8 @@ from .acting import (AgentActor, Unroller, buffer_specs, new_buffer, state_leave
                      with_leaves)
 from .config import RLConfig
 from .envs import EnvVector, episode_seed
-from .experiment import LoopState, RunLog, Setup, finish, lr_at, make_learner, prepare, write_config
+from .experiment import (LoopState, RunLog, Setup, finish, gradient_step, lr_at, make_learner, prepare,
+                         write_config)
 
 log = logging.getLogger(__name__)
 
@@ -78,11 +79,7 @@ def learn(agent, teacher, opt, batch: dict[str, torch.Tensor], cfg: RLConfig, ob
                       baseline_loss(values, vt.vs,
                                     reduction="sum"), entropy_loss(logits, reduction="sum"), distill)
     loss = terms.total(cfg.baseline_cost, cfg.entropy_cost, cfg.alpha_d)
-    opt.zero_grad(set_to_none=True)
-    loss.backward()
-    if cfg.grad_clip:
-        torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.grad_clip)
-    opt.step()
+    gradient_step(opt, loss, agent.parameters(), cfg.grad_clip)
     f = terms.as_floats()
     return {"loss": float(loss.detach()), "policy_loss": f["policy"], "baseline_loss": f["baseline"],
             "entropy": -f["entropy"] / max(logits.shape[0] * B,

@@ -24,7 +24,7 @@ from .acting import (AgentActor, Unroller, buffer_specs, map_state, new_buffer, 
                      with_leaves)
 from .config import RLConfig
 from .envs import EnvVector
-from .experiment import LoopState, RunLog, finish, lr_at, make_learner, prepare, write_config
+from .experiment import LoopState, RunLog, finish, gradient_step, lr_at, make_learner, prepare, write_config
 
 
 def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) -> dict[str, Any]:
@@ -102,11 +102,7 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
                     terms = LossTerms(pol.loss, ppo_value_loss(values, None, returns.index_select(1, mb_d)),
                                       entropy_loss(logits), distill)
                     loss = terms.total(cfg.baseline_cost, cfg.entropy_cost, cfg.alpha_d)
-                    opt.zero_grad(set_to_none=True)
-                    loss.backward()
-                    if cfg.grad_clip:
-                        torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.grad_clip)
-                    opt.step()
+                    gradient_step(opt, loss, agent.parameters(), cfg.grad_clip)
                     f = terms.as_floats()
                     for k, v in (("loss", float(loss.detach())), ("policy_loss", f["policy"]),
                                  ("baseline_loss", f["baseline"]), ("entropy", -f["entropy"]),
