@@ -7,12 +7,17 @@ A learner reads: ``setup = prepare(cfg, resume, changed)``, ``learner = make_lea
 from the checkpoint on ``--resume``), ``log = RunLog(setup, state, ...)`` (train.csv, eval.csv, the
 progress bar); its loop then calls ``log.row``, ``log.evaluate`` and ``state.save``, and ends with
 ``finish``. The algorithm itself stays in its own file.
+
+Under ``torchrun`` (``Setup.rank`` / ``Setup.world``): rank 0's initial weights are broadcast,
+``gradient_step(..., world)`` averages gradients, ``RunLog.row`` sums the tallies over the processes,
+and only rank 0 writes config, metrics, evaluations, checkpoints and the exported policy.
 """
 from __future__ import annotations
 
 import dataclasses
 import hashlib
 import logging
+import os
 import sys
 import copy
 import time
@@ -22,6 +27,7 @@ from typing import Any
 from collections.abc import Callable
 
 import torch
+import torch.distributed as dist
 
 from .. import __version__
 from ..config import from_dict, to_dict
@@ -74,9 +80,34 @@ class Setup:
     teacher_info: dict = field(default_factory=dict)
     convert: Callable[[list], dict] = None   # observations (env dicts) -> agent tensors [E, ...]
     agent_factory: Callable[[], Any] = None
+    rank: int = 0                            # this learner process under torchrun (0 alone writes the run)
+    world: int = 1                           # learner processes
 
     def new_agent(self):
         return self.agent_factory()
+
+
+def distributed(device: str) -> tuple[int, int]:
+    """(rank, world size), starting the process group when launched by torchrun (gloo for CPU learners,
+    nccl for GPU ones, each on its local GPU)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        cuda = device.startswith("cuda")
+        if cuda and device == "cuda":
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+        dist.init_process_group("nccl" if cuda else "gloo")
+    return (dist.get_rank(), dist.get_world_size()) if world > 1 else (0, 1)
+
+
+def all_reduce_mean(tensors: list[torch.Tensor], world: int) -> None:
+    """Average ``tensors`` in place over the learner processes (one flat all-reduce)."""
+    if world == 1 or not tensors:
+        return
+    flat = torch.cat([t.reshape(-1) for t in tensors])
+    dist.all_reduce(flat)
+    flat /= world
+    for t, v in zip(tensors, flat.split([t.numel() for t in tensors])):
+        t.copy_(v.view_as(t))
 
 
 def resolve_config(cfg: RLConfig, changed: set[str], resume: bool) -> tuple[RLConfig, RunDir, int | None]:
@@ -107,11 +138,12 @@ def prepare(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None
     if not cfg.env and not resume:
         raise ValueError("--env is required (an ldd_envs id)")
     cfg, run, start = resolve_config(cfg, set(changed or ()), resume)
+    rank, world = distributed(cfg.device)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     probe = make_env(cfg.env, cfg.train_split, cfg.env_args)   # unknown ids raise KeyError listing the known
     n_actions = int(probe.action_space.n)
-    setup = Setup(cfg, run, start, n_actions)
+    setup = Setup(cfg, run, start, n_actions, rank=rank, world=world)
     if needs_teacher(cfg) and not cfg.teacher:
         m = METHODS[cfg.method]
         raise ValueError(f"--method {cfg.method} ({m.paper}) needs --teacher RUN_DIR_OR_teacher.pt "
@@ -163,10 +195,14 @@ def make_optimizer(cfg: RLConfig, params) -> torch.optim.Optimizer:
     return torch.optim.Adam(params, lr=cfg.lr, betas=(cfg.adam_beta1, 0.999), eps=cfg.optim_eps)
 
 
-def gradient_step(opt: torch.optim.Optimizer, loss: torch.Tensor, params, grad_clip: float) -> None:
-    """Backward, clip the gradients' global norm (when ``grad_clip > 0``), one optimiser step."""
+def gradient_step(opt: torch.optim.Optimizer, loss: torch.Tensor, params, grad_clip: float, world: int = 1
+                  ) -> None:
+    """Backward, (under torchrun) average the gradients over the learner processes, clip their global
+    norm (when ``grad_clip > 0``), one optimiser step."""
+    params = list(params)
     opt.zero_grad(set_to_none=True)
     loss.backward()
+    all_reduce_mean([p.grad for p in params if p.grad is not None], world)
     if grad_clip:
         torch.nn.utils.clip_grad_norm_(params, grad_clip)
     opt.step()
@@ -177,13 +213,16 @@ def lr_at(cfg: RLConfig, frames: int) -> float:
 
 
 def write_config(setup: Setup, agent, algo_extra: dict | None = None) -> None:
+    if setup.rank != 0:
+        return
     setup.run.write_json("config.json", {
         "config": to_dict(setup.cfg), "method": dataclasses.asdict(METHODS[setup.cfg.method]),
         "teacher": setup.teacher_info or None, "n_actions": setup.n_actions,
         "agent": agent.spec() if hasattr(agent, "spec") else None,
         "observations": setup.convert.spec() if hasattr(setup.convert, "spec") else None,
         "parameters": sum(p.numel() for p in agent.parameters()), "ldd_version": __version__,
-        "torch": torch.__version__, "command": " ".join(sys.argv), **(algo_extra or {})})
+        "torch": torch.__version__, "command": " ".join(sys.argv), "world_size": setup.world,
+        **(algo_extra or {})})
 
 
 class Tally:
@@ -253,8 +292,14 @@ def make_learner(setup: Setup, device: torch.device, acts_in_turn: bool) -> Lear
     uses = setup.teacher is not None and (cfg.alpha_d > 0 or cfg.shaping_beta > 0)
     teacher = setup.teacher if uses else None
     learner_teacher = copy.deepcopy(teacher).to(device) if uses and device.type != "cpu" else teacher
-    gen = torch.Generator().manual_seed(episode_seed(cfg.seed, 1, 0xAC7))
-    return Learner(agent, opt, acting, teacher, learner_teacher, gen)
+    # each learner process samples its own actions and minibatches (as IMPALA's actors do)
+    gen = torch.Generator().manual_seed(episode_seed(cfg.seed, 1 + setup.rank, 0xAC7))
+    learner = Learner(agent, opt, acting, teacher, learner_teacher, gen)
+    if setup.world > 1:  # one set of initial weights: rank 0's
+        for t in list(agent.parameters()) + list(agent.buffers()):
+            dist.broadcast(t.data, 0)
+        learner.push_weights()
+    return learner
 
 
 @dataclass
@@ -271,11 +316,17 @@ class LoopState:
         state = cls(next_eval=setup.cfg.eval_every or None)
         if setup.start is not None:
             ck = setup.run.load(setup.start)
+            written = ck.get("world_size", 1)
+            if written != setup.world:
+                raise ValueError(f"{setup.run.path}: checkpoint {setup.start} was written by {written} "
+                                 f"learner processes; resume it with the same number (this run has "
+                                 f"{setup.world})")
+            mine = ck["ranks"][setup.rank] if setup.world > 1 else ck
             learner.agent.load_state_dict(ck["model"])
             learner.opt.load_state_dict(ck["optimizer"])
-            learner.gen.set_state(ck["generator"])
-            set_rng_state(ck["rng"])
-            state = cls(ck["frames"], ck["updates"], ck["next_eval"], Tally(ck["tally"]))
+            learner.gen.set_state(mine["generator"])
+            set_rng_state(mine["rng"])
+            state = cls(ck["frames"], ck["updates"], ck["next_eval"], Tally(mine["tally"]))
             if learner.acting is not learner.agent:
                 learner.acting.load_state_dict(learner.agent.state_dict())
         return state
@@ -295,11 +346,21 @@ class LoopState:
         every = bool(cfg.checkpoint_every and self.updates % cfg.checkpoint_every == 0)
         return every or self.frames >= cfg.frames
 
-    def save(self, run: RunDir, learner: Learner, algo: str, keep: int) -> None:
-        run.save(self.updates, {"version": 1, "updates": self.updates, "frames": self.frames,
-                                "next_eval": self.next_eval, "model": learner.agent.state_dict(),
-                                "optimizer": learner.opt.state_dict(), "generator": learner.gen.get_state(),
-                                "rng": rng_state(), "tally": dict(self.tally.d), "algo": algo}, keep=keep)
+    def save(self, setup: Setup, learner: Learner, algo: str) -> None:
+        """Rank 0 writes the checkpoint; under torchrun it holds every process's RNGs and tally too."""
+        mine = {"generator": learner.gen.get_state(), "rng": rng_state(), "tally": dict(self.tally.d)}
+        ranks = [mine]
+        if setup.world > 1:
+            ranks = [None] * setup.world
+            dist.all_gather_object(ranks, mine)
+        if setup.rank == 0:
+            extra = {"ranks": ranks, "world_size": setup.world} if setup.world > 1 else {}
+            setup.run.save(self.updates, {"version": 1, "updates": self.updates, "frames": self.frames,
+                                          "next_eval": self.next_eval, "model": learner.agent.state_dict(),
+                                          "optimizer": learner.opt.state_dict(), **mine, "algo": algo,
+                                          **extra}, keep=setup.cfg.keep_checkpoints)
+        if setup.world > 1:
+            dist.barrier()
 
 
 class RunLog:
@@ -307,11 +368,13 @@ class RunLog:
 
     def __init__(self, setup: Setup, state: LoopState, desc: str):
         self.setup, self.cfg = setup, setup.cfg
-        self.metrics = Metrics(setup.run, TRAIN_COLUMNS, resume_step=setup.start)
-        self.evals = Metrics(setup.run, EVAL_COLUMNS, resume_step=setup.start, tensorboard=False,
-                             file="eval.csv")
-        self.bar = None
-        if self.cfg.progress:
+        self.writes = setup.rank == 0   # under torchrun the other processes write nothing
+        self.metrics = self.evals = self.bar = None
+        if self.writes:
+            self.metrics = Metrics(setup.run, TRAIN_COLUMNS, resume_step=setup.start)
+            self.evals = Metrics(setup.run, EVAL_COLUMNS, resume_step=setup.start, tensorboard=False,
+                                 file="eval.csv")
+        if self.cfg.progress and self.writes:
             from tqdm import tqdm
             self.bar = tqdm(total=self.cfg.frames, initial=state.frames, desc=desc, unit="frame",
                             dynamic_ncols=True)
@@ -328,14 +391,17 @@ class RunLog:
         if not (state.updates % cfg.log_every == 0 or state.frames >= cfg.frames):
             return
         now = time.perf_counter()
-        row = state.tally.row(now - self.t_row)
+        tally = reduce_tally(state.tally, self.setup.world)
+        wall_s, self.t_row = now - self.t_row, now
+        state.tally.reset()
+        if not self.writes:
+            return
+        row = tally.row(wall_s)
         self.metrics.log(state.updates, "train", {**row, "frames": state.frames, "updates": state.updates,
                                                   **(extra or {}), "lr": lr_at(cfg, state.frames),
                                                   "elapsed_s": now - self.t_start})
         if self.bar is not None and "win_rate" in row:
             self.bar.set_postfix(ret=f"{row['return']:.2f}", win=f"{row['win_rate']:.2f}")
-        state.tally.reset()
-        self.t_row = now
 
     def evaluate(self, state: LoopState, acting) -> None:
         """A held-out evaluation every ``--eval-every`` frames and at the end."""
@@ -343,15 +409,32 @@ class RunLog:
         due = state.next_eval is not None and state.frames >= state.next_eval
         if not (due or state.frames >= cfg.frames):
             return
-        self.last_eval = run_eval(self.setup, acting, self.evals, self.metrics, state.frames, state.updates)
+        if self.writes:
+            self.last_eval = run_eval(self.setup, acting, self.evals, self.metrics, state.frames,
+                                      state.updates)
         while state.next_eval is not None and state.next_eval <= state.frames:
             state.next_eval += cfg.eval_every
 
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
-        self.metrics.close()
-        self.evals.close()
+        if self.writes:
+            self.metrics.close()
+            self.evals.close()
+
+
+def reduce_tally(tally: Tally, world: int) -> Tally:
+    """The tally over all learner processes: episodes, losses and updates summed (so the row's means are
+    over every process), frames and timings as their mean (each process counts every process's frames)."""
+    if world == 1:
+        return Tally(tally.d)
+    keys = list(Tally.KEYS)
+    t = torch.tensor([tally.d[k] for k in keys], dtype=torch.float64)
+    dist.all_reduce(t)
+    d = dict(zip(keys, t.tolist()))
+    for k in ("frames", "learner_s", "actor_wait_s"):
+        d[k] /= world
+    return Tally(d)
 
 
 def run_eval(setup: Setup, acting, evals: Metrics, metrics: Metrics, frames: int, updates: int) -> dict:
@@ -373,12 +456,26 @@ def run_eval(setup: Setup, acting, evals: Metrics, metrics: Metrics, frames: int
     return res
 
 
+def weights_sha256(state: dict[str, torch.Tensor]) -> str:
+    """A digest of a state dict (names, dtypes, shapes, values): equal digests, equal weights."""
+    h = hashlib.sha256()
+    for k, t in state.items():
+        t = t.detach().cpu().contiguous()
+        h.update(f"{k}:{t.dtype}:{tuple(t.shape)}".encode())
+        h.update(t.view(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
 def finish(setup: Setup, acting, state: LoopState, last_eval: dict) -> dict[str, Any]:
-    """The end of a run: policy.pt2 (with ``--export``) and result.json."""
+    """The end of a run: policy.pt2 (with ``--export``) and result.json, written by rank 0 alone."""
     cfg, run = setup.cfg, setup.run
-    if cfg.export:
-        export_policy(acting, setup, run.path / "policy.pt2")
     result = {"run": str(run.path), "frames": state.frames, "updates": state.updates, "eval": last_eval,
-              "policy": str(run.path / "policy.pt2") if cfg.export else None}
-    run.write_json("result.json", result)
+              "policy": str(run.path / "policy.pt2") if cfg.export else None, "rank": setup.rank,
+              "world_size": setup.world, "weights_sha256": weights_sha256(acting.state_dict())}
+    if setup.rank == 0:
+        if cfg.export:
+            export_policy(acting, setup, run.path / "policy.pt2")
+        run.write_json("result.json", result)
+    if setup.world > 1:
+        dist.barrier()
     return result

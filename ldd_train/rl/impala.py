@@ -187,7 +187,7 @@ def stack(buffers: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
 # --------------------------------------------------------------------------- the loop
 def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) -> dict[str, Any]:
     setup = prepare(cfg, resume, changed)
-    cfg, run = setup.cfg, setup.run
+    cfg = setup.cfg
     device = torch.device(cfg.device)
     T, E = cfg.unroll, cfg.envs_per_actor
     sync = cfg.actors == 0
@@ -244,7 +244,7 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
             log.row(state, {"episodes_total": state.tally.d["episodes"]})
             log.evaluate(state, acting)
             if state.save_due(cfg):
-                state.save(run, learner, "impala", cfg.keep_checkpoints)
+                state.save(setup, learner, "impala")
                 if sync:  # the next segment: new seeded episodes, so the checkpoint alone continues the run
                     unroller.start(segment=state.updates)
     finally:

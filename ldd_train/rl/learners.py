@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import os
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,9 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
     algo = cfg.algo
     if resume and cfg.out and "algo" not in changed and (Path(cfg.out) / "config.json").exists():
         algo = RunDir(cfg.out).read_json("config.json")["config"].get("algo", algo)
+    if algo == "impala" and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        raise ValueError("--algo impala runs one learner process (with its --actors); under torchrun use "
+                         "--algo ppo, or run impala without torchrun")
     if algo == "impala":
         from .impala import train as run
     elif algo == "ppo":

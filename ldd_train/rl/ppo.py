@@ -8,6 +8,9 @@ is a set of whole environment columns, replayed from the recurrent state the rol
 so recurrent encoders train on the sequences they acted on. Deterministic for a seed; a resumed
 run equals an uninterrupted one (each checkpoint starts new seeded episodes, as in IMPALA's
 ``--actors 0`` path).
+
+Under ``torchrun`` each process steps its own environments (seeded by its rank) and the gradients
+are averaged over the processes every minibatch (``gradient_step``); rank 0 writes the run.
 """
 from __future__ import annotations
 
@@ -29,7 +32,7 @@ from .experiment import LoopState, RunLog, finish, gradient_step, lr_at, make_le
 
 def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) -> dict[str, Any]:
     setup = prepare(cfg, resume, changed)
-    cfg, run = setup.cfg, setup.run
+    cfg = setup.cfg
     device = torch.device(cfg.device)
     T, E = cfg.unroll, cfg.envs_per_actor
     n_mb = max(1, min(cfg.ppo_minibatches, E))
@@ -39,7 +42,8 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
     state = LoopState.begin(setup, learner)
     write_config(setup, agent, {"algo": "ppo"})
 
-    envs = EnvVector(cfg.env, E, cfg.train_split, cfg.env_args, cfg.seed, stream=1)
+    world = setup.world   # learner processes under torchrun: each steps its own E environments
+    envs = EnvVector(cfg.env, E, cfg.train_split, cfg.env_args, cfg.seed, stream=1 + setup.rank)
     unroller = Unroller(AgentActor(acting, setup.convert, teacher, gen), envs, T)
     unroller.start(segment=state.updates)
     specs = buffer_specs(unroller.obs_t, setup.n_actions, acting.initial_state(E),
@@ -102,7 +106,7 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
                     terms = LossTerms(pol.loss, ppo_value_loss(values, None, returns.index_select(1, mb_d)),
                                       entropy_loss(logits), distill)
                     loss = terms.total(cfg.baseline_cost, cfg.entropy_cost, cfg.alpha_d)
-                    gradient_step(opt, loss, agent.parameters(), cfg.grad_clip)
+                    gradient_step(opt, loss, agent.parameters(), cfg.grad_clip, world)
                     f = terms.as_floats()
                     for k, v in (("loss", float(loss.detach())), ("policy_loss", f["policy"]),
                                  ("baseline_loss", f["baseline"]), ("entropy", -f["entropy"]),
@@ -111,13 +115,13 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
                         sums[k] += v
                     n_steps += 1
             learner.push_weights()
-            state.count(finished, {**{k: v / n_steps for k, v in sums.items()}, "shaping": shaping}, T * E,
-                        learner_s=time.perf_counter() - t1, actor_wait_s=t1 - t0)
-            log.advance(T * E)
+            state.count(finished, {**{k: v / n_steps for k, v in sums.items()}, "shaping": shaping},
+                        T * E * world, learner_s=time.perf_counter() - t1, actor_wait_s=t1 - t0)
+            log.advance(T * E * world)
             log.row(state)
             log.evaluate(state, acting)
             if state.save_due(cfg):
-                state.save(run, learner, "ppo", cfg.keep_checkpoints)
+                state.save(setup, learner, "ppo")
                 unroller.start(segment=state.updates)
     finally:
         log.close()
