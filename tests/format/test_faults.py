@@ -40,6 +40,7 @@ CHILD = textwrap.dedent("""
                         steps={"tty_chars": np.full((length, 24, 80), (i + part) % 256, np.uint8),
                                "message": [f"{i}:{part}:{t}" for t in range(length)]},
                         source="child", metadata={"i": i, "part": part}))
+            print("committed", flush=True)
 """)
 
 
@@ -65,10 +66,14 @@ def test_killed_writer_keeps_last_commit_and_resumes(tmp_path):
     script.write_text(CHILD)
     path = tmp_path / "ds"
     counts = []
-    for delay in (0.0, 0.15, 0.4, 0.8, 1.3):
+    # kill points counted in commits, not seconds, so a loaded machine moves them only a little:
+    # each run is killed after `commits` sources of its own plus `delay` into the next one
+    for commits, delay in ((0, 0.0), (1, 0.01), (3, 0.03), (6, 0.0), (10, 0.05)):
         p = subprocess.Popen([sys.executable, str(script), str(path), str(N_SOURCES)],
                              stdout=subprocess.PIPE, text=True)
         assert p.stdout.readline().strip() == "ready"
+        for _ in range(commits):
+            assert p.stdout.readline().strip() == "committed"
         time.sleep(delay)
         p.send_signal(signal.SIGKILL)
         p.wait()

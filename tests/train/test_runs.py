@@ -90,7 +90,7 @@ def test_resume_refuses_a_crafted_checkpoint(run, tmp_path, make):
     marker = tmp_path / "code-ran"
     make(state, marker)
     r = CliRunner().invoke(main, ["pretrain", "--out", str(dst), "--steps", "6", "--resume", "--no-progress"])
-    assert r.exit_code == 2
+    assert r.exit_code == 1  # bad input: one Error: line, exit 1 (2 is for usage)
     line = one_line_error(r.output)
     assert str(state) in line and "refused" in line, line
     assert not marker.exists(), "the checkpoint's payload ran"
@@ -111,7 +111,7 @@ def test_evaluate_refuses_a_crafted_model(run, tmp_path, target):
         evil_raw(dst / "teacher.pt", marker)
         model = named = dst / "teacher.pt"
     r = CliRunner().invoke(main, ["evaluate", "--model", str(model), "--dataset", ds, "--batches", "1"])
-    assert r.exit_code == 2
+    assert r.exit_code == 1  # bad input: one Error: line, exit 1 (2 is for usage)
     line = one_line_error(r.output)
     assert str(named) in line and "refused" in line and "builtins.exec" in line, line
     assert not marker.exists(), "the model file's payload ran"
@@ -137,9 +137,9 @@ def test_damaged_or_missing_model_files_are_one_line_errors(run, tmp_path):
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a torch file at all")
     for bad, want in ((garbage, "refused"), (tmp_path / "absent.pt", "no such model file"),
-                      (tmp_path, "no such model file")):
+                      (tmp_path, "a directory, not a pretraining checkpoint")):
         r = CliRunner().invoke(main, ["evaluate", "--model", str(bad), "--dataset", ds])
-        assert r.exit_code == 2
+        assert r.exit_code == 1  # bad input: one Error: line, exit 1 (2 is for usage)
         line = one_line_error(r.output)
         assert str(bad) in line and want in line, line
     plain = tmp_path / "plain.pt"
