@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # The demo on an embedded default, no network: record a few NetHack games with NLE (ttyrec3 +
 # xlogfile, like a server would), ingest them with `ldd-data ingest ttyrec`, check the dataset,
-# show one frame, print its statistics, and export it as a Hub-ready folder that `datasets` loads.
+# show one frame, print its statistics, export it as a Hub-ready folder that `datasets` loads; then
+# pretrain on RTFM expert demonstrations and run LDD (teacher init + distillation) for a few frames.
 # Re-running resumes: games already in are skipped.
 set -euo pipefail
+source "$(dirname "$0")/lib.sh"
 OUT=${OUT:-demo-out}
 GAMES=${GAMES:-6}
 REC="$OUT/recordings"
@@ -41,8 +43,13 @@ ldd-data show "$OUT/rtfm-expert" --episode 0 --step 0 | head -n 20
 ldd-data stats "$OUT/rtfm-expert" | head -n 12
 echo "== 8. pretrain a dynamics model on them (phase 1 of LDD): next grid from the grid, manual, task, inventory"
 ldd-train pretrain --dataset "$OUT/rtfm-expert" --out "$OUT/pretrain-rtfm" --steps 150 --batch-size 16 --seq-len 8 \
-  --lr 1e-3 --log-every 50 --eval-every 75 --resume
+  --lr 1e-3 --log-every 50 --eval-every 75 $(resume_if_started "$OUT/pretrain-rtfm")
 echo "   metrics: $OUT/pretrain-rtfm/metrics.csv (and tb/ for TensorBoard); teacher: $OUT/pretrain-rtfm/teacher.pt"
 echo "== 9. and pretrain the NetHack model on the recorded games for a few steps (it reads 8 frames, predicts the next screens)"
 ldd-train pretrain --dataset "$DS" --out "$OUT/pretrain-nethack" --steps 20 --batch-size 4 --seq-len 8 --loss-steps 2 \
-  --log-every 10 --eval-every 0 --eval-batches 2 --resume
+  --log-every 10 --eval-every 0 --eval-batches 2 $(resume_if_started "$OUT/pretrain-nethack")
+echo "== 10. RL with LDD (phase 2): start from that teacher and distil it while learning RTFM stage 1 from reward"
+ldd-train rl --env rtfm-s1-v0 --method ldd --teacher "$OUT/pretrain-rtfm" --algo impala --actors 0 --frames 2000 \
+  --eval-every 0 --eval-episodes 50 --out "$OUT/rl-rtfm" --resume
+echo "   held-out scores: $OUT/rl-rtfm/eval.csv; the trained policy, scored again from its export:"
+ldd-train evaluate-policy --policy "$OUT/rl-rtfm/policy.pt2" --env rtfm-s1-v0 --episodes 20

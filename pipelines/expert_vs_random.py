@@ -55,7 +55,7 @@ def main(argv=None) -> dict:
                 cfg = PretrainConfig(dataset=train, out=str(run), steps=a.steps, batch_size=a.batch_size,
                                      seq_len=a.seq_len, seed=a.seed, eval_every=0, holdout=0.0, progress=True,
                                      log_every=50, lr=1e-3)
-                pretrain(cfg, resume=True)
+                pretrain(cfg, resume=(run / "config.json").exists())  # continue a started run
             ev = evaluate_teacher(str(run / "teacher.pt"), held, batches=a.eval_batches,
                                   batch_size=a.batch_size, seed=a.seed + 1)
             results[env][policy] = {k: ev[k] for k in

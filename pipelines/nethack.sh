@@ -4,6 +4,7 @@
 #                                          without SRC, records $GAMES games here with NLE first.
 # Env: LDD_DATA_ROOT (datasets/), RUNS (runs/), GAMES (40), STEPS (2000), DROP ("" | message | message,status)
 set -euo pipefail
+source "$(dirname "$0")/lib.sh"
 ROOT=${LDD_DATA_ROOT:-datasets}; RUNS=${RUNS:-runs}; STEPS=${STEPS:-2000}; DROP=${DROP:-}
 DS="$ROOT/nethack"
 if [ $# -eq 0 ]; then
@@ -16,7 +17,7 @@ ldd-data validate "$DS" --no-checksums
 RUN="$RUNS/pretrain-nethack${DROP:+-no-${DROP//,/-}}"
 # the paper's NetHack model reads 32 frames; predicting only the last 8 keeps the 24x80x256 logits small
 ldd-train pretrain --dataset "$DS" --out "$RUN" --steps "$STEPS" --batch-size 16 --seq-len 32 --loss-steps 8 \
-  --lr 1e-3 ${DROP:+--drop "$DROP"} --resume
+  --lr 1e-3 ${DROP:+--drop "$DROP"} $(resume_if_started "$RUN")
 python - "$RUN" <<'PY'
 import json, sys
 r = json.load(open(sys.argv[1] + "/result.json"))["eval"]

@@ -8,6 +8,7 @@
 #      SEEDS ("0 1 2"), METHODS ("rl ldd ldd-no-init ldd-no-distill reward"), ALGO (ppo, as the paper),
 #      ACTORS (2, impala only), EVAL_EVERY (100000), EVAL_EPISODES (400), DEVICE (cpu)
 set -euo pipefail
+source "$(dirname "$0")/lib.sh"
 ROOT=${LDD_DATA_ROOT:-datasets}; RUNS=${RUNS:-runs}; DEMOS=${DEMOS:-10000}; PRETRAIN_STEPS=${PRETRAIN_STEPS:-3000}
 FRAMES=${FRAMES:-300000}; SEEDS=${SEEDS:-"0 1 2"}; METHODS=${METHODS:-"rl ldd ldd-no-init ldd-no-distill reward"}
 ALGO=${ALGO:-ppo}; ACTORS=${ACTORS:-2}; EVAL_EVERY=${EVAL_EVERY:-100000}; EVAL_EPISODES=${EVAL_EPISODES:-400}
@@ -16,7 +17,7 @@ DEMO_DS="$ROOT/messenger-expert-$DEMOS"
 TEACHER="$RUNS/pretrain-messenger-expert-$DEMOS"
 ldd-data ingest rollouts --env messenger-stage1 --policy expert --episodes "$DEMOS" --workers 2 --out "$DEMO_DS"
 ldd-train pretrain --dataset "$DEMO_DS" --out "$TEACHER" --steps "$PRETRAIN_STEPS" --batch-size 24 --seq-len 8 \
-  --lr 1e-3 --resume
+  --lr 1e-3 $(resume_if_started "$TEACHER")
 for seed in $SEEDS; do
   for method in $METHODS; do
     ldd-train rl --env messenger-stage1 --method "$method" --teacher "$TEACHER" --algo "$ALGO" --actors "$ACTORS" \
