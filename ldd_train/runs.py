@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from .config import ConfigError
+
 log = logging.getLogger(__name__)
 
 
@@ -128,6 +130,15 @@ class RunDir:
         if not (last / "state.pt").exists():
             return None
         return int(os.readlink(last))
+
+    def resume_step(self, resume: bool) -> int | None:
+        """The checkpoint a run continues from (None: it starts fresh). A run already here is never
+        started over: without ``resume`` that is a :class:`ConfigError`."""
+        step = self.last_step()
+        if step is not None and not resume:
+            raise ConfigError(f"{self.path} already holds a run (checkpoint {step}); pass --resume to "
+                              f"continue it or choose another --out")
+        return step
 
     def save(self, step: int, state: dict, keep: int = 0) -> Path:
         self.checkpoints.mkdir(parents=True, exist_ok=True)

@@ -223,10 +223,7 @@ def resolve_config(cfg: PretrainConfig, changed: set[str], resume: bool
     out = cfg.out or f"runs/pretrain-{name}"
     cfg = dataclasses.replace(cfg, out=out)
     run = RunDir(out)
-    step = run.last_step()
-    if step is not None and not resume:
-        raise ConfigError(f"{out} already holds a run (checkpoint {step}); pass --resume to continue it "
-                          f"or choose another --out")
+    step = run.resume_step(resume)
     if resume and step is None and not (run.path / "config.json").exists():
         what = "no such directory" if not run.path.exists() else "no run there (no config.json or checkpoint)"
         raise InputError(f"{out}: --resume: {what}; start a run there without --resume")

@@ -114,10 +114,7 @@ def resolve_config(cfg: RLConfig, changed: set[str], resume: bool) -> tuple[RLCo
     out = cfg.out or f"runs/rl-{cfg.env}-{cfg.method}-s{cfg.seed}"
     cfg = dataclasses.replace(cfg, out=out)
     run = RunDir(out)
-    step = run.last_step()
-    if step is not None and not resume:
-        raise FileExistsError(f"{out} already holds a run (checkpoint {step}); pass --resume to continue it "
-                              f"or choose another --out")
+    step = run.resume_step(resume)
     if resume and (run.path / "config.json").exists():
         saved = from_dict(RLConfig, run.read_json("config.json")["config"])
         fresh = resolve_method(dataclasses.replace(cfg, **{k: getattr(saved, k) for k in ("env", "method")
