@@ -53,8 +53,9 @@ import numpy as np
 import torch
 
 import ldd_data
+from ldd_data.format.schema import EPISODE_LANGUAGE
 
-from .vocab import EPISODE_TEXT, Vocab, load_vocab, manifest_fingerprint
+from .vocab import Vocab, load_vocab, manifest_fingerprint
 
 STATE_VERSION = 1
 DECODE_THREADS = 0  # default decode_threads (module docstring: worth 1 for zstd datasets, not for lz4)
@@ -120,7 +121,7 @@ class WindowStream(torch.utils.data.IterableDataset):
         drop = set(drop)
         names = [n for n in (list(spec) if fields is None else list(fields)) if n not in drop]
         unknown = [n for n in names if n not in spec and n not in RESERVED] + \
-                  [n for n in drop if n not in spec and n not in RESERVED and n not in EPISODE_TEXT]
+                  [n for n in drop if n not in spec and n not in RESERVED and n not in EPISODE_LANGUAGE]
         if unknown:
             raise KeyError(f"{self.ds.name}: no fields {unknown}; it has {list(spec)}")
         self.fields = names

@@ -33,7 +33,6 @@ _ASCII_TOKEN = re.compile(r"[0-9a-z_]+")  # what \w+ of lower-cased ASCII text y
 
 log = logging.getLogger(__name__)
 
-EPISODE_TEXT = EPISODE_LANGUAGE  # the episode text fields (their home: ldd_data.format.schema)
 
 
 # -- the compiled ASCII tokenizer: \w+ of lower-cased ASCII is [0-9a-z_]+ after mapping A-Z to a-z.
@@ -209,7 +208,7 @@ class Vocab:
 
 def _count(ds, field: str) -> Counter:
     counts: Counter = Counter()
-    if field in EPISODE_TEXT or field not in ds.field_names:
+    if field in EPISODE_LANGUAGE or field not in ds.field_names:
         if field not in ds.episodes.column_names:
             raise KeyError(f"{ds.name}: no text field or episode column {field!r}")
         for s in ds.episodes[field].to_pylist():

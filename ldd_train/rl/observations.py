@@ -31,8 +31,9 @@ from typing import Any
 
 import numpy as np
 import torch
+from ldd_data.format.schema import EPISODE_LANGUAGE
 
-from ..data.vocab import EPISODE_TEXT, Vocab, tokenize
+from ..data.vocab import Vocab, tokenize
 from ..models import ENCODERS, FieldInfo, default_encoder
 
 log = logging.getLogger(__name__)
@@ -114,7 +115,7 @@ def env_kinds(env, obs: dict[str, Any] | None = None) -> dict[str, str]:
     ``pretrain.available_fields`` lists a dataset's. ``env`` must have been reset."""
     kinds = {f.name: f.kind for f in env.fields if f.name != "action"}
     episode = env.episode_values() or {}
-    for n in EPISODE_TEXT:
+    for n in EPISODE_LANGUAGE:
         if n not in kinds and (episode.get(n) or (obs is not None and isinstance(obs.get(n), str))):
             kinds[n] = "episode_text"
     return kinds
