@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import time
 from collections.abc import Iterator
@@ -35,13 +34,11 @@ from .files import WriterError, atomic_write_json, read_json
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
 from .recovery import WriterLock, load_stats, remove_orphans
 from .schema import (EPISODE_LANGUAGE, FORMAT_VERSION, LZ4_SINCE, Episode, FieldSpec, Provenance,
-                     normalise_fields, step_schema, version_tuple)
+                     normalise_fields, split_problem, step_schema, version_tuple)
 from .shard_write import write_shard
 from .step_batch import step_batch
 
-__all__ = ["SPLIT_RE", "CommitMark", "EpisodeHandle", "TrajectoryWriter", "WriterError"]
-
-SPLIT_RE = re.compile(r"^[A-Za-z0-9_]+$")
+__all__ = ["CommitMark", "EpisodeHandle", "TrajectoryWriter", "WriterError"]
 
 
 @dataclass
@@ -225,8 +222,8 @@ class TrajectoryWriter:
                       goal=None, provenance: Provenance | None = None, metadata=None) -> EpisodeHandle:
         if self._episode is not None:
             raise WriterError(f"episode {self._episode.episode_id} is still open")
-        if not SPLIT_RE.match(split or ""):
-            raise WriterError(f"split {split!r}: use letters, digits and _")
+        if (problem := split_problem(split)) is not None:
+            raise WriterError(problem)
         if not source:
             raise WriterError("an episode needs a source name")
         prov = asdict(provenance) if provenance is not None else asdict(Provenance())
