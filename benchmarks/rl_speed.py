@@ -19,6 +19,7 @@ import json
 import shutil
 import tempfile
 import time
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -94,20 +95,38 @@ def sb3(env_id: str, frames: int, num_envs: int, unroll: int, device: str) -> fl
     return model.num_timesteps / (time.perf_counter() - t)
 
 
-def main() -> None:
+def _opt(default, text: str):
+    return field(default=default, metadata={"help": text})
+
+
+@dataclass
+class BenchConfig:
+    """What to measure; every field is the command-line option of the same name."""
+
+    envs: str = _opt("messenger-stage1,rtfm-s1-v0", "comma-separated environment ids")
+    frames: int = _opt(4096, "training frames per system and round")
+    num_envs: int = _opt(8, "environments per system (IMPALA splits them over its actors)")
+    actors: int = _opt(2, "IMPALA actor processes")
+    unroll: int = _opt(16, "steps per unroll (PPO: per rollout)")
+    rounds: int = _opt(2, "interleaved rounds; the best round per system counts")
+    device: str = _opt("cpu", "learner device")
+    threads: int = _opt(1, "torch threads of the learner (SB3: the same)")
+
+
+def parse_args() -> BenchConfig:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--envs", default="messenger-stage1,rtfm-s1-v0")
-    ap.add_argument("--frames", type=int, default=4096)
-    ap.add_argument("--num-envs", type=int, default=8)
-    ap.add_argument("--actors", type=int, default=2)
-    ap.add_argument("--unroll", type=int, default=16)
-    ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--threads", type=int, default=1, help="torch threads of the learner (SB3: the same)")
-    a = ap.parse_args()
-    torch.set_num_threads(a.threads)
+    for f in fields(BenchConfig):
+        ap.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default,
+                        help=f.metadata["help"] + " (default: %(default)s)")
+    a = BenchConfig(**vars(ap.parse_args()))
     if a.num_envs % a.actors:
         ap.error("--num-envs must be a multiple of --actors")
+    return a
+
+
+def main() -> None:
+    a = parse_args()
+    torch.set_num_threads(a.threads)
     result = {"frames": a.frames, "num_envs": a.num_envs, "actors": a.actors, "unroll": a.unroll,
               "device": a.device, "threads": a.threads, "cpus": torch.get_num_threads(), "envs": {}}
     for env_id in [e for e in a.envs.split(",") if e]:
