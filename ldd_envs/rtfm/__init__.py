@@ -1,9 +1,11 @@
 """RTFM (Zhong et al. 2020) from its published rules, with a scripted oracle expert.
 
 Rules, ids and splits: see the docstring of :mod:`ldd_envs.rtfm.env`. Importing this package
-registers ``rtfm-s1-v0`` (stage 1, stationary monsters) and ``rtfm-s2-v0`` (stage 2, monsters
-chase the agent); both take ``split=`` ("train", "dev", "test") and the other
-:class:`RtfmEnv` arguments.
+registers ``rtfm-simple-v0`` (upstream RTFM's ``GroupsSimpleStationary``, the stage LDD and SILG
+trained on: 3 monsters, 4 modifiers, whole assignments split train/eval; :mod:`ldd_envs.rtfm.simple`),
+``rtfm-s1-v0`` (stage 1, stationary monsters, all 9 monsters and 8 modifiers, facts split) and
+``rtfm-s2-v0`` (stage 2, monsters chase the agent); all take ``split=`` ("train", "dev", "test") and
+``words=True`` adds the ``cell_words`` observation (on by default for ``rtfm-simple-v0``).
 """
 from __future__ import annotations
 
@@ -20,19 +22,24 @@ from .env import (
                   N_ACTIONS,
                   N_IDS,
                   NAME_TO_ID,
+                  NAME_TOKENS,
                   POOLS,
                   SPLITS,
                   WORDS,
                   RtfmEnv,
+                  cell_words,
                   facts,
 )
 from .expert import RtfmExpert, parse_manual
+from .simple import ASSIGNMENTS, RtfmSimpleEnv
 
+register("rtfm-simple-v0", "ldd_envs.rtfm.simple:RtfmSimpleEnv", expert="ldd_envs.rtfm.expert:RtfmExpert")
 register("rtfm-s1-v0", "ldd_envs.rtfm.env:RtfmEnv", expert="ldd_envs.rtfm.expert:RtfmExpert", stage=1)
 register("rtfm-s2-v0", "ldd_envs.rtfm.env:RtfmEnv", expert="ldd_envs.rtfm.expert:RtfmExpert", stage=2)
 
 __all__ = [
                   "ACTION_NAMES",
+                  "ASSIGNMENTS",
                   "ELEMENTS",
                   "ENTITY_NAMES",
                   "ENTITY_WORDS",
@@ -40,6 +47,7 @@ __all__ = [
                   "ITEMS",
                   "MODIFIERS",
                   "MONSTERS",
+                  "NAME_TOKENS",
                   "NAME_TO_ID",
                   "N_ACTIONS",
                   "N_IDS",
@@ -48,6 +56,8 @@ __all__ = [
                   "WORDS",
                   "RtfmEnv",
                   "RtfmExpert",
+                  "RtfmSimpleEnv",
+                  "cell_words",
                   "facts",
                   "parse_manual",
 ]

@@ -104,6 +104,13 @@ Observation
   ``"<element> <kind>"`` (3..38), 39 + 8 * modifier + item for item ``"<modifier> <item>"`` (39..102).
   ``N_IDS = 103``.
 * ``manual``, ``task``, ``inventory``: str as above. ``action_mask``: bool [5].
+* ``cell_words`` (only with ``words=True``): ``uint8 [6, 6, NAME_TOKENS=4]``, the words of each cell's
+  text as ids into ``WORDS`` (the occupant's name, then the floor item's, packed left, 0-padded), so a
+  model can read the grid as SIR does, with the manual's word embeddings. ``WORDS`` holds every word of
+  the cell texts, manual and task; the dataset field's description ends with it (``WORDS_MARK``).
+
+``rtfm-simple-v0`` (:mod:`ldd_envs.rtfm.simple`) is this class with upstream's simplest stage's
+vocabulary, split, manual order, item rule, layout, reward and step limit.
 """
 from __future__ import annotations
 
@@ -147,12 +154,36 @@ ENTITY_NAMES: tuple[str, ...] = (("", "wall", "you")
                                  + tuple(f"{e} {m}" for e in ELEMENTS for m in MONSTERS)
                                  + tuple(f"{mo} {it}" for mo in MODIFIERS for it in ITEMS))
 NAME_TO_ID = {n: i for i, n in enumerate(ENTITY_NAMES)}
-#: word vocabulary of the cell texts; id 0 is padding
-WORDS: tuple[str, ...] = ("<pad>", "wall", "you") + ELEMENTS + MONSTERS + MODIFIERS + ITEMS
+#: the game's word vocabulary, id 0 padding: the words of every cell text (ids 1..31, unchanged since
+#: v0), then the other words of the manual and task, so cell words and text share one vocabulary
+WORDS: tuple[str, ...] = tuple(dict.fromkeys(
+    ("<pad>", "wall", "you") + ELEMENTS + MONSTERS + MODIFIERS + ITEMS + ("beat", "are", "defeat", "the")
+    + tuple(w for g in GROUPS for w in g.split())))
 _WORD_ID = {w: i for i, w in enumerate(WORDS)}
 #: [N_IDS, 2] word ids of each entity's text (0-padded)
 ENTITY_WORDS = np.array([[_WORD_ID[w] for w in n.split()] + [0] * (2 - len(n.split())) for n in ENTITY_NAMES],
                         dtype=np.int16)
+#: tokens per cell of the ``cell_words`` observation: the occupant's name, then the floor item's
+NAME_TOKENS = 4
+
+
+def _pair_words() -> np.ndarray:
+    """[N_IDS, N_IDS, NAME_TOKENS] uint8: the words of a cell holding (occupant, floor item), packed
+    to the left and 0-padded (so a lone item's name starts at token 0, as any name does)."""
+    out = np.zeros((N_IDS, N_IDS, NAME_TOKENS), np.uint8)
+    for a in range(N_IDS):
+        for b in range(N_IDS):
+            ws = [w for w in (*ENTITY_WORDS[a], *ENTITY_WORDS[b]) if w]
+            out[a, b, :len(ws)] = ws
+    return out
+
+
+PAIR_WORDS = _pair_words()
+
+
+def cell_words(symbols: np.ndarray) -> np.ndarray:
+    """``[H, W, NAME_TOKENS]`` word ids (into ``WORDS``) of each cell's names, from a ``symbols`` grid."""
+    return PAIR_WORDS[symbols[..., 0], symbols[..., 1]]
 
 FREE_CELLS = tuple(r * W + c for r in range(1, H - 1) for c in range(1, W - 1))
 _FREE = frozenset(FREE_CELLS)
@@ -254,9 +285,11 @@ class RtfmEnv(LddEnv):
     """RTFM, stage 1 (stationary monsters) or stage 2 (monsters chase the agent). See the module docstring."""
 
     fields: ClassVar[list] = []  # set below (needs ldd_data)
+    #: moving onto an item while holding one leaves the held one on that cell (False: it is gone)
+    swap_items: ClassVar[bool] = True
 
     def __init__(self, stage: int = 1, split: str = "train", max_steps: int = 80, time_penalty: float = 0.01,
-                 move_prob: float = 0.25, render_mode: str | None = None):
+                 move_prob: float = 0.25, render_mode: str | None = None, words: bool = False):
         if stage not in (1, 2):
             raise ValueError(f"stage must be 1 or 2, not {stage!r}")
         if split not in _SPLIT_INDEX:
@@ -265,17 +298,23 @@ class RtfmEnv(LddEnv):
         self.max_steps, self.time_penalty = int(max_steps), float(time_penalty)
         self.move_prob = float(move_prob)
         self.render_mode = render_mode
+        self.words = bool(words)
+        if self.words:  # an instance attribute: datasets recorded without words keep their fields
+            self.fields = [*type(self).fields, CELL_WORDS_FIELD]
         self._mod_pool, self._kind_pool = POOLS[_SPLIT_POOL[split]]
         self.action_space = gym.spaces.Discrete(N_ACTIONS)
 
         def text(n):
             return gym.spaces.Text(n, min_length=0, charset=_CHARSET)
 
-        self.observation_space = gym.spaces.Dict({
+        spaces = {
             "symbols": gym.spaces.Box(0, N_IDS - 1, (H, W, 2), np.uint8),
             "manual": text(400), "task": text(40), "inventory": text(40),
             "action_mask": gym.spaces.Box(0, 1, (N_ACTIONS,), bool),
-        })
+        }
+        if self.words:
+            spaces["cell_words"] = gym.spaces.Box(0, len(WORDS) - 1, (H, W, NAME_TOKENS), np.uint8)
+        self.observation_space = gym.spaces.Dict(spaces)
         base = np.zeros((H, W, 2), np.uint8)
         base[0, :, 0] = base[-1, :, 0] = base[:, 0, 0] = base[:, -1, 0] = WALL
         self._walls = base
@@ -290,8 +329,7 @@ class RtfmEnv(LddEnv):
         super().reset(seed=seed)
         episode_seed = int(self.np_random.integers(2 ** 62))
         rng = self._rng = random.Random(4 * episode_seed + _SPLIT_INDEX[self.split])
-        mod_map = self.mod_map = rng.choice(self._mod_pool)
-        kind_map = self.kind_map = rng.choice(self._kind_pool)
+        mod_map, kind_map = self.mod_map, self.kind_map = self._assignment(rng)
         tg = rng.randrange(len(GROUPS))
         dg = rng.choice([g for g in range(len(GROUPS)) if g != tg])
         tk = rng.choice([k for k, g in enumerate(kind_map) if g == tg])
@@ -301,11 +339,8 @@ class RtfmEnv(LddEnv):
         de = rng.choice([e for e in used if e != te])
         gm = rng.choice([m for m, e in enumerate(mod_map) if e == te])
         bm = rng.choice([m for m, e in enumerate(mod_map) if e == de])
-        gi, bi = rng.sample(range(len(ITEMS)), 2)
-        while True:
-            a, t, d, g, b = rng.sample(FREE_CELLS, 5)
-            if _reachable(a, g, {t, d}) and _reachable(g, t, {d, b}):
-                break
+        gi, bi = self._item_kinds(rng)
+        a, t, d, g, b = self._layout(rng)
         self.agent_pos = a
         self.agent_alive = True
         self.target = Monster(t, te, tk, "target")
@@ -319,6 +354,25 @@ class RtfmEnv(LddEnv):
         self.reason = None
         # language
         self.task = f"defeat the {GROUPS[tg]}"
+        self.manual = self._manual(rng, used, mod_map, kind_map)
+        self._rebuild_grid()
+        return self._obs(), self._info()
+
+    # the draws a stage may change (each consumes the episode's rng in this order: assignment, item
+    # kinds, layout, manual; rtfm-s1/s2 trajectories depend on it)
+    def _assignment(self, rng: random.Random) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        return rng.choice(self._mod_pool), rng.choice(self._kind_pool)
+
+    def _item_kinds(self, rng: random.Random) -> tuple[int, int]:
+        return tuple(rng.sample(range(len(ITEMS)), 2))
+
+    def _layout(self, rng: random.Random) -> tuple[int, ...]:
+        while True:
+            a, t, d, g, b = rng.sample(FREE_CELLS, 5)
+            if _reachable(a, g, {t, d}) and _reachable(g, t, {d, b}):
+                return a, t, d, g, b
+
+    def _manual(self, rng: random.Random, used, mod_map, kind_map) -> str:
         sents = []
         for e in used:
             names = [MODIFIERS[m] for m, me in enumerate(mod_map) if me == e]
@@ -329,9 +383,7 @@ class RtfmEnv(LddEnv):
             rng.shuffle(names)
             sents.append(f"{', '.join(names)} are {GROUPS[grp]}.")
         rng.shuffle(sents)
-        self.manual = " ".join(sents)
-        self._rebuild_grid()
-        return self._obs(), self._info()
+        return " ".join(sents)
 
     def _rebuild_grid(self) -> None:
         self._grid[:] = self._walls
@@ -404,7 +456,7 @@ class RtfmEnv(LddEnv):
                 if item is not None:
                     old = self.inventory
                     self.inventory = item
-                    if old is not None:
+                    if old is not None and self.swap_items:
                         self.items[dest] = old
                         self._flr[dest] = old.id
                     else:
@@ -444,9 +496,12 @@ class RtfmEnv(LddEnv):
     # ---------------------------------------------------------------- views
     def _obs(self) -> dict[str, Any]:
         mask = _MASKS[self.agent_pos].copy()
-        return {"symbols": self._grid.copy(), "manual": self.manual, "task": self.task,
-                "inventory": self.inventory.name if self.inventory is not None else "",
-                "action_mask": mask}
+        obs = {"symbols": self._grid.copy(), "manual": self.manual, "task": self.task,
+               "inventory": self.inventory.name if self.inventory is not None else "",
+               "action_mask": mask}
+        if self.words:
+            obs["cell_words"] = cell_words(self._grid)
+        return obs
 
     def _info(self) -> dict[str, Any]:
         return {"won": self.won, "lost": self.lost, "reason": self.reason, "steps": self.t}
@@ -478,8 +533,18 @@ class RtfmEnv(LddEnv):
         return "\n".join([head] + rows + legend + [f"manual: {self.manual}"])
 
 
+#: the ``cell_words`` dataset field (set below); its description ends with the vocabulary, id order
+CELL_WORDS_FIELD = None
+WORDS_MARK = "; words: "
+
+
 def _declare_fields():
+    global CELL_WORDS_FIELD
     from ldd_data.format.schema import FieldSpec
+    CELL_WORDS_FIELD = FieldSpec(
+        "cell_words", "uint8", (H, W, NAME_TOKENS), "grid",
+        "word ids per cell: its occupant's name, then its floor item's, 0-padded (the words of the text's "
+        f"vocabulary, so a model can embed them with the manual's table){WORDS_MARK}{' '.join(WORDS)}")
     RtfmEnv.fields = [
         FieldSpec("symbols", "uint8", (H, W, 2), "grid",
                   "entity ids per cell: layer 0 occupant (empty/wall/agent/monster), layer 1 floor item; "
