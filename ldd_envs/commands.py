@@ -28,7 +28,8 @@ main = data_cli.main
               help="Split of the environment's games / manuals.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--max-steps", type=click.IntRange(min=1), default=None,
-              help="Stop an episode after this many actions.")
+              help=f"Stop an episode after this many actions (default: {data_cli.NETHACK_MAX_STEPS} for "
+                   f"nethack, as `record nethack`; the environment's own limit otherwise).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--action-free/--with-actions", default=True, show_default=True,
               help="Leave the policy's actions out (the paper's demonstrations are action-free).")
@@ -36,6 +37,8 @@ main = data_cli.main
 @data_cli.codec_option
 def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, action_free, out, codec):
     """Play a policy in an environment and write its episodes (resumable: written slots are skipped)."""
+    if max_steps is None and env_id.startswith("nethack"):  # NetHack games have no length of their own
+        max_steps = data_cli.NETHACK_MAX_STEPS
     try:
         report = rollouts.ingest_rollouts(env_id, out, episodes, policy=policy, split=split, seed=seed,
                                           max_steps=max_steps, action_free=action_free, workers=workers,

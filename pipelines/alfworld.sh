@@ -5,8 +5,9 @@
 # Env: LDD_DATA_ROOT, RUNS, STEPS (3000)
 set -euo pipefail
 source "$(dirname "$0")/lib.sh"
-ROOT=${LDD_DATA_ROOT:-datasets}; RUNS=${RUNS:-runs}; STEPS=${STEPS:-3000}
+RUNS=${RUNS:-runs}; STEPS=${STEPS:-3000}
 [ $# -gt 0 ] || { echo "usage: bash pipelines/alfworld.sh JSON_DIR [TRACES.jsonl]" >&2; exit 2; }
 ldd-data ingest alfworld "$@" --out "$ROOT/alfworld"
+data_only_done
 ldd-train pretrain --dataset alfworld --model text --target observation --out "$RUNS/pretrain-alfworld" \
   --steps "$STEPS" --batch-size 16 --seq-len 8 --text-len 64 --lr 1e-3 $(resume_if_started "$RUNS/pretrain-alfworld")

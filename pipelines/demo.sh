@@ -6,7 +6,7 @@
 # Re-running resumes: games already in are skipped.
 set -euo pipefail
 source "$(dirname "$0")/lib.sh"
-OUT=${OUT:-demo-out}
+OUT=${OUT:-$LDD_REPO/demo-out}  # in the repository, where the registry (pipelines/datasets.toml) finds it
 GAMES=${GAMES:-6}
 REC="$OUT/recordings"
 DS="$OUT/nethack"

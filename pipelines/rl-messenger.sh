@@ -4,12 +4,12 @@
 # (paper: LDD-distill) | reward, SEEDS seeds each, the same frames, held-out win rate (test games)
 # every EVAL_EVERY frames; finally the table at three points of training (pipelines/rl_table.py).
 # Re-running resumes every step (ingest skips episodes, pretrain and rl continue from checkpoints).
-# Env: LDD_DATA_ROOT (datasets/), RUNS (runs/), DEMOS (10000), PRETRAIN_STEPS (3000), FRAMES (300000),
+# Env: LDD_DATA_ROOT (data/ of the repository), RUNS (runs/), DEMOS (10000), PRETRAIN_STEPS (3000), FRAMES (300000),
 #      SEEDS ("0 1 2"), METHODS ("rl ldd ldd-no-init ldd-no-distill reward"), ALGO (ppo, as the paper),
 #      ACTORS (2, impala only), EVAL_EVERY (100000), EVAL_EPISODES (400), DEVICE (cpu)
 set -euo pipefail
 source "$(dirname "$0")/lib.sh"
-ROOT=${LDD_DATA_ROOT:-datasets}; RUNS=${RUNS:-runs}; DEMOS=${DEMOS:-10000}; PRETRAIN_STEPS=${PRETRAIN_STEPS:-3000}
+RUNS=${RUNS:-runs}; DEMOS=${DEMOS:-10000}; PRETRAIN_STEPS=${PRETRAIN_STEPS:-3000}
 FRAMES=${FRAMES:-300000}; SEEDS=${SEEDS:-"0 1 2"}; METHODS=${METHODS:-"rl ldd ldd-no-init ldd-no-distill reward"}
 ALGO=${ALGO:-ppo}; ACTORS=${ACTORS:-2}; EVAL_EVERY=${EVAL_EVERY:-100000}; EVAL_EPISODES=${EVAL_EPISODES:-400}
 DEVICE=${DEVICE:-cpu}
@@ -25,4 +25,4 @@ for seed in $SEEDS; do
       --device "$DEVICE" --out "$RUNS/rl-messenger/$method-s$seed" --resume
   done
 done
-python pipelines/rl_table.py "$RUNS/rl-messenger" --points 3 | tee "$RUNS/rl-messenger/table.md"
+python "$LDD_REPO"/pipelines/rl_table.py "$RUNS/rl-messenger" --points 3 | tee "$RUNS/rl-messenger/table.md"

@@ -50,7 +50,12 @@ def test_ingest_alfworld_command_and_record_without_data(tmp_path, monkeypatch):
     r = run("ingest", "alfworld", f, "--out", tmp_path / "ds")
     assert r.exit_code == 0, r.output
     assert "1 ingested" in r.output and "2 steps" in r.output
+    # action-free by default, as every ingest command; --with-actions keeps the expert's commands
     ep = ldd_data.open(tmp_path / "ds").episode(0)
+    assert ep["action_source"] == ["none", "none"] and ep["action"] == [None, None]
+    r = run("ingest", "alfworld", f, "--with-actions", "--out", tmp_path / "ds-actions")
+    assert r.exit_code == 0, r.output
+    ep = ldd_data.open(tmp_path / "ds-actions").episode(0)
     assert ep["action_source"] == ["logged", "none"]
     monkeypatch.delenv("ALFWORLD_DATA", raising=False)
     r = run("record", "alfworld", "--episodes", 1, "--out", tmp_path / "t.jsonl")
