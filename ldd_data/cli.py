@@ -14,6 +14,7 @@ from __future__ import annotations
 import errno
 import json
 import sys
+from pathlib import Path
 
 import click
 
@@ -142,7 +143,10 @@ def stats(dataset, as_json):
 @click.option("--no-checksums", is_flag=True, help="Skip hashing the data files (sizes are still checked).")
 def validate(dataset, no_checksums):
     """Check schema, offsets, lengths and checksums; exit 1 listing every problem."""
+    from .backends import local_reason, missing_path
     from .validate import validate as run
+    if not Path(dataset).exists():  # validate reads local folders only: say so in one line
+        raise missing_path(dataset, local_reason(dataset) or "validate reads local folders only")
     rep = run(dataset, checksums=not no_checksums, progress=sys.stderr.isatty())
     for w in rep.warnings:
         click.echo(f"warning: {w}", err=True)
@@ -252,8 +256,9 @@ def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, allow_em
 @click.option("--out", required=True, type=OUT_DIR, help="Dataset directory (created, or resumed).")
 @click.option("--split", default=None, callback=check_split,
               help="Override the split (default: ALFRED's folder, a trace's split, else train).")
-@click.option("--action-free", is_flag=True,
-              help="Store no actions (the expert's commands / PDDL plan stay out of steps).")
+@click.option("--action-free/--with-actions", default=True, show_default=True,
+              help="Store no actions (the format is action-free first, as `ingest rollouts`); "
+                   "--with-actions keeps the expert's commands / PDDL plan.")
 @inputs_options
 @codec_option
 def ingest_alfworld(roots, out, split, action_free, allow_empty, follow_symlinks, codec):
@@ -291,6 +296,10 @@ def ingest_touchdown(paths, graph_dir, segmentation, split, out, allow_empty, co
     report_and_exit(report, out)
 
 
+# One default for a NetHack game's length, here and in `ingest rollouts --env nethack` (ldd_envs)
+NETHACK_MAX_STEPS = 1000
+
+
 @main.group()
 def record():
     """Record games in their native format (for demos, tests and benchmarks)."""
@@ -301,7 +310,7 @@ def record():
 @click.option("--out", required=True, type=OUT_DIR,
               help="Directory for nle.<pid>.<n>.ttyrec3.bz2 and nle.<pid>.xlogfile.")
 @click.option("--policy", type=click.Choice(["random", "walk"]), default="walk", show_default=True)
-@click.option("--max-steps", type=click.IntRange(min=1), default=1000, show_default=True,
+@click.option("--max-steps", type=click.IntRange(min=1), default=NETHACK_MAX_STEPS, show_default=True,
               help="Stop a game after this many steps (it still gets an xlogfile row).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seeds the policy (NetHackChallenge refuses game seeds).")
@@ -312,7 +321,8 @@ def record_nethack(episodes, out, policy, max_steps, seed):
     ended = sum(g["ended"] for g in games)
     stopped = len(games) - ended
     click.echo(f"{out}: {len(games)} games recorded ({ended} ended by the game, {stopped} stopped at "
-               f"{max_steps} steps), {sum(g['steps'] for g in games)} steps")
+               f"{max_steps} steps), {sum(g['steps'] for g in games)} steps (game actions; `ingest ttyrec` "
+               f"counts frames, the terminal-output records, which can be more: a step may print several)")
 
 
 @record.command("alfworld")

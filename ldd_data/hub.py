@@ -212,7 +212,8 @@ def export_hf(ds: Dataset, out: str | Path, chunk_steps: int = 4096,
 
 
 def resolve_repo(repo_id: str, revision: str | None = None) -> Path:
-    """A Hub dataset repo id -> a local snapshot folder (the cache; honours HF_HUB_OFFLINE)."""
+    """A Hub dataset repo id -> a local snapshot folder (the cache; honours HF_HUB_OFFLINE). Every
+    failure is one DatasetError line that says a Hub repo id was tried, and why it failed."""
     if not REPO_ID_RE.match(repo_id):
         raise DatasetError(f"{repo_id}: no such dataset directory (and not a Hub repo id 'owner/name')")
     from huggingface_hub import snapshot_download  # only for repo ids (~0.4 s to import)
@@ -220,9 +221,17 @@ def resolve_repo(repo_id: str, revision: str | None = None) -> Path:
         return Path(snapshot_download(repo_id=repo_id, repo_type="dataset", revision=revision))
     except Exception as e:  # offline without cache, not found, no network: all mean "cannot open"
         offline = os.environ.get("HF_HUB_OFFLINE", "0") not in ("0", "", "false", "False")
-        raise DatasetError(f"{repo_id}: not a local dataset, and the Hub snapshot could not be "
-                           f"{'found in the local cache (HF_HUB_OFFLINE is set)' if offline else 'fetched'}: "
-                           f"{type(e).__name__}: {e}") from None
+        how = ("is not in the local Hugging Face cache (HF_HUB_OFFLINE is set)" if offline
+               else "could not be fetched")
+        raise DatasetError(f"{repo_id}: not a local dataset, so tried as a Hub dataset repo id: it {how}: "
+                           f"{_first_line(e)} (a local path? start it with ./)") from None
+
+
+def _first_line(e: BaseException, limit: int = 200) -> str:
+    """The exception's type and the first line of its message (Hub errors run to a paragraph)."""
+    text = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), "")
+    text = text if len(text) <= limit else text[:limit - 3] + "..."
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
 
 
 def _read_group(pf: pq.ParquetFile, path: Path, g: int) -> pa.Table:

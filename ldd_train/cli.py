@@ -50,7 +50,10 @@ def main():
 @main.command()
 @click_options(PretrainConfig)
 @click.option("--resume", is_flag=True, help="continue the run in --out from its last checkpoint")
-def pretrain(resume, **options):
+@click.option("--make", "make_dataset", is_flag=True,
+              help="a registry --dataset that is missing is first built with its recipe "
+                   "(pipelines/datasets.toml)")
+def pretrain(resume, make_dataset, **options):
     """Train a dynamics model (next-observation prediction) on a dataset; the result is the teacher
     (RUN_DIR/teacher.pt) of the RL phase. Works under torchrun (DDP)."""
     from .loops.pretrain import pretrain as run
@@ -60,6 +63,9 @@ def pretrain(resume, **options):
         raise click.UsageError("--dataset is required (a registry name, a path or a Hub repo id)")
     if resume and not cfg.out:
         raise click.UsageError("--resume needs --out RUN_DIR")
+    if make_dataset:
+        from .registry import make
+        make(cfg.dataset)
     result = run(cfg, resume=resume, changed=set(changes))  # errors: Command
     if result.get("rank", 0) == 0:
         click.echo(json.dumps(result, default=str))

@@ -13,7 +13,7 @@ from typing import Any, Self
 
 from . import statistics as st
 from .files import DatasetError, read_json
-from .manifest import SHARDS, shard_dir_name
+from .manifest import MANIFEST, SHARDS, shard_dir_name
 from .schema import FieldSpec
 
 STAGING = "_staging"  # shards being written; never part of a dataset
@@ -136,13 +136,31 @@ class WriterLock:
 
 
 def remove_orphans(root: Path, manifest: dict[str, Any]) -> None:
-    """Delete shard folders ``manifest`` does not list and everything in staging (a dead writer's)."""
+    """Delete shard folders ``manifest`` does not list and staging (a dead writer's)."""
     listed = {shard_dir_name(s["id"]) for s in manifest["shards"]}
     for d in (root / SHARDS, root / STAGING):
         if d.is_dir():
             for child in d.iterdir():
                 if d.name == STAGING or child.name not in listed:
                     shutil.rmtree(child, ignore_errors=True)
+    remove_empty_staging(root)
+
+
+def remove_empty_staging(root: Path) -> None:
+    """Staging exists only while a shard is written: no empty ``_staging/`` is left in a dataset."""
+    try:
+        (root / STAGING).rmdir()
+    except OSError:  # absent, or a shard is being staged
+        pass
+
+
+def remove_skeleton(root: Path) -> None:
+    """What a writer that created ``root`` and never committed leaves: the empty manifest, shard
+    folders no manifest lists, staging. Called with the writer lock held (the lock file goes with
+    its release), so a failed first run leaves no dataset that looks like one."""
+    for d in (root / SHARDS, root / STAGING):
+        shutil.rmtree(d, ignore_errors=True)
+    (root / MANIFEST).unlink(missing_ok=True)
 
 
 def load_stats(root: Path, manifest: dict[str, Any], fields: list[FieldSpec]) -> dict[str, Any]:

@@ -32,7 +32,7 @@ from . import statistics as st
 from .chunk_codecs import CODECS
 from .files import WriterError, atomic_write_json, read_json
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
-from .recovery import WriterLock, load_stats, remove_orphans
+from .recovery import WriterLock, load_stats, remove_empty_staging, remove_orphans, remove_skeleton
 from .schema import (EPISODE_LANGUAGE, FORMAT_VERSION, LZ4_SINCE, Episode, FieldSpec, Provenance,
                      normalise_fields, split_problem, step_schema, version_tuple)
 from .shard_write import write_shard
@@ -111,13 +111,16 @@ class TrajectoryWriter:
         self.shard_bytes = int(shard_bytes)
         self.commit_interval = float(commit_interval)
         self.compression_level = compression_level
+        self._made_root = not self.root.exists()  # a failed first run removes what it made
         self.root.mkdir(parents=True, exist_ok=True)
+        self._created = False
         self._lock = WriterLock(self.root)
         self._lock.acquire()
         try:
             self._open(fields, name)
         except BaseException:
             self._lock.release()
+            self._remove_made_root()
             raise
         self._last_commit = time.monotonic()
         self._reset_buffer()
@@ -166,7 +169,8 @@ class TrajectoryWriter:
             }
             self._stats = st.empty_dataset_stats(self.fields)
             self.manifest["stats"] = st.summarise_dataset_stats(self._stats)
-            atomic_write_json(mpath, self.manifest)  # an empty dataset is a dataset
+            atomic_write_json(mpath, self.manifest)  # an empty dataset is a dataset (unless it fails)
+            self._created = True
         self.spec = {f.name: f for f in self.fields}
         self.dense = [f for f in self.fields if f.dense]
         self.columns = [f for f in self.fields if not f.dense]
@@ -268,16 +272,32 @@ class TrajectoryWriter:
         merges its workers' datasets; see ``merge.absorb``."""
         return merge.absorb(self, others, remove)
 
-    def close(self) -> None:
+    def close(self, failed: bool = False) -> None:
+        """Commit what is finished and release the dataset. ``failed`` (the ``with`` block raised):
+        a dataset this writer created and never committed is removed, not left as an empty skeleton
+        (a clean close keeps an empty dataset: an empty dataset is a dataset)."""
         if self.closed:
             return
+        skeleton = False
         try:
             if self._episode is not None:
                 self._episode.abort()
             self.commit()
+            skeleton = failed and self._created and self.manifest["commit"] == 0
+            if skeleton:
+                remove_skeleton(self.root)
         finally:
             self._lock.release()
             self.closed = True
+        if skeleton:
+            self._remove_made_root()
+
+    def _remove_made_root(self) -> None:
+        if self._made_root:
+            try:
+                self.root.rmdir()  # only when nothing else was put there
+            except OSError:
+                pass
 
     def __enter__(self):
         return self
@@ -285,7 +305,7 @@ class TrajectoryWriter:
     def __exit__(self, exc_type, exc, tb):
         if exc_type is not None and self._episode is not None:
             self._episode.abort()
-        self.close()
+        self.close(failed=exc_type is not None)
 
     # ------------------------------------------------------------------ buffering
     def _reset_buffer(self) -> None:
@@ -447,6 +467,7 @@ class TrajectoryWriter:
         m["updated_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         m["created_by"]["last_version"] = __version__
         atomic_write_json(self.root / MANIFEST, m)
+        remove_empty_staging(self.root)
         self.manifest, self._stats = m, stats
         self._pending, self._done_sources = [], []
         self._last_commit = time.monotonic()

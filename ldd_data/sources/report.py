@@ -31,6 +31,10 @@ WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS})
 def is_write_error(e: BaseException) -> bool:
     return isinstance(e, OSError) and e.errno in WRITE_ERRNOS
 STATUSES = ("ok", "skipped", "failed", "ignored")
+HISTORY = 20  # earlier runs a report keeps
+# why a recording's count differs from the steps `ldd-data record` printed: a frame is one record of
+# terminal output, and a game step can write several (a --More--, a menu) or none
+AMOUNT_NOTE = {"frames": " (terminal-output records; a game step may print several)"}
 
 
 @dataclass
@@ -93,8 +97,12 @@ class IngestReport:
         return self.to_dict()[key]
 
     def write(self, out: str | os.PathLike) -> IngestReport:
-        """Write ``out/ingest-report.json`` atomically; returns the report."""
-        atomic_write_json(Path(out) / REPORT, self.to_dict())
+        """Write ``out/ingest-report.json`` atomically; returns the report. This run's entries are at
+        the top; earlier runs' summaries, problems and the entries they did not skip stay under
+        ``history`` (oldest first, the last ``HISTORY`` runs), so a rerun that skips everything does
+        not erase what the first run did."""
+        path = Path(out) / REPORT
+        atomic_write_json(path, {**self.to_dict(), "history": earlier_runs(path)})
         return self
 
     def failures(self) -> list[str]:
@@ -113,8 +121,23 @@ class IngestReport:
         ignored = f", {n} ignored" if n else ""
         shown = "".join(f", {k.replace('_', ' ')} {_show(self.details.get(k))}" for k in self.shown)
         return (f"{out}: {found}: {self.count('ok')} ingested, {self.count('skipped')} already in, "
-                f"{self.count('failed')} failed{ignored}; {self.total} {self.amount} in {self.seconds:.1f} s "
-                f"({rate:,.0f} {self.amount}/s){shown}; report: {Path(out) / REPORT}")
+                f"{self.count('failed')} failed{ignored}; {self.total} {self.amount}"
+                f"{AMOUNT_NOTE.get(self.amount, '')} in {self.seconds:.1f} s ({rate:,.0f} {self.amount}/s)"
+                f"{shown}; report: {Path(out) / REPORT}")
+
+
+def earlier_runs(path: Path) -> list[dict[str, Any]]:
+    """The ``history`` a new report keeps from the one at ``path``: its own history plus that run
+    (without its skipped entries, which say nothing new). An unreadable old report starts afresh."""
+    try:
+        old = read_json(path) if path.exists() else None
+    except (DatasetError, OSError):
+        old = None
+    if not isinstance(old, dict) or "summary" not in old:
+        return []
+    run = {"summary": old["summary"], "problems": old.get("problems", []),
+           "sources": [e for e in old.get("sources", []) if e.get("status") != "skipped"]}
+    return [*old.get("history", []), run][-HISTORY:]
 
 
 def stopped(out: str | os.PathLike, report: IngestReport, error: Exception) -> Exception:

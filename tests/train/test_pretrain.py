@@ -152,7 +152,7 @@ def test_ddp_two_processes_match_one(tmp_path):
 
 def test_cli_errors_and_registry(tiny, tmp_path, monkeypatch):
     r = CliRunner().invoke(main, ["pretrain", "--dataset", str(tmp_path / "nope")])
-    assert r.exit_code == 1 and "neither a path nor a registered dataset" in r.output
+    assert r.exit_code == 1 and "nope: no such dataset directory (tried as a local path" in r.output
     r = CliRunner().invoke(main, ["pretrain", "--dataset", tiny, "--drop", "hp",
                                   "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "cannot drop ['hp']" in r.output
