@@ -60,3 +60,48 @@ def test_ingest_alfworld_command_and_record_without_data(tmp_path, monkeypatch):
     monkeypatch.delenv("ALFWORLD_DATA", raising=False)
     r = run("record", "alfworld", "--episodes", 1, "--out", tmp_path / "t.jsonl")
     assert r.exit_code == 1 and "ALFWORLD_DATA is not set" in r.output and not (tmp_path / "t.jsonl").exists()
+
+
+def test_a_rerun_keeps_the_first_runs_report(tmp_path):
+    """ingest-report.json: a rerun that skips everything keeps what the first run did under `history`."""
+    line = {"format": "ldd-alfworld-trace", "version": 1, "scene": "You are in a room.",
+            "admissible": ["look"],
+            "steps": [{"command": "look", "feedback": "Nothing.", "admissible": ["look"]}]}
+    f = tmp_path / "traces.jsonl"
+    f.write_text(json.dumps(line) + "\n")
+    for _ in range(3):
+        assert run("ingest", "alfworld", f, "--out", tmp_path / "ds").exit_code == 0
+    report = json.loads((tmp_path / "ds" / "ingest-report.json").read_text())
+    assert [e["status"] for e in report["sources"]] == ["skipped"] and report["summary"]["ok"] == 0
+    first, second = report["history"]
+    assert first["summary"]["ok"] == 1 and [e["status"] for e in first["sources"]] == ["ok"]
+    assert first["sources"][0]["steps"] == 2
+    assert second["summary"]["skipped"] == 1 and second["sources"] == []  # skips are not repeated
+    assert not (tmp_path / "ds" / "_staging").exists()
+
+
+def test_one_nethack_length_and_one_action_free_convention(monkeypatch):
+    """`record nethack` and `ingest rollouts --env nethack` stop a game at the same default length; every
+    ingest command that can store actions is action-free unless told --with-actions."""
+    from ldd_data import cli as data_cli
+    from ldd_envs import commands, rollouts
+    record = data_cli.record.commands["nethack"]
+    assert next(p.default for p in record.params if p.name == "max_steps") == data_cli.NETHACK_MAX_STEPS
+    seen = {}
+
+    def fake(env_id, out, episodes, **kw):
+        seen[env_id] = kw
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(rollouts, "ingest_rollouts", fake)
+    for env in ("nethack", "rtfm-s1-v0"):
+        r = CliRunner().invoke(commands.main, ["ingest", "rollouts", "--env", env, "--episodes", "1",
+                                               "--out", "x"])
+        assert r.exit_code == 1 and "stop here" in r.output
+    assert seen["nethack"]["max_steps"] == data_cli.NETHACK_MAX_STEPS
+    assert seen["rtfm-s1-v0"]["max_steps"] is None
+    assert seen["nethack"]["action_free"] is True
+    for name in ("rollouts", "alfworld"):
+        params = commands.main.commands["ingest"].commands[name].params
+        opt = next(p for p in params if p.name == "action_free")
+        assert opt.default is True and opt.secondary_opts == ["--with-actions"], name
