@@ -29,6 +29,7 @@ from ..config import ConfigError, InputError, PretrainConfig, from_dict, to_dict
 from ..data import WindowStream
 from ..evaluation import accumulate, batch_terms, evaluate, new_sums, reduce_sums, summarise
 from ..models import ENCODERS, DynamicsModel, FieldInfo, default_encoder, save_teacher
+from ..models.grid_text import add_word_tokens
 from ..registry import resolve
 from ..runs import Metrics, RunDir, rng_state, set_rng_state
 
@@ -206,7 +207,7 @@ def field_infos(stream: WindowStream, episode_text: list[str]) -> dict[str, Fiel
     for n in episode_text:
         infos[n] = FieldInfo("episode_text", "int64", (stream.episode_text_len,),
                              vocab_size=len(stream.vocabs[n]))
-    return infos
+    return add_word_tokens(infos, stream.vocabs, stream.specs)  # a word grid shares the text's words
 
 
 def distributed() -> tuple[int, int]:

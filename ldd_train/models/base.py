@@ -34,14 +34,17 @@ class FieldInfo:
     shape: tuple[int, ...]
     vocab_size: int = 0                  # text: number of token ids (0 = pad, 1 = unknown)
     classes: int = 0                     # grid of ids: number of symbol classes
+    tokens: tuple[str, ...] = ()         # the token of each id, where a model needs them (word grids)
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "dtype": self.dtype, "shape": list(self.shape),
-                "vocab_size": self.vocab_size, "classes": self.classes}
+        d = {"kind": self.kind, "dtype": self.dtype, "shape": list(self.shape),
+             "vocab_size": self.vocab_size, "classes": self.classes}
+        return {**d, "tokens": list(self.tokens)} if self.tokens else d
 
     @classmethod
     def from_dict(cls, d: dict) -> FieldInfo:
-        return cls(d["kind"], d["dtype"], tuple(d["shape"]), d.get("vocab_size", 0), d.get("classes", 0))
+        return cls(d["kind"], d["dtype"], tuple(d["shape"]), d.get("vocab_size", 0), d.get("classes", 0),
+                   tuple(d.get("tokens", ())))
 
 
 class Encoder(nn.Module):

@@ -35,6 +35,7 @@ from ldd_data.format.schema import EPISODE_LANGUAGE
 
 from ..data.vocab import Vocab, tokenize
 from ..models import ENCODERS, FieldInfo, default_encoder
+from ..models.grid_text import add_word_tokens
 
 log = logging.getLogger(__name__)
 
@@ -182,7 +183,7 @@ def env_fields(env, vocabs: dict[str, Vocab], kinds: dict[str, str], text_len: i
             integer = np.issubdtype(np.dtype(s.dtype), np.integer)
             classes = grid_classes(env, n, s.dtype) if kind == "grid" and integer else 0
             infos[n] = FieldInfo(s.kind, s.dtype, tuple(s.shape), classes=classes)
-    return infos
+    return add_word_tokens(infos, vocabs, specs)  # a word grid shares the text's words
 
 
 def check_teacher_fields(env, obs: dict[str, Any], fields: dict[str, FieldInfo]) -> dict[str, str]:
