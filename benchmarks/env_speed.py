@@ -2,7 +2,10 @@
 
     python benchmarks/env_speed.py [--steps 20000]
 
-Each environment is stepped by its random policy (resetting at episode ends) for --steps steps;
+Each environment is stepped by its random policy (resetting at episode ends) for --steps steps; the
+RTFM ids (today's rtfm-s1/s2, the new rtfm-simple-v0, each with and without the cell_words observation
+where it differs from the default) in 3 interleaved rounds, median, with the ratios simple/s1 and
+s1+words/s1;
 NetHack is also stepped raw (``gymnasium.make("NetHackChallenge-v0")``, the same observation keys,
 random actions) in the same run, and the ratio wrapper/raw is printed. Last line: one JSON object.
 """
@@ -15,9 +18,9 @@ import time
 import numpy as np
 
 
-def bench_env(env_id: str, steps: int) -> float:
+def bench_env(env_id: str, steps: int, **kwargs) -> float:
     import ldd_envs
-    env = ldd_envs.make(env_id)
+    env = ldd_envs.make(env_id, **kwargs)
     pol = ldd_envs.make_policy("random", env, seed=0)
     obs, _ = env.reset(seed=0)
     pol.reset(env, seed=0)
@@ -30,6 +33,24 @@ def bench_env(env_id: str, steps: int) -> float:
     if hasattr(env, "close"):
         env.close()
     return steps / dt
+
+
+# RTFM: the new ids (and the cell_words observation) against today's, in interleaved rounds (median)
+RTFM_ROWS = (("rtfm-s1-v0", {}), ("rtfm-s1-v0+words", {"words": True}), ("rtfm-simple-v0", {}),
+             ("rtfm-simple-v0-nowords", {"words": False}), ("rtfm-s2-v0", {}))
+
+
+def bench_rtfm(steps: int, rounds: int = 3) -> dict[str, float]:
+    runs: dict[str, list[float]] = {name: [] for name, _ in RTFM_ROWS}
+    for name, kw in RTFM_ROWS:
+        bench_env(name.split("+")[0].removesuffix("-nowords"), min(500, steps), **kw)  # warm up
+    for _ in range(rounds):
+        for name, kw in RTFM_ROWS:
+            runs[name].append(bench_env(name.split("+")[0].removesuffix("-nowords"), steps, **kw))
+    res = {name: float(np.median(v)) for name, v in runs.items()}
+    res["ratio_rtfm_simple_vs_s1"] = res["rtfm-simple-v0"] / res["rtfm-s1-v0"]
+    res["ratio_rtfm_s1_words_vs_s1"] = res["rtfm-s1-v0+words"] / res["rtfm-s1-v0"]
+    return res
 
 
 def bench_raw_nle(steps: int) -> float:
@@ -56,7 +77,14 @@ def main():
     args = ap.parse_args()
     import ldd_envs
     res = {}
+    rtfm = bench_rtfm(args.steps)
+    for name, v in rtfm.items():
+        print(f"{name:<24}{v:>12,.0f} steps/s" if not name.startswith("ratio") else f"{name:<24}{v:>12.2f}",
+              flush=True)
+    res.update(rtfm)
     for env_id in ldd_envs.env_ids():
+        if env_id.startswith("rtfm-"):
+            continue  # measured above
         bench_env(env_id, min(500, args.steps))  # warm up (imports, compiled kernels)
         res[env_id] = bench_env(env_id, args.steps)
         print(f"{env_id:<24}{res[env_id]:>12,.0f} steps/s", flush=True)
