@@ -203,3 +203,29 @@ def test_random_holdout_is_seeded_and_disjoint(tmp_path):
     assert a == b and len(a[1]["episodes"]) == 6
     assert not set(a[0]["episodes"]) & set(a[1]["episodes"])
     assert set(a[0]["episodes"]) | set(a[1]["episodes"]) == split_ids(tmp_path / "ds")["train"]
+
+
+def test_start_warnings_of_the_held_out_set(tmp_path, caplog):
+    """A held-out split of single-step episodes, windows longer than every held-out episode, and an empty
+    held-out set are each said at start; the CLI shows them before training (not `eval: {}` silently)."""
+    with TrajectoryWriter(tmp_path / "ds", fields=synthetic.FIELDS, name="splits") as w:
+        for i, (split, n) in enumerate([("train", 9), ("train", 9), ("dev", 1), ("dev", 1)]):
+            ep = synthetic.episode(list(synthetic.MOVES)[i % 4], (i, i), n, (3, 3))
+            ep.split = split
+            w.add_episode(ep)
+    with caplog.at_level(logging.WARNING, logger="ldd_train.loops.pretrain"):
+        loop.pretrain(cfg(tmp_path / "ds", tmp_path / "run", seq_len=3, steps=1))
+    assert "the held-out episodes (split 'dev') have a single step each: nothing to evaluate" in caplog.text
+    assert ("windows of 4 steps (--seq-len 3 + 1) are longer than every held-out episode (the longest has 1)"
+            in caplog.text)
+    ds = make(tmp_path / "ds2", {"train": 1}, length=5)  # one episode: nothing to hold out
+    # through the command (whose logging goes to stderr): the warning comes before the result
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="ldd_train.loops.pretrain"):
+        r = CliRunner().invoke(main, ["pretrain", "--dataset", ds, "--steps", "1", "--seq-len", "3",
+                                      "--batch-size", "2", "--threads", "1", "--no-progress",
+                                      "--model-args", "hidden=16", "--model-args", "channels=8",
+                                      "--model-args", "text_hidden=8", "--out", str(tmp_path / "run2")])
+    assert r.exit_code == 0, r.output
+    assert "no held-out episodes (--holdout 0.1): the run reports no evaluation" in caplog.text
+    assert '"eval": {}' in r.output
