@@ -6,7 +6,6 @@ bad input (``InputError``, a refused model file, a dataset ``ldd_data`` refuses)
 config's field metadata."""
 import json
 import logging
-import sys
 
 import click
 
@@ -14,6 +13,7 @@ from ldd_data import cli as data_cli
 
 from . import __version__
 from .config import ConfigError, InputError, PretrainConfig, click_options, from_options
+from .analysis.compare import CompareConfig
 from .rl.config import RLConfig
 
 
@@ -42,7 +42,8 @@ class Group(click.Group):
 @click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="ldd-train")
 def main():
-    """Dynamics pretraining, inverse-dynamics labelling and RL baselines on ldd datasets."""
+    """Dynamics pretraining and its evaluation, RL with or without the pretrained teacher, and the
+    comparison of runs, on ldd datasets and environments."""
     # diagnostics (each module's logging.getLogger(__name__)) to stderr; results go to stdout
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
 
@@ -107,12 +108,8 @@ def rl(resume, **options):
         raise click.UsageError("--env is required (an ldd_envs id, e.g. messenger-stage1)")
     try:
         result = train(cfg, resume=resume, changed=set(changes))
-    except (FileNotFoundError, FileExistsError, KeyError, ValueError) as e:
-        click.echo(f"ldd-train rl: {e.args[0] if isinstance(e, KeyError) and e.args else e}", err=True)
-        sys.exit(2)
-    except ActorError as e:
-        click.echo(f"ldd-train rl: {e}", err=True)
-        sys.exit(1)
+    except ActorError as e:   # its traceback is the message
+        raise InputError(str(e)) from None
     click.echo(json.dumps(result, default=str))
 
 
@@ -129,14 +126,23 @@ def evaluate_policy(policy, env_id, episodes, split, seed, n_envs, env_args):
     episodes, played greedily and sampled. Prints one JSON object."""
     from .config import _parse_kv
     from .rl.learners import evaluate_policy as run
-    try:
-        res = run(policy, env_id, episodes, split=split, seed=seed, env_args=_parse_kv(env_args, "--env-arg"),
-                  n_envs=n_envs)
-    except (FileNotFoundError, KeyError, ValueError) as e:
-        message = e.args[0] if isinstance(e, KeyError) and e.args else e
-        click.echo(f"ldd-train evaluate-policy: {message}", err=True)
-        sys.exit(2)
+    res = run(policy, env_id, episodes, split=split, seed=seed, env_args=_parse_kv(env_args, "--env-arg"),
+              n_envs=n_envs)
     click.echo(json.dumps(res))
+
+
+@main.command()
+@click.argument("runs", nargs=-1, required=True)
+@click_options(CompareConfig, skip=("runs",))
+def compare(runs, **options):
+    """Learning curves (PNG + SVG, 95% bands over seeds) and a table of final and area-under-curve
+    IQM with stratified-bootstrap intervals (rliable) from RL and pretraining RUN_DIRs (or folders of
+    them), grouped by method; writes OUT/report.md and OUT/report.json (docs/analysis.md)."""
+    from .analysis.compare import compare as run
+    from .analysis.compare import summary_line
+
+    cfg, _ = from_options(CompareConfig, {**options, "runs": ",".join(runs)})
+    click.echo(summary_line(run(cfg), cfg.out))
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ import torch
 import torch.distributed as dist
 
 from .. import __version__
-from ..config import from_dict, to_dict
+from ..config import ConfigError, InputError, from_dict, to_dict
 from ..runs import Metrics, RunDir, rng_state, set_rng_state
 from .acting import AgentActor
 from .config import RLConfig
@@ -63,8 +63,8 @@ def teacher_file(path: str) -> Path:
     if p.is_dir():
         p = p / "teacher.pt"
     if not p.is_file():
-        raise FileNotFoundError(f"--teacher {path}: no teacher file there (expected a pretraining run "
-                                f"directory with teacher.pt, or the file itself)")
+        raise InputError(f"--teacher {path}: no teacher file there (expected a pretraining run "
+                         f"directory with teacher.pt, or the file itself)")
     return p
 
 
@@ -122,7 +122,7 @@ def resolve_config(cfg: RLConfig, changed: set[str], resume: bool) -> tuple[RLCo
         clash = {k: (getattr(saved, k), getattr(fresh, k)) for k in changed - RESUMABLE_CHANGES - {"out"}
                  if getattr(saved, k) != getattr(fresh, k)}
         if clash:
-            raise ValueError(f"--resume: these settings differ from the saved run {out}: "
+            raise ConfigError(f"--resume: these settings differ from the saved run {out}: "
                              + ", ".join(f"{k} (saved {a!r}, now {b!r})" for k,
                                          (a, b) in sorted(clash.items())))
         cfg = dataclasses.replace(saved, **{k: getattr(cfg, k) for k in changed & RESUMABLE_CHANGES})
@@ -133,17 +133,20 @@ def resolve_config(cfg: RLConfig, changed: set[str], resume: bool) -> tuple[RLCo
 
 def prepare(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) -> Setup:
     if not cfg.env and not resume:
-        raise ValueError("--env is required (an ldd_envs id)")
+        raise ConfigError("--env is required (an ldd_envs id)")
     cfg, run, start = resolve_config(cfg, set(changed or ()), resume)
     rank, world = distributed(cfg.device)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    probe = make_env(cfg.env, cfg.train_split, cfg.env_args)   # unknown ids raise KeyError listing the known
+    try:
+        probe = make_env(cfg.env, cfg.train_split, cfg.env_args)
+    except KeyError as e:   # an unknown id: the message lists the known ones
+        raise ConfigError(f"--env: {e.args[0]}") from None
     n_actions = int(probe.action_space.n)
     setup = Setup(cfg, run, start, n_actions, rank=rank, world=world)
     if needs_teacher(cfg) and not cfg.teacher:
         m = METHODS[cfg.method]
-        raise ValueError(f"--method {cfg.method} ({m.paper}) needs --teacher RUN_DIR_OR_teacher.pt "
+        raise ConfigError(f"--method {cfg.method} ({m.paper}) needs --teacher RUN_DIR_OR_teacher.pt "
                          f"(a pretraining run of ldd-train pretrain)")
     if cfg.teacher:
         # every method given a teacher takes its architecture, fields and vocabularies, so the methods
@@ -168,11 +171,16 @@ def _attach_teacher(setup: Setup, probe) -> None:
 
 def _attach_agent(setup: Setup, probe) -> None:
     from ..models.agent import Agent
+    from ..models.agent_file import init_agent, load_init
     from . import observations
     cfg = setup.cfg
     obs, _ = probe.reset(seed=0)
-    conv = observations.for_agent(probe, obs, teacher=setup.teacher_model,
-                                  vocabs=setup.teacher_extra.get("vocabs"),
+    init = None if cfg.init in ("teacher", "none") else load_init(cfg.init, setup.n_actions)  # --init PATH
+    shaped = setup.teacher_model if setup.teacher_model is not None or init is None else \
+        (init.agent if init.agent is not None else init.teacher)
+    conv = observations.for_agent(probe, obs, teacher=shaped,
+                                  vocabs=setup.teacher_extra.get("vocabs") if setup.teacher_model is not None
+                                  else (init.vocabs if init is not None else None),
                                   text_len=cfg.text_len or 32, episode_text_len=cfg.episode_text_len or 128,
                                   seed=cfg.seed)
     setup.convert = conv
@@ -180,6 +188,8 @@ def _attach_agent(setup: Setup, probe) -> None:
 
     def factory():
         torch.manual_seed(cfg.seed)
+        if init is not None:
+            return init_agent(init, conv.fields, n)
         if teacher is not None:
             return Agent.from_teacher(teacher, n, init=cfg.init == "teacher")
         return Agent.for_fields(conv.fields, n, settings=cfg.model_args)
@@ -315,7 +325,7 @@ class LoopState:
             ck = setup.run.load(setup.start)
             written = ck.get("world_size", 1)
             if written != setup.world:
-                raise ValueError(f"{setup.run.path}: checkpoint {setup.start} was written by {written} "
+                raise ConfigError(f"{setup.run.path}: checkpoint {setup.start} was written by {written} "
                                  f"learner processes; resume it with the same number (this run has "
                                  f"{setup.world})")
             mine = ck["ranks"][setup.rank] if setup.world > 1 else ck

@@ -12,6 +12,11 @@ learner's copy, writing ``T + 1``-step unrolls (``acting.py``) into shared-memor
 by a free and a full queue (the monobeast design). An actor watches its parent and exits when the
 learner is gone; an actor that fails sends its traceback and the learner stops the run with it.
 
+Under ``torchrun`` (several learner processes, e.g. one per GPU): each process runs its own actors
+(seed streams distinct over all processes) and learns from its own batch; the gradients are averaged
+over the processes every step (``gradient_step``), rank 0's initial weights are broadcast, so every
+process holds the same weights; rank 0 alone writes the run.
+
 ``--actors 0``: one vector of environments acts and the learner learns in turn, in this process:
 deterministic for a seed, and a resumed run equals an uninterrupted one (at every checkpoint all
 environments start new episodes with seeds named by the update count, so nothing but the
@@ -35,6 +40,7 @@ import torch.multiprocessing as mp
 
 from ..objectives import (LossTerms, baseline_loss, distillation_loss, entropy_loss, policy_gradient_loss,
                           shaped_reward, vtrace)
+from ..config import ConfigError
 from .acting import (AgentActor, Unroller, buffer_specs, new_buffer, state_leaves, transition_targets,
                      with_leaves)
 from .config import RLConfig
@@ -47,8 +53,9 @@ log = logging.getLogger(__name__)
 
 # --------------------------------------------------------------------------- the learner step
 def learn(agent, teacher, opt, batch: dict[str, torch.Tensor], cfg: RLConfig, obs_keys: list[str],
-          n_state: int, n_tstate: int, device) -> dict[str, float]:
-    """One optimiser step on a batch of unrolls ([T + 1, B, ...], see ``acting.py``)."""
+          n_state: int, n_tstate: int, device, world: int = 1) -> dict[str, float]:
+    """One optimiser step on a batch of unrolls ([T + 1, B, ...], see ``acting.py``); under torchrun
+    (``world`` learner processes) the gradients are averaged over the processes before the step."""
     batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
     B = batch["reward"].shape[1]
     obs = {k: batch[k] for k in obs_keys}
@@ -79,7 +86,7 @@ def learn(agent, teacher, opt, batch: dict[str, torch.Tensor], cfg: RLConfig, ob
                       baseline_loss(values, vt.vs,
                                     reduction="sum"), entropy_loss(logits, reduction="sum"), distill)
     loss = terms.total(cfg.baseline_cost, cfg.entropy_cost, cfg.alpha_d)
-    gradient_step(opt, loss, agent.parameters(), cfg.grad_clip)
+    gradient_step(opt, loss, agent.parameters(), cfg.grad_clip, world)
     f = terms.as_floats()
     return {"loss": float(loss.detach()), "policy_loss": f["policy"], "baseline_loss": f["baseline"],
             "entropy": -f["entropy"] / max(logits.shape[0] * B,
@@ -87,13 +94,20 @@ def learn(agent, teacher, opt, batch: dict[str, torch.Tensor], cfg: RLConfig, ob
 
 
 # --------------------------------------------------------------------------- actor processes
+def actor_stream(setup: Setup, idx: int) -> int:
+    """The seed stream of actor ``idx`` of this learner process: distinct over every process's actors
+    (rank 0's are those of a run without torchrun)."""
+    return 1 + setup.rank * max(setup.cfg.actors, 1) + idx
+
+
 def _actor(idx: int, setup: Setup, model, teacher, T: int, buffers: list, free_q, full_q, err_q,
            parent: int) -> None:
     try:
         torch.set_num_threads(1)
         cfg = setup.cfg
-        gen = torch.Generator().manual_seed(episode_seed(cfg.seed, 1 + idx, 0xAC7))
-        envs = EnvVector(cfg.env, cfg.envs_per_actor, cfg.train_split, cfg.env_args, cfg.seed, stream=1 + idx)
+        stream = actor_stream(setup, idx)
+        gen = torch.Generator().manual_seed(episode_seed(cfg.seed, stream, 0xAC7))
+        envs = EnvVector(cfg.env, cfg.envs_per_actor, cfg.train_split, cfg.env_args, cfg.seed, stream=stream)
         unroller = Unroller(AgentActor(model, setup.convert, teacher, gen), envs, T)
         unroller.start(segment=setup.start or 0)
         while os.getppid() == parent:
@@ -193,7 +207,7 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
     sync = cfg.actors == 0
     B = E if sync else (cfg.batch_size or E)
     if B % E:
-        raise ValueError(f"--batch-size {B} is not a multiple of --envs-per-actor {E}")
+        raise ConfigError(f"--batch-size {B} is not a multiple of --envs-per-actor {E}")
     learner = make_learner(setup, device, acts_in_turn=sync)
     agent, opt, acting = learner.agent, learner.opt, learner.acting
     teacher, learner_teacher = learner.teacher, learner.learner_teacher   # None unless the method uses it
@@ -211,7 +225,7 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
 
     pool = unroller = buf = None
     if sync:
-        envs = EnvVector(cfg.env, E, cfg.train_split, cfg.env_args, cfg.seed, stream=1)
+        envs = EnvVector(cfg.env, E, cfg.train_split, cfg.env_args, cfg.seed, stream=actor_stream(setup, 0))
         unroller = Unroller(AgentActor(acting, setup.convert, teacher, learner.gen), envs, T)
         unroller.start(segment=state.updates)
         buf = new_buffer(specs, T, E)
@@ -237,10 +251,13 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
             t1 = time.perf_counter()
             for g in opt.param_groups:
                 g["lr"] = lr_at(cfg, state.frames)
-            terms = learn(agent, learner_teacher, opt, batch, cfg, obs_keys, n_state, n_tstate, device)
+            terms = learn(agent, learner_teacher, opt, batch, cfg, obs_keys, n_state, n_tstate, device,
+                          setup.world)
             learner.push_weights()
-            state.count(finished, terms, T * B, learner_s=time.perf_counter() - t1, actor_wait_s=t_act)
-            log.advance(T * B)
+            # frames over every learner process (each learns from its own actors' B unrolls)
+            state.count(finished, terms, T * B * setup.world, learner_s=time.perf_counter() - t1,
+                        actor_wait_s=t_act)
+            log.advance(T * B * setup.world)
             log.row(state, {"episodes_total": state.tally.d["episodes"]})
             log.evaluate(state, acting)
             if state.save_due(cfg):

@@ -2,12 +2,12 @@
 from __future__ import annotations
 
 import copy
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..config import ConfigError, InputError
 from ..runs import RunDir
 from .config import RLConfig
 
@@ -20,15 +20,12 @@ def train(cfg: RLConfig, resume: bool = False, changed: set[str] | None = None) 
     algo = cfg.algo
     if resume and cfg.out and "algo" not in changed and (Path(cfg.out) / "config.json").exists():
         algo = RunDir(cfg.out).read_json("config.json")["config"].get("algo", algo)
-    if algo == "impala" and int(os.environ.get("WORLD_SIZE", "1")) > 1:
-        raise ValueError("--algo impala runs one learner process (with its --actors); under torchrun use "
-                         "--algo ppo, or run impala without torchrun")
     if algo == "impala":
         from .impala import train as run
     elif algo == "ppo":
         from .ppo import train as run
     else:
-        raise ValueError(f"unknown --algo {algo!r}; known: {', '.join(ALGOS)}")
+        raise ConfigError(f"unknown --algo {algo!r}; known: {', '.join(ALGOS)}")
     return run(cfg, resume=resume, changed=changed)
 
 
@@ -41,7 +38,10 @@ def evaluate_policy(policy: str, env_id: str, episodes: int = 200, split: str = 
 
     from .envs import make_env
     from .evaluation import PolicyChooser, evaluate
-    probe = make_env(env_id, split, env_args)
+    try:
+        probe = make_env(env_id, split, env_args)
+    except KeyError as e:   # an unknown id: the message lists the known ones
+        raise ConfigError(f"--env: {e.args[0]}") from None
 
     first = []
 
@@ -49,7 +49,10 @@ def evaluate_policy(policy: str, env_id: str, episodes: int = 200, split: str = 
         # loading (and checking) an exported archive is slow: later slots copy the first one's program,
         # each keeping its own recurrent state
         if not first or not hasattr(first[0], "module"):
-            p = ldd_envs.make_policy(policy, probe, seed=seed + i)
+            try:
+                p = ldd_envs.make_policy(policy, probe, seed=seed + i)
+            except ValueError as e:   # not a policy name, or a file the checkpoint loader refuses
+                raise InputError(f"--policy {e}") from None
             first.append(p)
             return p
         p = copy.copy(first[0])

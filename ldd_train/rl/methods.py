@@ -7,8 +7,10 @@ Naming trap kept visible: the paper's "LDD-init" is LDD *without* initialisation
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from dataclasses import dataclass
 
+from ..config import ConfigError
 from .config import RLConfig
 
 
@@ -64,22 +66,23 @@ def env_defaults(env_id: str) -> EnvDefaults:
 def resolve_method(cfg: RLConfig) -> RLConfig:
     """Fill the settings left unset from the method preset and the environment's defaults."""
     if cfg.method not in METHODS:
-        raise ValueError(f"unknown --method {cfg.method!r}; known: "
+        raise ConfigError(f"unknown --method {cfg.method!r}; known: "
                          + ", ".join(f"{m.name} ({m.paper})" for m in METHODS.values()))
     m, d = METHODS[cfg.method], env_defaults(cfg.env)
     if cfg.algo not in ("impala", "ppo"):
-        raise ValueError(f"unknown --algo {cfg.algo!r}; known: impala, ppo")
+        raise ConfigError(f"unknown --algo {cfg.algo!r}; known: impala, ppo")
     if cfg.distill_steps not in ("all", "first"):
-        raise ValueError(f"--distill-steps {cfg.distill_steps!r}: use all or first")
+        raise ConfigError(f"--distill-steps {cfg.distill_steps!r}: use all or first")
     if cfg.distill_loss not in ("mse", "l2"):
-        raise ValueError(f"--distill-loss {cfg.distill_loss!r}: use mse or l2")
+        raise ConfigError(f"--distill-loss {cfg.distill_loss!r}: use mse or l2")
     init = cfg.init or m.init
-    if init not in ("teacher", "none"):
-        raise ValueError(f"--init {init!r}: use teacher or none")
+    if init not in ("teacher", "none") and not Path(init).exists():  # a path: models/agent_file.load_init
+        raise ConfigError(f"--init {init!r}: use teacher, none, or an agent / teacher file (ldd-train bc, "
+                          f"pretrain)")
     alpha_d = cfg.alpha_d if cfg.alpha_d is not None else (d.alpha_d if m.distill else 0.0)
     optimizer = cfg.optimizer or d.optimizer
     if optimizer not in ("adam", "rmsprop"):
-        raise ValueError(f"--optimizer {optimizer!r}: use adam or rmsprop")
+        raise ConfigError(f"--optimizer {optimizer!r}: use adam or rmsprop")
     return dataclasses.replace(
         cfg, init=init, alpha_d=float(alpha_d), optimizer=optimizer,
         entropy_cost=d.entropy_cost if cfg.entropy_cost is None else cfg.entropy_cost,

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from ldd_data.format.schema import EPISODE_LANGUAGE
 
+from ..config import InputError
 from ..data.vocab import Vocab, tokenize
 from ..models import ENCODERS, FieldInfo, default_encoder
 from ..models.grid_text import add_word_tokens
@@ -208,7 +209,7 @@ def check_teacher_fields(env, obs: dict[str, Any], fields: dict[str, FieldInfo])
     if missing or wrong:
         parts = ([f"reads {missing}, which the environment does not give"] if missing else []) + \
                 ([f"has other shapes for {', '.join(wrong)}"] if wrong else [])
-        raise ValueError(f"the teacher does not match environment {env.env_id}: it {'; '.join(parts)} "
+        raise InputError(f"the teacher does not match environment {env.env_id}: it {'; '.join(parts)} "
                          f"(the environment gives {sorted(env_kinds(env, obs))})")
     return constants
 
@@ -232,7 +233,7 @@ def for_agent(env, obs: dict[str, Any] | None = None, teacher=None, vocabs: dict
         given = {n: v if isinstance(v, Vocab) else Vocab.from_json(v) for n, v in (vocabs or {}).items()}
         missing = [n for n, f in fields.items() if f.kind in TEXT_KINDS and n not in given]
         if missing:
-            raise ValueError(f"the teacher reads text fields {missing} but carries no vocabulary for them "
+            raise InputError(f"the teacher reads text fields {missing} but carries no vocabulary for them "
                              f"(a teacher file from ldd-train pretrain has them in extra['vocabs'])")
         return ObservationConverter(fields, {n: given[n] for n, f in fields.items() if f.kind in TEXT_KINDS},
                                     constants)

@@ -23,8 +23,11 @@ def run(*args):
 
 
 def one_line_error(res, code: int = 2) -> str:
+    """The one ``Error:`` line (a bad setting: a usage error, exit 2; a file that cannot be used: exit 1),
+    never a traceback."""
     assert res.exit_code == code, res.output
-    lines = [ln for ln in res.output.strip().splitlines() if ln.startswith("ldd-train")]
+    assert "Traceback" not in res.output, res.output
+    lines = [ln for ln in res.output.strip().splitlines() if ln.startswith("Error:")]
     assert len(lines) == 1, res.output
     return lines[0]
 
@@ -54,14 +57,14 @@ def test_teacher_of_another_game_names_the_fields(tmp_path):
     save_teacher(DynamicsModel("grid_text", conv.fields, "symbols", {"layers": 1, "hidden": 32}), path,
                  extra={"vocabs": {n: v.to_json() for n, v in conv.vocabs.items()}})
     msg = one_line_error(run("rl", "--env", "two-exits-v0", "--method", "ldd", "--teacher", str(path),
-                             "--out", str(tmp_path / "r"), *QUICK))
+                             "--out", str(tmp_path / "r"), *QUICK), code=1)
     assert "teacher does not match environment two-exits-v0" in msg and "manual" in msg and "symbols" in msg
 
 
 def test_missing_teacher_file(tmp_path):
     msg = one_line_error(run("rl", "--env", "two-exits-v0", "--method", "ldd", "--teacher",
                              str(tmp_path / "nope"),
-                             "--out", str(tmp_path / "r"), *QUICK))
+                             "--out", str(tmp_path / "r"), *QUICK), code=1)
     assert "no teacher file there" in msg
 
 
@@ -87,5 +90,8 @@ def test_run_resume_refusal_and_evaluate_policy(tmp_path):
     g = scored["greedy"]
     assert 0 <= g["win_low"] <= g["win_rate"] <= g["win_high"] <= 1
     bad = one_line_error(run("evaluate-policy", "--policy", str(out / "config.json"), "--env",
-                             "two-exits-v0"))
+                             "two-exits-v0"), code=1)
     assert "config.json" in bad
+    unknown = one_line_error(run("evaluate-policy", "--policy", str(out / "policy.pt2"), "--env",
+                                 "no-such-env"))
+    assert "unknown environment 'no-such-env'" in unknown and "two-exits-v0" in unknown

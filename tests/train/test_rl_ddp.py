@@ -1,7 +1,7 @@
-"""`ldd-train rl --algo ppo` under torchrun with two gloo processes on the CPU: the ranks end with the
+"""`ldd-train rl` under torchrun with two gloo processes on the CPU: the ranks end with the
 same weights (each prints its weights' digest; rank 0's checkpoint has it too), frames count every
-rank's environments, rank 0 alone writes the run, a resume with another world size is refused, and
-IMPALA is refused under torchrun with a one-line error."""
+rank's environments, rank 0 alone writes the run, a resume with another world size is refused; and
+IMPALA the same way, with in-turn acting and with actor processes."""
 from __future__ import annotations
 
 import json
@@ -62,8 +62,21 @@ def test_ppo_on_two_gloo_processes(tmp_path):
               changed={"out", "frames"})
 
 
-def test_impala_is_refused_under_torchrun(tmp_path):
-    done = torchrun(29800, *ARGS, "--algo", "impala", "--actors", "0", "--out", str(tmp_path / "imp"))
-    assert done.returncode != 0
-    assert "ldd-train rl: --algo impala runs one learner process" in done.stderr
-    assert not (tmp_path / "imp" / "metrics.csv").exists()
+@pytest.mark.parametrize("actors", [0, 1])
+def test_impala_on_two_gloo_processes(tmp_path, actors):
+    """IMPALA with a learner per process: in-turn acting (--actors 0) and an actor process each."""
+    out = tmp_path / f"imp{actors}"
+    done = torchrun(29800 + 100 * actors, *ARGS, "--algo", "impala", "--actors", str(actors),
+                    "--out", str(out))
+    assert done.returncode == 0, done.stderr[-3000:]
+    results = sorted((json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")),
+                     key=lambda r: r["rank"])
+    assert [r["rank"] for r in results] == [0, 1]
+    assert results[0]["weights_sha256"] == results[1]["weights_sha256"]   # gradients averaged every step
+    ck = RunDir(out).load()
+    assert weights_sha256(ck["model"]) == results[0]["weights_sha256"]
+    assert ck["frames"] == T * E * WORLD * UPDATES and ck["updates"] == UPDATES
+    rows = read_metrics(out / "metrics.csv")
+    assert [int(r["frames"]) for r in rows] == [2 * u * T * E * WORLD for u in range(1, UPDATES // 2 + 1)]
+    assert sum(int(float(r["episodes"])) for r in rows) > 0   # finished episodes reach the rows
+    assert (out / "policy.pt2").exists() and len(read_metrics(out / "eval.csv")) == 2
