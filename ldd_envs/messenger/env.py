@@ -25,8 +25,20 @@ original stage-2 training script).
 
 A step: the agent moves and contacts are resolved; if the episode goes on, the entities move and
 contacts are resolved again (an entity moving onto the agent touches it just the same).
-Reaching the step limit truncates the episode with ``timeout_reward`` (-1, as the original
-training script scores a time-out) and ``lost`` with reason ``timeout``.
+Reaching the step limit truncates the episode, ``lost`` with reason ``timeout``; ``timeout_mode``
+"add" (these ids' default) adds ``timeout_reward`` (-1) to the last step's reward, "replace" (the
+original training script: a last step that does not win scores -1) puts it in its place.
+
+Options the upstream ids (``upstream.py``) set, off by default so the ids above behave as they did:
+``levels_path`` (stage 2: start states and movement variants from the original level files, see
+``levels.py``; without it the generator above places the entities and draws the movements),
+``train_sampling="half"`` (split ``train``: each reset draws from the single-combination games with
+probability 1/2, else from the multi-combination games, as the original ``TwoEnvWrapper``; "uniform":
+one game uniformly from their union) and ``manual_rule="upstream"`` (stage 1: the sentences in the
+order enemy, message, goal, each drawn from the entity's ``immovable`` and ``unknown`` sentences
+together, as the original ``StageOne``). ``info["layout"]`` says where the start state came from
+(``levels``, ``generated``, or ``stage1_cells`` for stage 1), with ``init_state`` and ``variant``
+naming the files, and ``game_pool`` which games the role assignment was drawn from.
 """
 from __future__ import annotations
 
@@ -40,7 +52,8 @@ from gymnasium import spaces
 
 from ..base import LddEnv
 from .games import TEXT_FILE, load_games
-from .text import CrowdText, GeneratedText, make_manual
+from .levels import load_levels
+from .text import CrowdText, GeneratedText, make_manual, stage1_manual
 from .vocab import (ACTION_NAMES, DELTAS, ENTITY_ID, MOVEMENTS, NO_MESSAGE_ID, RENDER_CHAR, ROLES,
                     WITH_MESSAGE_ID)
 
@@ -67,6 +80,7 @@ class Entity:
     movement: str
     pos: tuple[int, int]
     alive: bool = True
+    speed: float = 0.5                   # probability of moving on a step (moving types only)
 
     @property
     def id(self) -> int:
@@ -89,7 +103,9 @@ class MessengerEnv(LddEnv):
     ``<text_path>/games.json`` when ``text_path`` is a folder holding one), ``text_path`` (a
     folder with the original text_*.json, or one such file; default: the built-in generator),
     ``max_steps`` (4 / 64), ``message_prob`` (stage 1), ``speed``, ``movement_types`` (stage 2),
-    ``min_start_dist`` (stage 2), ``no_movement_p``, ``timeout_reward``.
+    ``min_start_dist`` (stage 2), ``no_movement_p``, ``timeout_reward``, ``timeout_mode`` ("add",
+    "replace"), ``levels_path`` (stage 2: a folder with ``stage_2/`` and ``stage_2_nd/``),
+    ``train_sampling`` ("uniform", "half"), ``manual_rule`` ("ours", "upstream"; stage 1).
     """
 
     fields = FIELDS
@@ -98,7 +114,9 @@ class MessengerEnv(LddEnv):
     def __init__(self, stage: int = 2, split: str = "train", games_path: str | None = None,
                  text_path: str | None = None, max_steps: int | None = None, message_prob: float = 0.2,
                  speed: float = 0.5, movement_types: tuple[str, ...] = MOVEMENTS, min_start_dist: int = 3,
-                 no_movement_p: float = 0.15, timeout_reward: float = -1.0, render_mode: str | None = "ansi"):
+                 no_movement_p: float = 0.15, timeout_reward: float = -1.0, render_mode: str | None = "ansi",
+                 timeout_mode: str = "add", levels_path: str | None = None, train_sampling: str = "uniform",
+                 manual_rule: str = "ours"):
         if stage not in (1, 2):
             raise ValueError(f"stage {stage}: only stages 1 and 2 are implemented")
         if not set(movement_types) <= set(MOVEMENTS) or not movement_types:
@@ -109,6 +127,14 @@ class MessengerEnv(LddEnv):
         self.movement_types = tuple(movement_types)
         self.min_start_dist, self.timeout_reward = min_start_dist, timeout_reward
         self.render_mode = render_mode
+        for name, value, allowed in (("timeout_mode", timeout_mode, ("add", "replace")),
+                                     ("train_sampling", train_sampling, ("uniform", "half")),
+                                     ("manual_rule", manual_rule, ("ours", "upstream"))):
+            if value not in allowed:
+                raise ValueError(f"{name} {value!r}: use one of {allowed}")
+        if levels_path is not None and stage != 2:
+            raise ValueError("levels_path: the level files are stage-2 levels; stage 1 has fixed positions")
+        self.timeout_mode, self.train_sampling, self.manual_rule = timeout_mode, train_sampling, manual_rule
         if text_path is not None:
             tp = Path(text_path)
             if tp.is_dir():
@@ -120,6 +146,14 @@ class MessengerEnv(LddEnv):
             self.text = GeneratedText(no_movement_p)
         self.games_path = games_path
         self.games = load_games(split, games_path)
+        # split "train" sampled half and half: (pool name, games) of each half
+        self.pools = ((("train_single_comb", load_games("train_sc", games_path)),
+                       ("train_multi_comb", load_games("train_mc", games_path)))
+                      if split == "train" and train_sampling == "half" else None)
+        self.levels_path = levels_path
+        self.levels = load_levels(levels_path, split) if levels_path is not None else None
+        self.start_state = self.variant = None
+        self.pool: str | None = None
         self.action_space = spaces.Discrete(len(ACTION_NAMES))
         self.observation_space = spaces.Dict({
             "symbols": spaces.Box(0, 255, (H, W, 3), np.uint8),
@@ -148,12 +182,23 @@ class MessengerEnv(LddEnv):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         rng = self.np_random
-        self.game = tuple(self.games[rng.integers(len(self.games))])
+        if self.pools is not None:
+            self.pool, games = self.pools[0] if rng.random() < 0.5 else self.pools[1]
+        else:
+            self.pool, games = self.split, self.games
+        self.game = tuple(games[rng.integers(len(games))])
+        speeds = (self.speed,) * 3
         if self.stage == 1:
             movements = ("immovable",) * 3
             cells = [STAGE1_CELLS[i] for i in rng.permutation(4)[:3]]
             self.agent = STAGE1_START
             self.has_message = bool(rng.random() < self.message_prob)
+        elif self.levels is not None:
+            self.start_state = self.levels.start_states[rng.integers(len(self.levels.start_states))]
+            self.variant = self.levels.variants[rng.integers(len(self.levels.variants))]
+            movements, speeds = self.variant.movements, self.variant.speeds
+            self.agent, cells = self.start_state.agent, list(self.start_state.positions)
+            self.has_message = self.start_state.has_message
         else:
             movements = tuple(self.movement_types[i] for i in rng.integers(len(self.movement_types), size=3))
             while True:
@@ -163,8 +208,12 @@ class MessengerEnv(LddEnv):
                     break
             self.agent, cells = pts[0], pts[1:]
             self.has_message = False
-        self.entities = [Entity(n, r, m, c) for n, r, m, c in zip(self.game, ROLES, movements, cells)]
-        self.manual_sentences = make_manual(self.text, rng, self.game, movements)
+        self.entities = [Entity(n, r, m, c, speed=s)
+                         for n, r, m, c, s in zip(self.game, ROLES, movements, cells, speeds)]
+        if self.stage == 1 and self.manual_rule == "upstream":
+            self.manual_sentences = stage1_manual(self.text, rng, self.game)
+        else:
+            self.manual_sentences = make_manual(self.text, rng, self.game, movements)
         self.manual = " ".join(self.manual_sentences)
         self.t, self.done = 0, False
         self.last_info = self._info(None)
@@ -192,7 +241,7 @@ class MessengerEnv(LddEnv):
         truncated = False
         if not terminated and self.t >= self.max_steps:
             truncated, reason = True, "timeout"
-            reward += self.timeout_reward
+            reward = self.timeout_reward if self.timeout_mode == "replace" else reward + self.timeout_reward
         self.done = terminated or truncated
         self.last_info = self._info(reason)
         return self._obs(), float(reward), terminated, truncated, dict(self.last_info)
@@ -216,7 +265,7 @@ class MessengerEnv(LddEnv):
     def _move_entities(self) -> None:
         rng = self.np_random
         for e in self.entities:
-            if not e.alive or e.movement == "immovable" or rng.random() >= self.speed:
+            if not e.alive or e.movement == "immovable" or rng.random() >= e.speed:
                 continue
             e.pos = self.entity_move(e, rng)
 
@@ -262,7 +311,12 @@ class MessengerEnv(LddEnv):
         lost = reason is not None and not won
         return {"won": bool(won), "lost": bool(lost), "reason": reason, "t": self.t,
                 "has_message": self.has_message, "game": dict(zip(ROLES, self.game or ())),
-                "movements": {e.role: e.movement for e in self.entities}}
+                "movements": {e.role: e.movement for e in self.entities},
+                "layout": "stage1_cells" if self.stage == 1 else
+                          "levels" if self.start_state is not None else "generated",
+                "init_state": self.start_state.name if self.start_state is not None else None,
+                "variant": self.variant.name if self.variant is not None else None,
+                "game_pool": self.pool}
 
     def episode_values(self) -> dict[str, Any]:
         return {"manual": self.manual}

@@ -98,6 +98,23 @@ class CrowdText:
         return pool[rng.integers(len(pool))]
 
 
+def stage1_manual(source, rng: np.random.Generator, game: tuple[str, str, str]) -> list[str]:
+    """Stage 1 as the original ``StageOne``: enemy, message, goal in that order (not shuffled), each
+    sentence drawn from the entity's ``immovable`` and ``unknown`` sentences together (crowd text);
+    the generator describes the entities as immovable, leaving the movement out as it always does."""
+    out = []
+    for entity, role in zip(game, ("enemy", "message", "goal")):
+        if isinstance(source, CrowdText):
+            d = source.descriptions[entity][role]
+            pool = list(d.get("immovable", [])) + list(d.get("unknown", []))
+            if not pool:
+                raise ValueError(f"{source.path}: no immovable or unknown sentence for {entity} as {role}")
+            out.append(pool[rng.integers(len(pool))])
+        else:
+            out.append(source.sentence(rng, entity, role, "immovable"))
+    return out
+
+
 def make_manual(source, rng: np.random.Generator, game: tuple[str, str, str],
                 movements: tuple[str, str, str]) -> list[str]:
     """Three sentences (enemy, message, goal) in a random order."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from .base import Encoder, FieldInfo
+from .emma import EmmaEncoder
 from .grid_text import GridTextEncoder
 from .nethack import NetHackEncoder
 from .text import TextOnlyEncoder
@@ -17,7 +18,7 @@ def register_encoder(name: str, cls: type[Encoder]) -> None:
     ENCODERS[name] = cls
 
 
-for _cls in (NetHackEncoder, GridTextEncoder, TextOnlyEncoder):
+for _cls in (NetHackEncoder, GridTextEncoder, TextOnlyEncoder, EmmaEncoder):
     register_encoder(_cls.name, _cls)
 
 

@@ -1,0 +1,174 @@
+"""The EMMA encoder: entities find their sentence, it plugs into the agent and the dynamics model, and
+the text encoder can be a local BERT-like model."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import ldd_envs
+import ldd_envs.messenger  # noqa: F401
+from ldd_train.models import DynamicsModel, FieldInfo, build_encoder
+from ldd_train.models.agent import Agent
+from ldd_train.models.emma import EmmaEncoder
+from ldd_train.rl import observations
+
+SMALL = {"emb": 16, "text_emb": 16, "text_hidden": 16, "channels": 8, "hidden": 32}
+NAMES = ["alpha", "bravo", "charlie", "delta", "echo", "foxtrot"]     # entity ids 2..7
+ROLES = ["enemy", "message", "goal"]
+FILLER = ["the", "is", "a", "very", "really", "here"]
+WORDS = ["<pad>", "<unk>"] + NAMES + ROLES + FILLER
+ID = {w: i for i, w in enumerate(WORDS)}
+L, S_LEN = 18, 6
+STEPS = 60
+
+
+def constructed_batch(rng, n):
+    """n games: 3 of the 6 entities on the grid (ids 2..7), the agent (15); a manual of 3 sentences
+    "<filler> <name> is <role> <filler>..." in a random order; the target is each entity's role."""
+    grid = np.zeros((n, 10, 10, 3), np.int64)
+    flat = np.zeros((n, L), np.int64)
+    sents = np.zeros((n, 3, S_LEN), np.int64)
+    spans = np.zeros((n, 3, 2), np.int64)            # token span of each entity's sentence in ``flat``
+    cells = np.zeros((n, 3, 2), np.int64)
+    roles = np.zeros((n, 3), np.int64)
+    for i in range(n):
+        ents = rng.choice(6, 3, replace=False)
+        pos = rng.choice(100, 4, replace=False)
+        grid[i, pos[3] // 10, pos[3] % 10, 1] = 15
+        order, k = rng.permutation(3), 0
+        for j in range(3):
+            grid[i, pos[j] // 10, pos[j] % 10, 0] = ents[j] + 2
+            cells[i, j] = (pos[j] // 10, pos[j] % 10)
+            roles[i, j] = j
+        for slot, j in enumerate(order):
+            pre = list(rng.choice(FILLER, rng.integers(0, 3)))
+            toks = pre + [NAMES[ents[j]], "is", ROLES[j]] + list(rng.choice(FILLER, rng.integers(0, 2)))
+            ids = [ID[t] for t in toks]
+            flat[i, k:k + len(ids)] = ids
+            spans[i, j] = (k, k + len(ids))
+            sents[i, slot, :len(ids)] = ids
+            k += len(ids)
+    return (torch.from_numpy(grid), torch.from_numpy(flat), torch.from_numpy(sents), spans, cells,
+            torch.from_numpy(roles), order)
+
+
+@pytest.mark.parametrize("layout", ["tokens", "sentences"])
+def test_each_entity_attends_to_the_sentence_that_names_it(layout):
+    torch.manual_seed(0)
+    shape = (L,) if layout == "tokens" else (3, S_LEN)
+    fields = {"symbols": FieldInfo("grid", "uint8", (10, 10, 3), classes=17),
+              "manual": FieldInfo("episode_text", "int64", shape, vocab_size=len(WORDS))}
+    enc = EmmaEncoder(fields, recurrent=False, **SMALL)
+    probe = torch.nn.Linear(16, 3)
+    opt = torch.optim.Adam([*enc.parameters(), *probe.parameters()], lr=2e-2)
+    rng = np.random.default_rng(0)
+
+    def run(n):
+        grid, flat, sents, spans, cells, roles, order = constructed_batch(rng, n)
+        manual = flat if layout == "tokens" else sents
+        placed, weights = enc.attend({"symbols": grid, "manual": manual})
+        idx = torch.arange(n).unsqueeze(1)
+        ys, xs = torch.from_numpy(cells[..., 0]), torch.from_numpy(cells[..., 1])
+        vec = placed.permute(0, 2, 3, 1)[idx, ys, xs]
+        return vec, weights, roles, spans, cells, sents
+
+    for _ in range(STEPS):
+        vec, _, roles, *_ = run(32)
+        loss = torch.nn.functional.cross_entropy(probe(vec).flatten(0, 1), roles.flatten())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        vec, weights, roles, spans, cells, sents = run(200)
+        acc = (probe(vec).argmax(-1) == roles).float().mean().item()
+        mass = []
+        for i in range(200):
+            for j in range(3):
+                w = weights[i, cells[i, j, 0], cells[i, j, 1], 0]          # the entity's layer
+                if layout == "tokens":
+                    mass.append(w[spans[i, j, 0]:spans[i, j, 1]].sum().item())
+                else:   # the sentence holding this entity's role word
+                    slot = [s for s in range(3) if ID[ROLES[j]] in sents[i, s].tolist()][0]
+                    mass.append(w[slot].item())
+    assert acc > 0.95, acc
+    assert np.mean(mass) > 0.9, np.mean(mass)
+    # a cell with no entity reads nothing; the agent's cell is not an attention query
+    assert weights[..., 1:, :].abs().sum() == 0
+
+
+@pytest.fixture(scope="module")
+def messenger_conv():
+    env = ldd_envs.make("messenger-stage2-upstream")
+    return env, observations.for_agent(env, encoder="emma", vocab_episodes=30, episode_text_len=48)
+
+
+def test_emma_in_the_agent_and_the_dynamics_model(messenger_conv):
+    env, conv = messenger_conv
+    assert set(conv.fields) == {"symbols", "manual"} and conv.fields["manual"].kind == "episode_text"
+    obs = [env.reset(seed=s)[0] for s in range(4)]
+    x = {k: v.unsqueeze(0) for k, v in conv(obs).items()}            # [T=1, B=4] time-major for the agent
+    torch.manual_seed(0)
+    agent = Agent.for_fields(conv.fields, 5, encoder="emma", settings=SMALL)
+    out = agent(x)
+    logits = out[0] if isinstance(out, tuple) else out.logits
+    assert logits.shape[-1] == 5 and torch.isfinite(logits).all()
+    model = DynamicsModel("emma", conv.fields, "symbols", SMALL)
+    b = {k: v.unsqueeze(1) for k, v in conv(obs).items()}            # [B, T=1]
+    pred, enc_out = model(b)
+    assert pred.shape == (4, 1, 10, 10, 3, conv.fields["symbols"].classes)
+    assert enc_out.cells.shape == (4, 1, 16, 10, 10) and enc_out.rep.shape == (4, 1, 32)
+    again = DynamicsModel.from_spec(model.spec())
+    again.load_state_dict(model.state_dict())
+    assert torch.equal(again(b)[0], pred)
+    loss = pred.logsumexp(-1).mean()
+    loss.backward()
+    assert model.encoder.sprite.weight.grad.abs().sum() > 0 and model.encoder.key.weight.grad.abs().sum() > 0
+
+
+def test_bad_settings_are_named():
+    fields = {"symbols": FieldInfo("grid", "uint8", (10, 10, 3), classes=17)}
+    with pytest.raises(ValueError, match="manual as a text field"):
+        build_encoder("emma", fields)
+    fields["manual"] = FieldInfo("episode_text", "int64", (8,), vocab_size=5)
+    with pytest.raises(ValueError, match="text_encoder 'gpt'"):
+        build_encoder("emma", fields, text_encoder="gpt")
+    with pytest.raises(ValueError, match="needs bert_path"):
+        build_encoder("emma", fields, text_encoder="bert")
+
+
+def test_local_bert_text_encoder(tmp_path):
+    transformers = pytest.importorskip("transformers",
+                                       reason="transformers is not installed (optional extra: ldd[bert])")
+    pieces = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", "alpha", "is", "the", "en", "##emy", "goal"]
+    tok = transformers.BertTokenizer(vocab={p: i for i, p in enumerate(pieces)})
+    tok.save_pretrained(tmp_path)
+    torch.manual_seed(0)
+    cfg = transformers.BertConfig(vocab_size=len(pieces), hidden_size=16, num_hidden_layers=1,
+                                  num_attention_heads=2, intermediate_size=32, max_position_embeddings=64)
+    transformers.BertModel(cfg).eval().save_pretrained(tmp_path)
+    words = ["<pad>", "<unk>", "alpha", "is", "the", "enemy", "goal", "zulu"]     # our vocabulary ids
+    fields = {"symbols": FieldInfo("grid", "uint8", (10, 10, 3), classes=17),
+              "manual": FieldInfo("episode_text", "int64", (8,), vocab_size=len(words))}
+    enc = build_encoder("emma", fields, text_encoder="bert", bert_path=str(tmp_path), vocab_path=words,
+                        **SMALL)
+    enc.eval()
+    text = "the alpha is the enemy"
+    ids = torch.tensor([[words.index(w) for w in text.split()] + [0, 0, 0]])
+    feats, mask = enc.text(ids)
+    assert feats.shape == (1, 8, 16) and mask.tolist() == [[True] * 5 + [False] * 3]
+    # the same text through the model directly: "enemy" is two pieces, its feature their mean
+    ref_ids = tok(text, return_tensors="pt")
+    with torch.no_grad():
+        ref = transformers.BertModel.from_pretrained(tmp_path).eval()(**ref_ids).last_hidden_state[0]
+    assert tok.convert_ids_to_tokens(ref_ids["input_ids"][0]) == \
+        ["[CLS]", "the", "alpha", "is", "the", "en", "##emy", "[SEP]"]
+    want = torch.stack([ref[1], ref[2], ref[3], ref[4], (ref[5] + ref[6]) / 2])
+    assert torch.allclose(feats[0, :5], want, atol=1e-5)
+    assert not any(p.requires_grad for p in enc.text.model.parameters())   # frozen as upstream
+    out = enc({"symbols": torch.zeros(1, 1, 10, 10, 3, dtype=torch.uint8), "manual": ids.unsqueeze(1)})
+    assert out.rep.shape == (1, 1, 32)
+    with pytest.raises(ValueError, match="ids, the manual field has"):
+        build_encoder("emma", fields, text_encoder="bert", bert_path=str(tmp_path), vocab_path=words[:3])
+    with pytest.raises(ValueError, match="no such folder"):
+        build_encoder("emma", fields, text_encoder="bert", bert_path=str(tmp_path / "none"), vocab_path=words)
