@@ -236,9 +236,13 @@ def ingest():
 @click.option("--prefetch/--no-prefetch", default=True, show_default=True,
               help="Each worker decompresses its next game on a second thread while converting the "
                    "current one.")
+@click.option("--steps", type=click.Choice(["record", "keypress"]), default="record", show_default=True,
+              help="One step per terminal-output record, or per logged key (the screen shown when it "
+                   "was pressed, NLE's convention; v2/v3 files).")
 @inputs_options
 @codec_option
-def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, allow_empty, follow_symlinks, codec):
+def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, steps, allow_empty, follow_symlinks,
+                  codec):
     """NetHack recordings (files or directories: public-server, NLE, loose) into a dataset.
 
     Writes OUT/ingest-report.json; exits 1 when any game failed, after ingesting every good one.
@@ -247,7 +251,7 @@ def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, allow_em
     from .sources.nethack import recordings
     report = recordings.ingest_ttyrec(sources, out, workers=workers, engine=engine, split=split, salt=salt,
                                       progress=True, prefetch=prefetch, codec=codec,
-                                      follow_symlinks=follow_symlinks, allow_empty=allow_empty)
+                                      follow_symlinks=follow_symlinks, allow_empty=allow_empty, steps=steps)
     report_and_exit(report, out)
 
 

@@ -38,6 +38,8 @@ REPO_ID_RE = re.compile(r"^[A-Za-z0-9][\w.\-]*/[\w.\-]+$")
 def hf_feature(spec: FieldSpec):
     import datasets  # optional and ~1.5 s to import: only when exporting
     value = "string" if spec.dtype == "string" else spec.dtype
+    if spec.list_of:
+        return datasets.List(datasets.Value(spec.list_of))
     if not spec.shape:
         return datasets.Value(value)
     if len(spec.shape) == 1:
@@ -53,7 +55,8 @@ def hf_step_features(fields: list[FieldSpec]):
     import datasets
     feats = {}
     for f in step_schema(fields):
-        feats[f.name] = datasets.Value(str(f.type) if str(f.type) != "bool" else "bool")
+        if not pa.types.is_list(f.type):  # list columns: hf_feature below
+            feats[f.name] = datasets.Value(str(f.type) if str(f.type) != "bool" else "bool")
     feats.update({f.name: hf_feature(f) for f in fields})
     order = [f.name for f in step_schema(fields)] + [f.name for f in fields if f.dense]
     return datasets.Features({k: feats[k] for k in order})
@@ -83,6 +86,8 @@ def _arrow_to_dense(col: pa.ChunkedArray | pa.Array, spec: FieldSpec) -> np.ndar
 
 def _yaml_feature(name: str, spec: FieldSpec | None, arrow_type: pa.DataType) -> dict[str, Any]:
     """One feature in the dataset card's YAML (the Hub's documented `dataset_info` form)."""
+    if spec is not None and spec.list_of:
+        return {"name": name, "list": spec.list_of}
     if spec is None or not spec.shape:
         dtype = "string" if pa.types.is_string(arrow_type) else str(arrow_type)
         return {"name": name, "dtype": dtype}

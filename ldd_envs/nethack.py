@@ -69,7 +69,8 @@ class NetHackEnv(LddEnv):
             **info, "won": False, "lost": lost, "key": self.keys[int(action)]}
 
     def step_values(self, obs: dict[str, Any]) -> dict[str, Any]:
-        return {f.name: obs[f.name] for f in self.fields if f.name != "action"}
+        # keys/key_times stay null: a rollout's action column holds the one key of each step
+        return {f.name: obs[f.name] for f in self.fields if f.name in obs}
 
     def episode_values(self) -> dict[str, Any]:
         return {"task": "play NetHack as a human monk"}

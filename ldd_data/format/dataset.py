@@ -24,8 +24,8 @@ from .schema import STEP_RESERVED, FieldSpec
 
 
 def column_to_numpy(col: pa.Array | pa.ChunkedArray, typ: pa.DataType):
-    """Step-table column -> numpy (numeric, nulls filled) or list (strings)."""
-    if pa.types.is_string(typ) or pa.types.is_large_string(typ):
+    """Step-table column -> numpy (numeric, nulls filled) or list (strings, list columns)."""
+    if pa.types.is_string(typ) or pa.types.is_large_string(typ) or pa.types.is_list(typ):
         return col.to_pylist()
     if col.null_count:
         fill = np.nan if pa.types.is_floating(typ) else (False if pa.types.is_boolean(typ) else -1)

@@ -17,6 +17,10 @@ FORMAT_VERSION = "1.1"
 # which a 1.0 reader hands to zarr-python); 1.0 datasets (zstd only) stay as they are.
 SUPPORTED_MAJOR = 1
 LZ4_SINCE = "1.1"
+# 1.2 added list columns (dtype "list<T>", a variable-length list of numbers per step: every key
+# pressed on a frame, their times). Only a dataset that declares one is written as 1.2; a 1.1
+# reader stops at its field spec, naming the dtype.
+LISTS_SINCE = "1.2"
 
 
 def version_tuple(v: str) -> tuple[int, ...]:
@@ -26,7 +30,8 @@ def version_tuple(v: str) -> tuple[int, ...]:
 KINDS = ("grid", "text", "scalar", "action")
 NUMERIC_DTYPES = ("bool", "uint8", "int8", "uint16", "int16", "uint32", "int32", "int64",
                   "float16", "float32", "float64")
-DTYPES = NUMERIC_DTYPES + ("string",)
+LIST_DTYPES = tuple(f"list<{d}>" for d in NUMERIC_DTYPES)
+DTYPES = NUMERIC_DTYPES + ("string",) + LIST_DTYPES
 
 # Step-table columns every dataset has, whatever its fields.
 STEP_RESERVED = ("episode_id", "t", "action_source", "reward", "done", "timestamp")
@@ -82,6 +87,13 @@ class FieldSpec:
             raise SchemaError(f"field {self.name!r}: string fields cannot have a shape")
         if any(s <= 0 for s in self.shape):
             raise SchemaError(f"field {self.name!r}: shape {self.shape} must be positive")
+        if self.list_of and (self.shape or self.kind not in ("scalar", "grid")):
+            raise SchemaError(f"list field {self.name!r} must be a column (no shape) of kind scalar or grid")
+
+    @property
+    def list_of(self) -> str | None:
+        """The element dtype of a list column ("list<uint8>" -> "uint8"), else None."""
+        return self.dtype[5:-1] if self.dtype.startswith("list<") else None
 
     @property
     def dense(self) -> bool:
@@ -90,10 +102,12 @@ class FieldSpec:
 
     @property
     def np_dtype(self) -> np.dtype:
-        return np.dtype(object) if self.dtype == "string" else np.dtype(self.dtype)
+        return np.dtype(object) if self.dtype == "string" or self.list_of else np.dtype(self.dtype)
 
     @property
     def arrow_type(self) -> pa.DataType:
+        if self.list_of:
+            return pa.list_(pa.from_numpy_dtype(np.dtype(self.list_of)))
         return pa.string() if self.dtype == "string" else pa.from_numpy_dtype(np.dtype(self.dtype))
 
     def to_json(self) -> dict[str, Any]:
@@ -128,6 +142,12 @@ def normalise_fields(fields) -> list[FieldSpec]:
             raise SchemaError("a field called 'action' must have kind 'action'")
         specs.append(ACTION_DEFAULT)
     return specs
+
+
+def fields_version(fields: list[FieldSpec]) -> str:
+    """The format version a new dataset with these fields is written as (the least that reads it)."""
+    lists = any(f.list_of for f in fields)
+    return max(FORMAT_VERSION, LISTS_SINCE if lists else FORMAT_VERSION, key=version_tuple)
 
 
 def step_schema(fields: list[FieldSpec]) -> pa.Schema:

@@ -239,6 +239,8 @@ def update_field_stats(d: dict, spec: FieldSpec, values) -> None:
         return
     if isinstance(values, (pa.Array, pa.ChunkedArray)):
         nulls = values.null_count
+        if pa.types.is_list(values.type):  # a list column: statistics of its elements
+            values = pc.list_flatten(values)
         arr = values.drop_null().to_numpy(zero_copy_only=False)
     else:
         nulls, arr = 0, np.asarray(values)

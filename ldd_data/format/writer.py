@@ -33,7 +33,7 @@ from .chunk_codecs import CODECS
 from .files import WriterError, atomic_write_json, read_json
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
 from .recovery import WriterLock, load_stats, remove_empty_staging, remove_orphans, remove_skeleton
-from .schema import (EPISODE_LANGUAGE, FORMAT_VERSION, LZ4_SINCE, Episode, FieldSpec, Provenance,
+from .schema import (EPISODE_LANGUAGE, LZ4_SINCE, Episode, FieldSpec, Provenance, fields_version,
                      normalise_fields, split_problem, step_schema, version_tuple)
 from .shard_write import write_shard
 from .step_batch import step_batch
@@ -160,7 +160,7 @@ class TrajectoryWriter:
             self.fields = normalise_fields(fields)
             now = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
             self.manifest = {
-                "format": "ldd-trajectories", "format_version": FORMAT_VERSION,
+                "format": "ldd-trajectories", "format_version": fields_version(self.fields),
                 "name": name or self.root.name, "created_by": {"tool": "ldd", "version": __version__},
                 "created_at": now, "updated_at": now, "commit": 0,
                 "fields": [f.to_json() for f in self.fields], "splits": [],

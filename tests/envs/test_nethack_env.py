@@ -13,7 +13,8 @@ from ldd_envs.rollouts import ingest_rollouts
 def test_observation_has_exactly_the_dataset_fields():
     env = ldd_envs.make("nethack")
     obs, info = env.reset()
-    dataset_fields = {f.name for f in NETHACK_TTY_FIELDS} - {"action"}
+    # the action and the keys pressed on a screen are the agent's, not the observation's
+    dataset_fields = {f.name for f in NETHACK_TTY_FIELDS} - {"action", "keys", "key_times"}
     assert set(obs) == dataset_fields | {"action_mask"} and set(env.step_values(obs)) == dataset_fields
     assert obs["tty_chars"].shape == (24, 80) and obs["tty_chars"].dtype == np.uint8
     assert obs["tty_colors"].dtype == np.int8 and obs["tty_cursor"].shape == (2,)

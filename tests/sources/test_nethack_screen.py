@@ -23,7 +23,8 @@ def test_message_strips_more_and_status_parses():
     assert status_lines(c) == TOP[1] + "\n" + BOTTOM[1]
     assert parse_status(status_lines(c)) == {"dlvl": 3, "gold": 120, "hp": 9, "hp_max": 14, "pw": 4,
                                              "pw_max": 6, "ac": -2, "xp_level": 5, "turn": 4021,
-                                             "hunger": "Hungry", "encumbrance": "Burdened"}
+                                             "hunger": "Hungry", "encumbrance": "Burdened",
+                                             "condition": None}
     assert overlay_text(c) is None
 
 
@@ -148,7 +149,7 @@ def test_screen_kernels_compiled_equal_python():
     ma, mb = sc.message_texts(frames[:, 0], sc.SPACE), _py(sc.message_texts)(frames[:, 0], sc.SPACE)
     assert all((x == y).all() for x, y in zip(ma, mb))
     pa_, pb = st.parse_bottoms(blocks, ta[2]), _py(st.parse_bottoms)(blocks, ta[2])
-    assert all((x == y).all() for x, y in zip(pa_, pb)) and pa_[4].sum() > 10
+    assert all((x == y).all() for x, y in zip(pa_, pb)) and pa_[5].sum() > 10
 
 
 def test_distinct_blocks_match_numpy_unique():

@@ -30,6 +30,7 @@ CONVERTER = "ldd.ttyrec"
 CONVERTER_VERSION = "1"
 LICENCE = "NetHack General Public License"
 BATCH = 1024  # frames decoded, parsed and appended at a time
+STEPS = ("record", "keypress")
 log = logging.getLogger(__name__)
 
 
@@ -58,9 +59,14 @@ def _episode_header(game: GameFiles, key: str, shas: list[str], salt: str, info=
 
 
 def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", salt: str = "ldd",
-                 known: frozenset[str] = frozenset()) -> dict[str, Any]:
+                 known: frozenset[str] = frozenset(), steps: str = "record") -> dict[str, Any]:
     """Decode one game into the writer; returns its report entry (never raises for bad input).
-    ``known``: source keys already in the target dataset (a worker's writer cannot see them)."""
+    ``known``: source keys already in the target dataset (a worker's writer cannot see them).
+    ``steps``: "record", one step per terminal-output record (every screen the player saw), or
+    "keypress", one step per logged key with the screen shown when it was pressed (NLE's and
+    NLD's convention; v2/v3 files only)."""
+    if steps not in STEPS:
+        raise ValueError(f"steps {steps!r}: use one of {', '.join(STEPS)}")
     rel = game.rel
     entry: dict[str, Any] = {"source": rel[0] if len(rel) == 1 else rel, "layout": game.layout}
     t0 = time.perf_counter()
@@ -78,6 +84,10 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
         batches = decode(game.parts, batch_size=BATCH, info_out=infos)
         first = next(batches, None)  # opens the first part: its format is known from here on
         head = _episode_header(game, key, shas, salt, infos[0] if infos else None)
+        head["meta"]["steps"] = steps
+        if steps == "keypress" and head["version"] < 2:
+            raise ValueError(f"{game.parts[0]}: ttyrec v{head['version']} logs no keypresses, so it has no "
+                             "keypress steps (ingest it with --steps record)")
         with w.source(key, path=rel[0], converter=CONVERTER, converter_version=CONVERTER_VERSION,
                       licence=LICENCE, parts=rel):
             h = w.begin_episode("ttyrec", split, task="play NetHack",
@@ -87,14 +97,19 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
             clock = _Clock()
             for batch in itertools.chain([first] if first is not None else [], batches):
                 clock.check(batch.timestamp)
-                steps = _steps(batch, head["version"], last_score)
-                if len(batch.score):
-                    logged = batch.score[batch.score >= 0]
-                    last_score = int(logged[-1]) if len(logged) else last_score
-                h.append(steps)
-                frames += len(batch)
+                if steps == "keypress":
+                    rows, last_score = _keypress_steps(batch, last_score)
+                else:
+                    rows = _steps(batch, head["version"], last_score)
+                    if len(batch.score):
+                        logged = batch.score[batch.score >= 0]
+                        last_score = int(logged[-1]) if len(logged) else last_score
+                if len(rows["timestamp"]):
+                    h.append(rows)
+                frames += len(rows["timestamp"])
             if frames == 0:
-                raise ValueError("no terminal output in the recording")
+                raise ValueError("no terminal output in the recording" if steps == "record" else
+                                 "no keypress logged while a frame was on screen")
             h.finish(won=head["won"], score=head["score"], death=head["death"])
     except Exception as e:  # noqa: BLE001 - any failure of one game is reported, the next goes on
         if is_write_error(e):
@@ -134,6 +149,16 @@ class _Clock:
 _SOURCES = pa.array(["none", "logged"], pa.string())
 
 
+def _key_lists(frame_of: np.ndarray, n: int, keys: np.ndarray, times: np.ndarray) -> tuple:
+    """``keys`` and ``key_times`` list columns of n steps: event i (key, time) belongs to step
+    frame_of[i] (ascending, 0 <= frame_of < n); a step without one gets an empty list."""
+    off = np.zeros(n + 1, np.int32)
+    np.cumsum(np.bincount(frame_of, minlength=n), out=off[1:])
+    offsets = pa.array(off)
+    return (pa.ListArray.from_arrays(offsets, pa.array(keys.astype(np.uint8))),
+            pa.ListArray.from_arrays(offsets, pa.array(times.astype(np.float64))))
+
+
 def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
     chars = batch.tty_chars
     steps: dict[str, Any] = {"tty_chars": chars, "tty_colors": batch.tty_colors,
@@ -143,9 +168,34 @@ def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
         act = batch.action.astype(np.int64)
         steps["action"] = pa.array(act, pa.int64(), mask=act < 0)
         steps["action_source"] = _SOURCES.take(pa.array((act >= 0).view(np.int8)))
+        # every key pressed while the frame was newest, in order (keys before the first frame
+        # of the game belong to no frame: left out, as NLE does)
+        k = batch.keys[batch.keys["frame"] >= 0]
+        steps["keys"], steps["key_times"] = _key_lists(k["frame"] - batch.start, len(batch), k["key"],
+                                                       k["timestamp"])
     if version >= 3:  # in-game score: its change is the reward, as in NLE's score task
         score = batch.score.astype(np.float64)
         prev = np.concatenate([[np.nan if last_score is None else last_score], score[:-1]])
         scored = (score >= 0) & (prev >= 0)
         steps["reward"] = pa.array(np.where(scored, score - prev, np.nan), pa.float64(), mask=~scored)
     return steps
+
+
+def _keypress_steps(batch, last_score: int | None) -> tuple[dict[str, Any], int | None]:
+    """One step per key of the batch (``FrameBatch.by_keypress``): the screen when it was pressed,
+    the key as ``action``, the key's time; the reward is the change of the score logged before each
+    key since the key before (v3, as in record steps). Returns the steps and the last such score."""
+    k = batch.by_keypress()
+    n = len(k["action"])
+    act = k["action"].astype(np.int64)
+    steps: dict[str, Any] = {"tty_chars": k["tty_chars"], "tty_colors": k["tty_colors"],
+                             "tty_cursor": k["tty_cursor"], "timestamp": k["timestamp"],
+                             **language_fields(k["tty_chars"], arrays=True),
+                             "action": pa.array(act, pa.int64()), "action_source": "logged"}
+    steps["keys"], steps["key_times"] = _key_lists(np.arange(n), n, k["action"], k["timestamp"])
+    score = k["score"].astype(np.float64)
+    prev = np.concatenate([[-1.0 if last_score is None else last_score], score[:-1]])
+    scored = (score >= 0) & (prev >= 0)
+    steps["reward"] = pa.array(np.where(scored, score - prev, np.nan), pa.float64(), mask=~scored)
+    logged = score[score >= 0]
+    return steps, (int(logged[-1]) if len(logged) else last_score)

@@ -145,27 +145,29 @@ def _rstrip_end(row: np.ndarray, end: int, space: np.ndarray) -> int:
 
 @njit
 def message_texts(rows: np.ndarray, space: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """message_line of each row [M, 80], as latin-1 bytes (buffer, offsets)."""
+    """The message of each row 0 [M, 80] with no window over it (screen._message), as latin-1
+    bytes (buffer, offsets): blanks around it and a trailing --More-- removed."""
     m, w = rows.shape
     buf = np.empty(m * w, np.uint8)
     off = np.zeros(m + 1, np.int64)
     more = np.array([45, 45, 77, 111, 114, 101, 45, 45], np.uint8)  # --More--
     p = 0
     for i in range(m):
-        e = 0
-        if rows[i, 0] != 32:
-            e = _rstrip_end(rows[i], w, space)
-            if e >= 8:
-                tail = True
-                for j in range(8):
-                    if rows[i, e - 8 + j] != more[j]:
-                        tail = False
-                        break
-                if tail:
-                    e = _rstrip_end(rows[i], e - 8, space)
-        for c in range(e):
-            buf[p + c] = rows[i, c]
-        p += e
+        b = 0
+        while b < w and space[rows[i, b]]:
+            b += 1
+        e = _rstrip_end(rows[i], w, space)
+        if e - b >= 8:
+            tail = True
+            for j in range(8):
+                if rows[i, e - 8 + j] != more[j]:
+                    tail = False
+                    break
+            if tail:
+                e = max(b, _rstrip_end(rows[i], e - 8, space))
+        for c in range(b, e):
+            buf[p + c - b] = rows[i, c]
+        p += max(0, e - b)
         off[i + 1] = p
     return buf[:p], off
 

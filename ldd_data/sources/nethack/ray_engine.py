@@ -38,7 +38,8 @@ def _from_row(r) -> GameFiles:
 
 
 def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: str,
-            known: frozenset[str] = frozenset(), codec: str = "lz4") -> Iterator[dict[str, Any]]:
+            known: frozenset[str] = frozenset(), codec: str = "lz4",
+            steps: str = "record") -> Iterator[dict[str, Any]]:
     import ray  # optional (ldd[ray]): imported only when this engine runs
 
     if not games:
@@ -59,7 +60,7 @@ def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: s
             with TrajectoryWriter(d, fields=NETHACK_TTY_FIELDS, name=os.path.basename(d), codec=codec) as w:
                 for i in range(len(batch["root"])):
                     row = {k: batch[k][i] for k in batch}
-                    entries.append(json.dumps(convert_game(w, _from_row(row), split, salt, known)))
+                    entries.append(json.dumps(convert_game(w, _from_row(row), split, salt, known, steps)))
             return {"entry": np.array(entries, dtype=object)}
 
         per_task = max(1, len(games) // (4 * workers))

@@ -25,7 +25,7 @@ from ... import parallel
 from ...format.writer import TrajectoryWriter
 from ..report import REPORT, IngestReport, stopped
 from ..ttyrec import container
-from .convert import convert_game
+from .convert import STEPS, convert_game
 from .layout import GameFiles, find_inputs
 from .ray_engine import run_ray
 from .screen import NETHACK_TTY_FIELDS
@@ -34,7 +34,7 @@ __all__ = ["REPORT", "ingest_ttyrec"]
 
 
 def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known: frozenset[str],
-             following: dict | None = None, codec: str = "lz4") -> dict[str, Any]:
+             following: dict | None = None, codec: str = "lz4", steps: str = "record") -> dict[str, Any]:
     """``following``: parts of a game -> the parts of the game its worker converts next, whose
     decompression starts in a background thread while this one is converted."""
     w.set_codec(codec)  # the writer is the worker's own (parallel.run makes it)
@@ -42,7 +42,7 @@ def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known:
     if nxt:
         container.prefetch(nxt)
     try:
-        return convert_game(w, game, split, salt, known)
+        return convert_game(w, game, split, salt, known, steps)
     finally:
         container.forget_prefetched(game.parts)  # unused when the game was skipped or failed early
 
@@ -50,10 +50,13 @@ def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known:
 def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, workers: int = 1,
                   engine: str = "local", split: str = "train", salt: str = "ldd",
                   progress: bool = True, prefetch: bool = True, codec: str = "lz4",
-                  follow_symlinks: bool = False, allow_empty: bool = False) -> IngestReport:
+                  follow_symlinks: bool = False, allow_empty: bool = False,
+                  steps: str = "record") -> IngestReport:
     """Ingest every game under ``sources`` into dataset ``out``; returns the report, also written to
     ``out/ingest-report.json``.
     ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller, slower to read).
+    ``steps``: "record" (one step per terminal-output record) or "keypress" (one per logged key,
+    the screen shown when it was pressed: NLE's convention); see ``convert.convert_game``.
 
     ``prefetch``: each worker decompresses its next game in a second thread while it converts the
     current one (bz2 releases the GIL); the dataset is the same either way.
@@ -61,6 +64,8 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     Every file under ``sources`` that looks like a recording gets a report entry; what is no game
     (FIFOs, symlinks out of a directory unless ``follow_symlinks``, ...) is ``ignored`` with the
     reason. A directory with no game in it is a warning, and fails the run unless ``allow_empty``."""
+    if steps not in STEPS:
+        raise ValueError(f"steps {steps!r}: use one of {', '.join(STEPS)}")
     out = Path(out)
     t0 = time.perf_counter()
     found = find_inputs(list(sources), follow_symlinks)
@@ -74,7 +79,7 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
 
     def make_report() -> IngestReport:
         details = {"recovered_episodes": recovered, "workers": workers, "engine": engine,
-                   "follow_symlinks": follow_symlinks, "followed_symlinks": found.followed,
+                   "follow_symlinks": follow_symlinks, "followed_symlinks": found.followed, "steps": steps,
                    "bad_timestamps": sum(bool(e.get("timestamps")) for e in entries)}
         return IngestReport({"games": len(games)}, "frames", entries, problems, time.perf_counter() - t0,
                             details, empty=found.empty, allow_empty=allow_empty)
@@ -89,7 +94,7 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     try:
         job = parallel.open_run(out, NETHACK_TTY_FIELDS)  # holds out's writer lock until the run ends
         recovered, known = job.recovered, job.known
-        _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take)
+        _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take, steps)
     except (OSError, parallel.ParallelError) as e:  # disk full, a worker's failure: the report says so,
         raise stopped(out, make_report(), e) from None  # nothing staged is left behind
     finally:
@@ -97,10 +102,11 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     return make_report().write(out)
 
 
-def _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take) -> None:
+def _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take,
+         steps) -> None:
     if engine == "ray":
         try:
-            for e in run_ray(games, out, max(1, workers), split, salt, known, codec=codec):
+            for e in run_ray(games, out, max(1, workers), split, salt, known, codec=codec, steps=steps):
                 take(e)
         finally:
             job.close()
@@ -110,7 +116,7 @@ def _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, 
         following = ({tuple(a.parts): b.parts for c in chunks for a, b in itertools.pairwise(c)}
                      if prefetch else None)
         convert = functools.partial(_convert, split=split, salt=salt, known=known, following=following,
-                                    codec=codec)
+                                    codec=codec, steps=steps)
         try:
             for e in job.run(chunks, convert, problems):
                 take(e)

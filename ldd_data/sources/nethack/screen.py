@@ -19,7 +19,7 @@ from .kernels import SPACE, decode_texts, distinct, message_texts, status_texts,
 from .status import BOTTOM_KEYS, STAT_FIELDS, parse_distinct, parse_status
 
 __all__ = ["NETHACK_TTY_FIELDS", "STAT_FIELDS", "language_fields", "message_line", "overlay_text",
-           "parse_status", "status_lines", "window_candidates"]
+           "parse_status", "status_lines", "window_candidates", "window_edge"]
 
 MORE = "--More--"
 
@@ -27,7 +27,8 @@ NETHACK_TTY_FIELDS = [
     FieldSpec("tty_chars", "uint8", (ROWS, COLS), "grid", "terminal characters, one byte per cell"),
     FieldSpec("tty_colors", "int8", (ROWS, COLS), "grid", "foreground colour per cell (NLE encoding)"),
     FieldSpec("tty_cursor", "uint8", (2,), "scalar", "cursor row, column"),
-    FieldSpec("message", "string", (), "text", "message line (row 0), without a trailing --More--"),
+    FieldSpec("message", "string", (), "text",
+              "message line (row 0) left of any window over it, without a trailing --More--"),
     FieldSpec("status", "string", (), "text", "bottom status lines (rows 22-23), newline-joined"),
     FieldSpec("overlay", "string", (), "text",
               "text of a menu or window covering the map, when one is shown"),
@@ -41,9 +42,15 @@ NETHACK_TTY_FIELDS = [
     FieldSpec("xp_level", "int16", (), "scalar", "experience level, parsed"),
     FieldSpec("turn", "int64", (), "scalar", "game turn (T:), parsed when shown"),
     FieldSpec("hunger", "string", (), "text",
-              "hunger state when shown (Satiated, Hungry, Weak, Fainting, Fainted)"),
+              "hunger state when shown (Satiated, Hungry, Weak, Fainting, Fainted, Starved)"),
     FieldSpec("encumbrance", "string", (), "text", "encumbrance when shown (Burdened .. Overloaded)"),
+    FieldSpec("condition", "string", (), "text",
+              "status conditions shown (Stone Slime Strngl FoodPois TermIll Blind Deaf Stun Conf Hallu "
+              "Lev Fly Ride), space-joined in that order"),
     FieldSpec("action", "int64", (), "action", "keypress byte, when logged"),
+    FieldSpec("keys", "list<uint8>", (), "scalar",
+              "every key pressed while this screen was shown, in order (null when not logged)"),
+    FieldSpec("key_times", "list<float64>", (), "scalar", "the time of each key in keys (seconds)"),
 ]
 
 # The last line of a NetHack tty menu or text window.
@@ -54,34 +61,13 @@ def _row_text(row: np.ndarray) -> str:
     return row.tobytes().decode("latin-1").rstrip()
 
 
-def message_line(chars: np.ndarray) -> str:
-    """Row 0 of a [24, 80] screen, trailing blanks and a trailing --More-- removed.
-
-    A --More-- prompt holds the message until a key is pressed, so each message of a sequence
-    has frames of its own; stripping the prompt keeps the message text comparable across sources.
-    Messages start at column 0; a row 0 that starts with a blank is the top of a window drawn
-    further right (its text goes to ``overlay``), so the message is then empty.
-    """
-    if chars[MESSAGE_ROW, 0] == 32:
-        return ""
-    text = _row_text(chars[MESSAGE_ROW])
-    if text.endswith(MORE):
-        text = text[: -len(MORE)].rstrip()
-    return text
-
-
-def status_lines(chars: np.ndarray) -> str:
-    """Rows 22 and 23, trailing blanks removed, joined by a newline ('' when both are blank)."""
-    lines = [_row_text(chars[r]) for r in range(STATUS_ROW, ROWS)]
-    return "\n".join(lines) if any(lines) else ""
-
-
-def overlay_text(chars: np.ndarray) -> str | None:
-    """Text of a menu or text window drawn over the map, or None.
+def window_edge(chars: np.ndarray) -> tuple[int, int] | None:
+    """(row of its last line, left column) of a menu or text window drawn over the map, or None.
 
     NetHack's tty windows end in a line '(end)', '(n of m)' or '--More--' that starts at the
-    window's left edge; every line of the window starts at that column. Row 0 alone is the message
-    line, not a window.
+    window's left edge, and every line of the window starts at that column; they are drawn from
+    row 0 down. A full-screen window puts its --More-- at column 1 and its text at column 0 (the
+    map never uses column 0), so its edge is column 0. Row 0 alone is the message line, no window.
     """
     for r in range(ROWS - 1, 0, -1):
         row = chars[r].tobytes()
@@ -91,13 +77,49 @@ def overlay_text(chars: np.ndarray) -> str | None:
         col = m.start()
         if col and row[:col].strip():  # text left of the marker: part of the map, not a window edge
             continue
-        lines = [chars[i, col:].tobytes().decode("latin-1").rstrip() for i in range(r)]
-        while lines and not lines[0]:
-            lines.pop(0)
-        text = "\n".join(lines).strip("\n")
-        return text or None
+        return r, 0 if col == 1 else col
     return None
 
+
+def _message(row: np.ndarray, left: int = COLS) -> str:
+    """Row 0 up to column ``left`` without blanks around it and without a trailing --More--."""
+    text = row[:left].tobytes().decode("latin-1").strip()
+    if text.endswith(MORE):
+        text = text[: -len(MORE)].rstrip()
+    return text
+
+
+def message_line(chars: np.ndarray) -> str:
+    """Row 0 of a [24, 80] screen, blanks around it and a trailing --More-- removed.
+
+    A --More-- prompt holds the message until a key is pressed, so each message of a sequence
+    has frames of its own; stripping the prompt keeps the message text comparable across sources.
+    A message may start with blanks (a farlook of an unexplored, blank square). Where a window
+    covers the map (``window_edge``) the message is what row 0 holds left of the window, so it is
+    empty under a full-screen window and stops where a menu over a stale message starts.
+    """
+    edge = window_edge(chars)
+    return _message(chars[MESSAGE_ROW], COLS if edge is None else edge[1])
+
+
+def status_lines(chars: np.ndarray) -> str:
+    """Rows 22 and 23, trailing blanks removed, joined by a newline ('' when both are blank)."""
+    lines = [_row_text(chars[r]) for r in range(STATUS_ROW, ROWS)]
+    return "\n".join(lines) if any(lines) else ""
+
+
+def _overlay(chars: np.ndarray, edge: tuple[int, int] | None) -> str | None:
+    if edge is None:
+        return None
+    r, col = edge
+    lines = [chars[i, col:].tobytes().decode("latin-1").rstrip() for i in range(r)]
+    return "\n".join(lines).strip("\n") or None
+
+
+def overlay_text(chars: np.ndarray) -> str | None:
+    """Text of a menu or text window drawn over the map (see ``window_edge``), or None: its lines
+    from the window's left column, blank lines at its top and bottom dropped."""
+    return _overlay(chars, window_edge(chars))
 
 
 def language_fields(chars: np.ndarray, arrays: bool = False) -> dict[str, Any]:
@@ -121,13 +143,13 @@ def language_fields(chars: np.ndarray, arrays: bool = False) -> dict[str, Any]:
         return [values[i] for i in inv.tolist()]
 
     first, inv = distinct(chars[:, MESSAGE_ROW])
-    out["message"] = per_step(decode_texts(*message_texts(chars[first, MESSAGE_ROW], SPACE)), inv)
+    message = per_step(decode_texts(*message_texts(chars[first, MESSAGE_ROW], SPACE)), inv)
     first, inv = distinct(chars[:, STATUS_ROW:])
     blocks = chars[first, STATUS_ROW:]
     buf, off, last = status_texts(blocks, SPACE)
     texts = decode_texts(buf, off)
     out["status"] = per_step(texts, inv)
-    vals, known, hunger, enc, general = parse_distinct(blocks, last, texts, arrays)
+    vals, known, hunger, enc, cond, general = parse_distinct(blocks, last, texts, arrays)
     for j, k in enumerate(BOTTOM_KEYS):
         if arrays:
             out[k] = pa.array(vals[inv, j], pa.int64(), mask=~known[inv, j])
@@ -137,8 +159,19 @@ def language_fields(chars: np.ndarray, arrays: bool = False) -> dict[str, Any]:
                 col[i] = p[k]
             out[k] = [col[i] for i in inv.tolist()]
     out["hunger"], out["encumbrance"] = per_step(hunger, inv), per_step(enc, inv)
+    out["condition"] = per_step(cond, inv)
     overlay: list = [None] * n
+    windows = {}  # frame -> the left column of the window over it (few frames have one)
     for i in np.flatnonzero(window_candidates(chars)).tolist():
-        overlay[i] = overlay_text(chars[i])
+        edge = window_edge(chars[i])
+        if edge is not None:
+            overlay[i] = _overlay(chars[i], edge)
+            windows[i] = edge[1]
+    if windows:  # the message stops where the window starts
+        if arrays:
+            message = message.to_pylist()
+        for i, left in windows.items():
+            message[i] = _message(chars[i, MESSAGE_ROW], left)
+    out["message"] = pa.array(message, pa.string()) if arrays and windows else message
     out["overlay"] = pa.array(overlay, pa.string()) if arrays else overlay
     return {k: out[k] for k in ("message", "status") + STAT_FIELDS + ("overlay",)}

@@ -15,11 +15,15 @@ import numpy as np
 from ...jit import njit
 
 STAT_FIELDS = ("dlvl", "gold", "hp", "hp_max", "pw", "pw_max", "ac", "xp_level", "turn", "hunger",
-               "encumbrance")
-NUMERIC_STATS = tuple(k for k in STAT_FIELDS if k not in ("hunger", "encumbrance"))
+               "encumbrance", "condition")
+NUMERIC_STATS = tuple(k for k in STAT_FIELDS if k not in ("hunger", "encumbrance", "condition"))
 
-HUNGER = ("Satiated", "Hungry", "Weak", "Fainting", "Fainted")
+# NetHack 3.6's words (botl.c): every hunger state but "Not hungry" (never shown), every
+# encumbrance, and the status conditions in the order the bottom line shows them.
+HUNGER = ("Satiated", "Hungry", "Weak", "Fainting", "Fainted", "Starved")
 ENCUMBRANCE = ("Burdened", "Stressed", "Strained", "Overtaxed", "Overloaded")
+CONDITIONS = ("Stone", "Slime", "Strngl", "FoodPois", "TermIll", "Blind", "Deaf", "Stun", "Conf", "Hallu",
+              "Lev", "Fly", "Ride")
 # One pass over the status text: "Dlvl:1 $:0 HP:14(14) Pw:4(4) AC:4 Xp:1/0 T:4 Hungry Burdened"
 _STAT_RE = re.compile(r"\b(Dlvl|HP|Pw|AC|Xp|Exp|HD|T):\s*(-?\d+)(?:\((\d+)\))?|\$:\s*(\d+)")
 _STAT_KEY = {"Dlvl": "dlvl", "HP": "hp", "Pw": "pw", "AC": "ac", "Xp": "xp_level", "Exp": "xp_level",
@@ -27,8 +31,15 @@ _STAT_KEY = {"Dlvl": "dlvl", "HP": "hp", "Pw": "pw", "AC": "ac", "Xp": "xp_level
 # The usual bottom line in one match (NetHack 3.4-3.7 tty); anything else takes the general path.
 _BOTTOM_RE = re.compile(r"Dlvl:(-?\d+) +\$:(\d+) +HP:(-?\d+)\((\d+)\) +Pw:(-?\d+)\((\d+)\) +AC:(-?\d+) +"
                         r"(?:Xp|Exp|HD):(\d+)(?:/-?\d+)?(?: +T:(\d+))?(.*)$")
-_STATES = {w: ("hunger" if w in HUNGER else "encumbrance") for w in HUNGER + ENCUMBRANCE}
-_STATE_RE = re.compile(r"\b(" + "|".join(HUNGER + ENCUMBRANCE) + r")\b")
+_STATES = {**dict.fromkeys(HUNGER, "hunger"), **dict.fromkeys(ENCUMBRANCE, "encumbrance"),
+           **dict.fromkeys(CONDITIONS, "condition")}
+_STATE_RE = re.compile(r"\b(" + "|".join(HUNGER + ENCUMBRANCE + CONDITIONS) + r")\b")
+
+
+def _conditions(words) -> str | None:
+    """The conditions among ``words``, space-joined in NetHack's order (None when none)."""
+    shown = set(words)
+    return " ".join(c for c in CONDITIONS if c in shown) or None
 
 
 def parse_status(status: str) -> dict[str, Any]:
@@ -43,10 +54,12 @@ def parse_status(status: str) -> dict[str, Any]:
         (out["dlvl"], out["gold"], out["hp"], out["hp_max"], out["pw"], out["pw_max"], out["ac"],
          out["xp_level"]) = map(int, g[:8])
         out["turn"] = int(g[8]) if g[8] is not None else None
-        for w in g[9].split():
+        words = g[9].split()
+        for w in words:
             group = _STATES.get(w)
-            if group and out[group] is None:
+            if group and group != "condition" and out[group] is None:
                 out[group] = w
+        out["condition"] = _conditions(words)
         return out
     for m in _STAT_RE.finditer(status):
         if m.group(4) is not None:
@@ -57,9 +70,12 @@ def parse_status(status: str) -> dict[str, Any]:
             out[key] = int(m.group(2))
             if key in ("hp", "pw") and m.group(3) is not None:
                 out[key + "_max"] = int(m.group(3))
-    for m in _STATE_RE.finditer(status.rsplit("\n", 1)[-1]):
-        group = "hunger" if m.group(1) in HUNGER else "encumbrance"
-        out[group] = out[group] or m.group(1)
+    words = [m.group(1) for m in _STATE_RE.finditer(status.rsplit("\n", 1)[-1])]
+    for w in words:
+        group = _STATES[w]
+        if group != "condition":
+            out[group] = out[group] or w
+    out["condition"] = _conditions(words)
     return out
 
 
@@ -70,9 +86,11 @@ _NO, _LONG = -1, -2  # no match here; a number too long (the whole line goes to 
 _L_DLVL, _L_GOLD, _L_HP, _L_PW, _L_AC = (np.frombuffer(w, np.uint8)
                                           for w in (b"Dlvl:", b"$:", b"HP:", b"Pw:", b"AC:"))
 _L_XP, _L_EXP, _L_HD, _L_T = (np.frombuffer(w, np.uint8) for w in (b"Xp:", b"Exp:", b"HD:", b"T:"))
-_WORDS = np.zeros((len(HUNGER + ENCUMBRANCE), 16), np.uint8)
-_WORD_LEN = np.array([len(w) for w in HUNGER + ENCUMBRANCE], np.int64)
-for _i, _w in enumerate(HUNGER + ENCUMBRANCE):
+_ALL_WORDS = HUNGER + ENCUMBRANCE + CONDITIONS
+_WORDS = np.zeros((len(_ALL_WORDS), 16), np.uint8)
+_WORD_LEN = np.array([len(w) for w in _ALL_WORDS], np.int64)
+_N_HUNGER, _N_ENC = len(HUNGER), len(ENCUMBRANCE)
+for _i, _w in enumerate(_ALL_WORDS):
     _WORDS[_i, :len(_w)] = np.frombuffer(_w.encode(), np.uint8)
 del _i, _w
 
@@ -187,8 +205,9 @@ def _bottom_at(s: np.ndarray, i: int, end: int, vals: np.ndarray) -> int:
 @njit
 def parse_bottoms(blocks: np.ndarray, last: np.ndarray) -> tuple:
     """parse_status's fast path for status blocks [M, 2, W] whose last line is ``last`` bytes long:
-    (values [M, 9] in BOTTOM_KEYS order, turn shown [M], hunger [M], encumbrance [M], ok [M]);
-    hunger and encumbrance index HUNGER and ENCUMBRANCE (-1: not shown). ok is False where
+    (values [M, 9] in BOTTOM_KEYS order, turn shown [M], hunger [M], encumbrance [M], conditions
+    [M], ok [M]); hunger and encumbrance index HUNGER and ENCUMBRANCE (-1: not shown), conditions
+    is a bit mask over CONDITIONS. ok is False where
     _BOTTOM_RE does not match or the line is unusual (not printable ASCII, a number too long):
     parse_status reads those."""
     m = blocks.shape[0]
@@ -196,6 +215,7 @@ def parse_bottoms(blocks: np.ndarray, last: np.ndarray) -> tuple:
     has_turn = np.zeros(m, np.bool_)
     hunger = np.full(m, -1, np.int8)
     enc = np.full(m, -1, np.int8)
+    cond = np.zeros(m, np.int32)
     ok = np.zeros(m, np.bool_)
     for i in range(m):
         s = blocks[i, 1]
@@ -230,32 +250,43 @@ def parse_bottoms(blocks: np.ndarray, last: np.ndarray) -> tuple:
                 k += 1
             for w in range(_WORDS.shape[0]):
                 if _WORD_LEN[w] == k - j and _lit(s, j, k, _WORDS[w, :_WORD_LEN[w]]):
-                    if w < 5 and hunger[i] < 0:
-                        hunger[i] = w
-                    elif w >= 5 and enc[i] < 0:
-                        enc[i] = w - 5
+                    if w < _N_HUNGER:
+                        if hunger[i] < 0:
+                            hunger[i] = w
+                    elif w < _N_HUNGER + _N_ENC:
+                        if enc[i] < 0:
+                            enc[i] = w - _N_HUNGER
+                    else:
+                        cond[i] |= 1 << (w - _N_HUNGER - _N_ENC)
                     break
             j = k
-    return vals, has_turn, hunger, enc, ok
+    return vals, has_turn, hunger, enc, cond, ok
 
 
 def parse_distinct(blocks: np.ndarray, last: np.ndarray, texts: list[str], arrays: bool) -> tuple:
     """Stats of distinct status blocks: (values [M, 9], known [M, 9], hunger list, encumbrance
-    list, {index: parse_status dict} for the blocks the kernel left to Python). Their values go
-    into the arrays only with ``arrays`` (an int64 overflow raises there, as np.array would)."""
-    vals, has_turn, hi, ei, ok = parse_bottoms(blocks, last)
+    list, condition list, {index: parse_status dict} for the blocks the kernel left to Python).
+    Their values go into the arrays only with ``arrays`` (an int64 overflow raises there, as
+    np.array would)."""
+    vals, has_turn, hi, ei, ci, ok = parse_bottoms(blocks, last)
     known = np.repeat(ok[:, None], 9, axis=1)
     known[:, 8] &= has_turn
     hunger = [HUNGER[k] if k >= 0 else None for k in hi.tolist()]
     enc = [ENCUMBRANCE[k] if k >= 0 else None for k in ei.tolist()]
+    names: dict[int, str | None] = {0: None}
+    cond = []
+    for mask in ci.tolist():
+        if mask not in names:
+            names[mask] = " ".join(c for b, c in enumerate(CONDITIONS) if mask >> b & 1)
+        cond.append(names[mask])
     general = {}
     for i in np.flatnonzero(~ok).tolist():
         p = general[i] = parse_status(texts[i])
-        hunger[i], enc[i] = p["hunger"], p["encumbrance"]
+        hunger[i], enc[i], cond[i] = p["hunger"], p["encumbrance"], p["condition"]
         if arrays:
             for j, k in enumerate(BOTTOM_KEYS):
                 v = p[k]
                 known[i, j] = v is not None
                 vals[i, j] = 0 if v is None else v
-    return vals, known, hunger, enc, general
+    return vals, known, hunger, enc, cond, general
 
