@@ -14,7 +14,6 @@ from ldd_data import cli as data_cli
 from . import __version__
 from .config import ConfigError, InputError, PretrainConfig, click_options, from_options
 from .analysis.compare import CompareConfig
-from .analysis.compare import CompareConfig
 from .rl.config import RLConfig
 
 
@@ -130,20 +129,6 @@ def evaluate_policy(policy, env_id, episodes, split, seed, n_envs, env_args):
     res = run(policy, env_id, episodes, split=split, seed=seed, env_args=_parse_kv(env_args, "--env-arg"),
               n_envs=n_envs)
     click.echo(json.dumps(res))
-
-
-@main.command()
-@click.argument("runs", nargs=-1, required=True)
-@click_options(CompareConfig, skip=("runs",))
-def compare(runs, **options):
-    """Learning curves (PNG + SVG, 95% bands over seeds) and a table of final and area-under-curve
-    IQM with stratified-bootstrap intervals (rliable) from RL and pretraining RUN_DIRs (or folders of
-    them), grouped by method; writes OUT/report.md and OUT/report.json (docs/analysis.md)."""
-    from .analysis.compare import compare as run
-    from .analysis.compare import summary_line
-
-    cfg, _ = from_options(CompareConfig, {**options, "runs": ",".join(runs)})
-    click.echo(summary_line(run(cfg), cfg.out))
 
 
 @main.command()
