@@ -89,6 +89,8 @@ def make_policy(name: str, env: LddEnv, seed: int | None = None) -> Policy:
 
 register("nethack", "ldd_envs.nethack:NetHackEnv", policies={"walk": "ldd_envs.nethack:WalkPolicy"})
 register("two-exits-v0", "ldd_envs.exits:TwoExitsEnv", expert="ldd_envs.exits:ExitsExpert")
+register("symtouchdown-v0", "ldd_envs.touchdown:SymTouchdownEnv",
+         expert="ldd_envs.touchdown:ShortestPathExpert")
 
 
 __all__ = ["LddEnv", "Policy", "RandomPolicy", "REGISTRY", "EXPERTS", "POLICIES", "register", "make",
