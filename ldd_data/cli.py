@@ -188,6 +188,19 @@ def export_hf(dataset, out):
                f"load with datasets.load_dataset({out!r}) or upload with huggingface_hub.upload_large_folder")
 
 
+@main.command()
+@click.argument("dataset")
+@click.option("--model", "model_dir", required=True,
+              help="Labelling model: a run directory of ldd-train idm (its labeller.json names "
+                   "the labeller).")
+@click.option("--name", required=True, help="Label set name (labels/NAME/; read back with labels=NAME).")
+def label(dataset, model_dir, name):
+    """Infer DATASET's actions with a model into the label set NAME (resumable; the steps are never
+    rewritten). Prints one JSON object."""
+    from .label import label_dataset, open_labeller
+    click.echo(json.dumps(label_dataset(dataset, name, open_labeller(model_dir), progress=True), default=str))
+
+
 def codec_option(f):
     """--codec, shared by every ingest command (``ldd_envs.commands`` uses it too)."""
     return click.option("--codec", type=click.Choice(["lz4", "zstd"]), default="lz4", show_default=True,

@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from .format.cache import LRU
 from .format.dataset import Dataset
+from .format import labels
 from .format.files import DatasetError, atomic_write_json, read_json
 from .format.schema import FieldSpec, episode_schema, split_problem, step_schema
 from .version import __version__
@@ -126,6 +127,7 @@ def dataset_card(manifest: dict[str, Any], splits: list[str], rows: dict[str, in
                          "num_examples": counts["splits"].get(s, {}).get("episodes", 0)} for s in splits]}],
         "tags": ["ldd", "action-free-demonstrations", "trajectories"],
     }
+    header["configs"] += labels.export_configs(manifest)  # labels_NAME: one per label set
     lines = ["---", yaml.safe_dump(header, sort_keys=False, allow_unicode=True).rstrip(), "---", ""]
     lines += [f"# {manifest['name']}", "",
               f"Trajectories in the ldd unified format (version {manifest['format_version']}), exported by "
@@ -204,6 +206,7 @@ def export_hf(ds: Dataset, out: str | Path, chunk_steps: int = 4096,
     manifest = json.loads(json.dumps(ds.manifest))
     manifest["export"] = {"tool": "ldd", "version": __version__, "splits": rows_written,
                           "layout": "hf-parquet-1"}
+    manifest["label_sets"] = labels.write_export(ds, tmp, splits)
     atomic_write_json(tmp / EXPORT_MANIFEST, manifest)
     (tmp / "README.md").write_text(dataset_card(manifest, splits, rows_written, tmp), encoding="utf-8")
     if out.exists():

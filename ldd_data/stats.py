@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from .format.dataset import Dataset
+from .label import label_sets_stats
 
 
 def _bytes_on_disk(ds: Dataset) -> dict[str, int]:
@@ -44,6 +45,7 @@ def dataset_stats(ds: Dataset) -> dict[str, Any]:
         "episode_length": length_distribution(lengths),
         "fields": m["stats"].get("steps", {}), "episode_fields": m["stats"].get("episodes", {}),
         "source_files": len(m["sources"]), "bytes_on_disk": _bytes_on_disk(ds),
+        "label_sets": label_sets_stats(ds),
     }
 
 
@@ -67,6 +69,12 @@ def format_stats(s: dict[str, Any], top: int = 10) -> str:
                  f"mean {el['mean']:.1f}  p90 {el['p90']:.0f}  p99 {el['p99']:.0f}  max {el['max']}")
         for h in (h for h in el["histogram"] if h["episodes"]):
             L.append(f"  [{h['from']:>7}, {h['to']:>7})  {h['episodes']}")
+    for name, ls in s.get("label_sets", {}).items():
+        conf = f"{ls['mean_confidence']:.3f}" if ls.get("mean_confidence") is not None else "-"
+        cover = "" if ls["shards"] is None else f", {ls['shards']} of {ls['of']} shards"
+        L.append(f"label set {name}: {ls['labelled_steps']} steps labelled{cover}"
+                 f"{'' if ls['complete'] else ' (incomplete)'}, mean confidence {conf}, model "
+                 f"{ls['model'].get('kind', '?')} {str(ls['model'].get('sha256', ''))[:12]}")
     for scope in ("fields", "episode_fields"):
         L.append("step fields:" if scope == "fields" else "episode fields:")
         for name, f in s[scope].items():

@@ -11,6 +11,8 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from .format.files import DatasetError, read_json, sha256_file
+from .format.labels import (LABEL_MANIFEST, LABELS, check_label_manifest, coverage_problem, label_file,
+                            read_label_file)
 from .format.manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
 from .format.recovery import WriterLock
 from .format.schema import ACTION_SOURCE_RE, FieldSpec, episode_schema, normalise_fields, step_schema
@@ -173,7 +175,59 @@ def validate(path: str | Path, checksums: bool = True, progress: bool = False) -
         has = np.asarray(steps["action"].is_valid().to_numpy(zero_copy_only=False))
         if np.any(is_none == has):
             P(f"{root}: action is null where action_source is not 'none', or set where it is")
+    validate_label_sets(root, m, rep, checksums)
     return rep
+
+
+def validate_label_sets(root: Path, m: dict, rep: Report, checksums: bool = True) -> None:
+    """Every label set (``labels/NAME/``): its manifest, its files' sizes and hashes, that it labels
+    the dataset's current steps, and each file's rows (one per step, in order, actions in range)."""
+    P, W = rep.problems.append, rep.warnings.append
+    top = root / LABELS
+    if not top.is_dir():
+        return
+    for d in sorted(p for p in top.iterdir() if p.is_dir()):
+        mpath = d / LABEL_MANIFEST
+        if not mpath.is_file():
+            W(f"{d}: a label set folder without {LABEL_MANIFEST} (a labelling run killed before its first "
+              f"commit; the next run of it carries on)")
+            continue
+        try:
+            lm = read_json(mpath)
+        except DatasetError as e:
+            P(str(e))
+            continue
+        structural = check_label_manifest(lm)
+        if structural:
+            rep.problems += [f"{mpath}: {p}" for p in structural]
+            continue
+        if lm["name"] != d.name:
+            P(f"{mpath}: names label set {lm['name']!r}, its folder is {d.name!r}")
+        for rel, info in sorted(lm["files"].items()):
+            p = root / rel
+            if not p.is_file():
+                P(f"{p}: missing (listed in {mpath})")
+                continue
+            size = p.stat().st_size
+            if size != info["bytes"]:
+                P(f"{p}: {size} bytes, {mpath.name} says {info['bytes']} (truncated or rewritten)")
+            elif checksums and sha256_file(p) != info["sha256"]:
+                P(f"{p}: sha256 mismatch (file changed since it was written)")
+            rep.checked_files += 1
+        for p in sorted(d.iterdir()):
+            rel = p.relative_to(root).as_posix()
+            if p.is_file() and p.name not in (".writer.lock", LABEL_MANIFEST) and rel not in lm["files"]:
+                W(f"{p}: not in {mpath.name} (left by a killed labelling run; the next one replaces it)")
+        cover = coverage_problem(lm, m, str(mpath))
+        if cover is not None:
+            (W if "covers" in cover else P)(cover)
+        for s in lm["shards"]:
+            p = d / label_file(s["id"])
+            if p.is_file():
+                try:
+                    read_label_file(p, s["start"], s["steps"], lm["n_actions"])
+                except DatasetError as e:
+                    P(str(e))
 
 
 def validate_export(root: Path, rep: Report) -> Report:
@@ -204,6 +258,15 @@ def validate_export(root: Path, rep: Report) -> Report:
                     got += n
         if got != rows:
             P(f"{root / 'steps' / split}: {got} rows, the export says {rows}")
+        for name, info in (m.get("label_sets") or {}).items():
+            files = sorted((root / LABELS / name / split).glob("*.parquet"))
+            try:
+                n = sum(pq.ParquetFile(f).metadata.num_rows for f in files)
+            except (OSError, pa.ArrowException) as e:
+                P(f"{root / LABELS / name / split}: unreadable Parquet ({e})")
+                continue
+            if n != info["splits"].get(split, 0) or n != rows:
+                P(f"{root / LABELS / name / split}: {n} label rows, the split has {rows} steps")
     if not rep.problems:
         try:
             ds = HubDataset(root)

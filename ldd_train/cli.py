@@ -13,6 +13,7 @@ from ldd_data import cli as data_cli
 
 from . import __version__
 from .config import ConfigError, InputError, PretrainConfig, click_options, from_options
+from .loops.commands import commands as demonstration_commands
 from .analysis.compare import CompareConfig
 from .rl.config import RLConfig
 
@@ -144,6 +145,9 @@ def compare(runs, **options):
     cfg, _ = from_options(CompareConfig, {**options, "runs": ",".join(runs)})
     click.echo(summary_line(run(cfg), cfg.out))
 
+
+for _command in demonstration_commands(Command):  # idm, bc: ldd_train/loops/commands.py
+    main.add_command(_command)
 
 if __name__ == "__main__":
     main()

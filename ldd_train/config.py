@@ -39,6 +39,10 @@ class PretrainConfig:
     dataset: str = _help("dataset name from the registry (pipelines/datasets.toml), a dataset directory, "
                          "an exported Hub folder or a Hub repo id", default="")
     out: str = _help("run directory (default runs/pretrain-<dataset name>)", default="")
+    objective: str = _help("dynamics (next-observation prediction: LDD's teacher) | vae (reconstruct the "
+                           "current observation through a KL-regularised latent, loops/vae.py; --head-args "
+                           "latent, beta)",
+                           default="dynamics", choices=("dynamics", "vae"))
     model: str = _help("encoder: nethack | grid_text | text (default: chosen from the dataset's fields)",
                        default="")
     model_args: dict = _help("encoder settings, KEY=VALUE (JSON values), e.g. hidden=128",

@@ -17,6 +17,9 @@ FORMAT_VERSION = "1.1"
 # which a 1.0 reader hands to zarr-python); 1.0 datasets (zstd only) stay as they are.
 SUPPORTED_MAJOR = 1
 LZ4_SINCE = "1.1"
+# 1.3 added label sets: labels/NAME/ beside the shards, with its own labels.json (format/labels.py,
+# docs/labels.md). The dataset's manifest is not changed by one; a reader before 1.3 ignores the folder.
+LABELS_SINCE = "1.3"
 # 1.2 added list columns (dtype "list<T>", a variable-length list of numbers per step: every key
 # pressed on a frame, their times). Only a dataset that declares one is written as 1.2; a 1.1
 # reader stops at its field spec, naming the dtype.

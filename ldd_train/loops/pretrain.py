@@ -242,6 +242,9 @@ def resolve_config(cfg: PretrainConfig, changed: set[str], resume: bool
 def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None = None) -> dict[str, Any]:
     rank, world = distributed()
     cfg, run, start = resolve_config(cfg, set(changed or ()), resume)
+    if cfg.objective == "vae":  # the VAE baseline: its own loop, the same run directory and teacher file
+        from .vae import pretrain_vae
+        return pretrain_vae(cfg, run, start, world)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     try:

@@ -27,7 +27,8 @@ class RLConfig:
     unroll: int = _help("steps per unroll (IMPALA) or per rollout (PPO)", default=20)
     batch_size: int = _help("IMPALA: unrolls per learner step, a multiple of --envs-per-actor", default=0)
     seed: int = _help("seed of the model, the action sampling and the environments", default=0)
-    init: str = _help("agent encoder initialisation: teacher | none (default: from --method)", default="")
+    init: str = _help("agent initialisation: teacher | none (default: from --method) | PATH of an agent file "
+                      "(ldd-train bc: the whole agent) or teacher file (its encoder)", default="")
     alpha_d: float = _help("distillation weight alpha_d (default: from --method and the environment: 1.0 for "
                            "the SILG games, 0.01 for Messenger)", default=None)
     distill_steps: str = _help("distil every step of each unroll (all) or only its first (first, as upstream "

@@ -1,0 +1,189 @@
+"""``ldd-train bc``: behavioural cloning. The RL agent (``models.agent.Agent``: an encoder of the registry
++ policy and value heads) trained by cross-entropy on a dataset's logged actions, or on a label set's
+(``--labels NAME``: the pseudo-actions ``ldd-data label`` wrote); ``RUN_DIR/agent.pt`` is then a valid
+``ldd-train rl --init``. With ``--env`` the clone is also played on the environment's held-out split at
+the end (greedy and sampled win rates in ``eval.json``), and takes the environment's action count.
+
+Reads top to bottom: the dataset (with its label set), the held-out episodes (pretraining's rule),
+random windows from the stream, the agent (recurrent, from a zero state at each window's start), the
+loop (logits at each step -> cross-entropy on the steps whose action is known -> AdamW), held-out
+action accuracy, checkpoints (resume exactly with ``--resume``), and at the end ``agent.pt``.
+"""
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from typing import Any
+
+import torch
+
+import ldd_data
+
+from .. import __version__
+from ..config import InputError, to_dict
+from ..data import WindowStream
+from ..models.agent import Agent
+from ..models.agent_file import save_agent
+from ..objectives.inverse import action_terms, step_targets
+from ..registry import resolve
+from ..runs import Metrics, rng_state, set_rng_state
+from .configs import BcConfig
+from .idm import dataset_actions, device_of, input_fields, resolve_run
+from .pretrain import episode_sets, field_infos, selection_summary, stream_selection
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_VERSION = 1
+RESUMABLE_CHANGES = {"steps", "checkpoint_every", "log_every", "progress", "threads", "prefetch", "device",
+                     "keep_checkpoints", "env_episodes"}
+METRIC_COLUMNS = ["loss", "acc", "count", "frames_per_s", "elapsed_s"]
+ACTION_COLUMNS = ("action", "action_confidence")
+
+
+def time_major(batch: dict[str, torch.Tensor], names) -> dict[str, torch.Tensor]:
+    return {n: batch[n].transpose(0, 1) for n in names}
+
+
+def clone_terms(agent: Agent, batch: dict[str, torch.Tensor], min_confidence: float
+                ) -> dict[str, torch.Tensor]:
+    """Cross-entropy of the agent's policy against the batch's known actions."""
+    out = agent(time_major(batch, agent.inputs), None, batch["done"].transpose(0, 1))
+    action, valid = step_targets(batch, min_confidence)
+    return action_terms(out.logits, action.transpose(0, 1), valid.transpose(0, 1))
+
+
+def play(agent: Agent, vocabs, cfg: BcConfig) -> dict[str, Any]:
+    """Greedy and sampled win rates of the clone on ``cfg.env_episodes`` held-out episodes."""
+    from ..rl import observations
+    from ..rl.acting import AgentActor
+    from ..rl.envs import make_env
+    from ..rl.evaluation import evaluate
+    probe = make_env(cfg.env, cfg.env_split, cfg.env_args)
+    obs, _ = probe.reset(seed=0)
+    conv = observations.for_agent(probe, obs, teacher=agent, vocabs=vocabs)
+    agent.eval()
+    chooser = AgentActor(agent, conv, None, torch.Generator().manual_seed(cfg.seed + 7919))
+    return evaluate(chooser, cfg.env, cfg.env_split, cfg.env_episodes, seed=cfg.seed, env_args=cfg.env_args)
+
+
+def env_actions(cfg: BcConfig) -> int:
+    from ..rl.envs import make_env
+    return int(make_env(cfg.env, cfg.env_split, cfg.env_args).action_space.n)
+
+
+# --------------------------------------------------------------------------- the loop
+def train_bc(cfg: BcConfig, resume: bool = False, changed: set[str] | None = None) -> dict[str, Any]:
+    cfg, run, start = resolve_run(BcConfig, cfg, set(changed or ()), resume, "bc", RESUMABLE_CHANGES)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = device_of(cfg.device)
+    source = resolve(cfg.dataset)
+    ds = ldd_data.open(source, labels=cfg.labels or None)
+    n_actions = cfg.n_actions or (env_actions(cfg) if cfg.env else 0) or \
+        (ds.labels.manifest["n_actions"] if cfg.labels else dataset_actions(ds))
+    if not n_actions:
+        raise InputError(f"{source}: no actions to clone (no logged actions: label it with ldd-data label "
+                         f"and pass --labels NAME)")
+    encoder, step_fields, episode_text = input_fields(ds, cfg.model, cfg.drop)
+    step_fields = [n for n in step_fields if n not in ACTION_COLUMNS]
+    train_sel, eval_sel = episode_sets(ds, cfg)
+    if not train_sel["episodes"]:
+        raise InputError(f"{source}: no training episodes ({selection_summary(train_sel)})")
+    read = [*step_fields, *(n for n in ACTION_COLUMNS if n in ds.field_names)]
+
+    def stream(sel: dict, **kw) -> WindowStream:
+        return WindowStream(ds, batch_size=cfg.batch_size, seq_len=cfg.seq_len, mode="random", fields=read,
+                            text_len=cfg.text_len, episode_text=episode_text,
+                            episode_text_len=cfg.episode_text_len, **stream_selection(sel), **kw)
+
+    train = stream(train_sel, seed=cfg.seed, prefetch=cfg.prefetch)
+    infos = {n: f for n, f in field_infos(train, episode_text).items() if n not in ACTION_COLUMNS}
+    torch.manual_seed(cfg.seed)
+    agent = Agent.for_fields(infos, n_actions, encoder, cfg.model_args).to(device)
+    opt = torch.optim.AdamW(agent.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step, acc = 0, {"loss": 0.0, "right": 0.0, "count": 0.0, "n": 0, "frames": 0.0}
+    if start is not None:
+        ck = run.load(start)
+        if ck.get("version") != CHECKPOINT_VERSION or ck.get("kind") != "bc":
+            raise InputError(f"{run.path}: checkpoint {start} is not a bc checkpoint of version "
+                             f"{CHECKPOINT_VERSION}")
+        agent.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        try:
+            train.load_state_dict(ck["stream"])
+        except ValueError as e:
+            raise InputError(f"{run.path}: checkpoint {start} was read from other data ({e})") from None
+        set_rng_state(ck["rng"])
+        step, acc = ck["step"], dict(ck["acc"])
+    labels_info = {"name": cfg.labels, "model": ds.labels.manifest["model"]} if cfg.labels else None
+    run.write_json("config.json", {
+        "config": to_dict(cfg), "agent": agent.spec(),
+        "parameters": sum(p.numel() for p in agent.parameters()),
+        "dataset": {"source": source, "name": ds.name, "fields": step_fields, "episode_text": episode_text,
+                    "labels": labels_info, "train": selection_summary(train_sel),
+                    "eval": selection_summary(eval_sel)},
+        "ldd_version": __version__, "torch": torch.__version__, "command": " ".join(sys.argv)})
+    run.write_json("episodes.json", {
+        "train": {**selection_summary(train_sel), "episode_ids": train_sel["episodes"]},
+        "eval": {**selection_summary(eval_sel), "episode_ids": eval_sel["episodes"]}})
+    metrics = Metrics(run, METRIC_COLUMNS,
+                      resume_step=start if start is not None else (-1 if resume else None))
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.steps, initial=step, desc="bc", unit="step", dynamic_ncols=True)
+    it, t0 = iter(train), time.perf_counter()
+    while step < cfg.steps:
+        batch = {k: v.to(device) for k, v in next(it).items()}
+        terms = clone_terms(agent, batch, cfg.min_confidence)
+        opt.zero_grad(set_to_none=True)
+        terms["loss"].backward()
+        if cfg.grad_clip:
+            torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.grad_clip)
+        opt.step()
+        step += 1
+        acc["loss"] += float(terms["loss"].detach())
+        acc["right"] += float(terms["right"])
+        acc["count"] += float(terms["count"])
+        acc["n"] += 1
+        acc["frames"] += float(batch["mask"].sum())
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            dt = time.perf_counter() - t0
+            row = {"loss": acc["loss"] / max(acc["n"], 1), "acc": acc["right"] / max(acc["count"], 1),
+                   "count": acc["count"], "frames_per_s": acc["frames"] / max(dt, 1e-9), "elapsed_s": dt}
+            metrics.log(step, "train", row)
+            if bar is not None:
+                bar.set_postfix(loss=f"{row['loss']:.3f}", acc=f"{row['acc']:.3f}")
+            acc = {"loss": 0.0, "right": 0.0, "count": 0.0, "n": 0, "frames": 0.0}
+        if (cfg.checkpoint_every and step % cfg.checkpoint_every == 0) or step == cfg.steps:
+            run.save(step, {"version": CHECKPOINT_VERSION, "kind": "bc", "step": step, "spec": agent.spec(),
+                            "model": agent.state_dict(), "optimizer": opt.state_dict(),
+                            "stream": train.state_dict(), "rng": rng_state(), "acc": dict(acc),
+                            "config": to_dict(cfg)}, keep=cfg.keep_checkpoints)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    held = {}
+    if eval_sel["episodes"] and cfg.eval_batches:
+        agent.eval()
+        tally = {"right": 0.0, "count": 0.0}
+        with torch.no_grad():
+            for b in stream(eval_sel, seed=cfg.seed + 1, vocabs=train.vocabs, num_batches=cfg.eval_batches,
+                            prefetch=0):
+                t = clone_terms(agent, {k: v.to(device) for k, v in b.items()}, 0.0)
+                tally["right"] += float(t["right"])
+                tally["count"] += float(t["count"])
+        held = {"action_accuracy": tally["right"] / max(tally["count"], 1.0), "count": tally["count"]}
+        metrics.log(step, "eval", {"acc": held["action_accuracy"], "count": held["count"]})
+    played = play(agent.cpu(), train.vocabs, cfg) if cfg.env else {}
+    metrics.close()
+    result = {"run": str(run.path), "steps": step, "n_actions": n_actions, "labels": labels_info,
+              "held_out": held, "env": {"id": cfg.env, "split": cfg.env_split, **played} if cfg.env else None}
+    run.write_json("eval.json", result)
+    save_agent(agent, run.path / "agent.pt", extra={
+        "config": to_dict(cfg), "steps": step, "eval": result, "dataset": source, "labels": labels_info,
+        "vocabs": {n: v.to_json() for n, v in train.vocabs.items()}})
+    run.write_json("result.json", result)
+    return result

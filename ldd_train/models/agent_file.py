@@ -1,0 +1,87 @@
+"""Agent files (``RUN_DIR/agent.pt`` of ``ldd-train bc``): the RL agent's spec and weights plus ``extra``
+(training config, held-out scores, the vocabularies its token ids mean), plain data written atomically
+and read with ``weights_only=True`` (``runs.load_plain``).
+
+``ldd-train rl --init PATH`` starts from one (:func:`load_init`): an agent file gives the whole agent
+(encoder, policy and value heads); a teacher file (``ldd-train pretrain``, ``--objective vae``
+included) gives its encoder, the heads fresh, as ``--teacher PATH --init teacher`` does.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import torch
+
+from ..runs import UnsafeFileError, load_plain
+from .agent import Agent
+
+AGENT_FILE_VERSION = 1
+
+
+def save_agent(agent: Agent, path: str | Path, extra: dict | None = None) -> None:
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"version": AGENT_FILE_VERSION, "kind": "agent", "spec": agent.spec(),
+                "state_dict": agent.state_dict(), "extra": extra or {}}, tmp)
+    tmp.replace(path)
+
+
+def load_agent(path: str | Path, map_location: Any = "cpu") -> tuple[Agent, dict]:
+    """(agent, extra) from an agent file or a run directory holding ``agent.pt``."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "agent.pt"
+    blob = load_plain(path, map_location, what="agent")
+    if not isinstance(blob, dict) or blob.get("kind") != "agent" or "spec" not in blob:
+        raise UnsafeFileError(f"{path}: not an ldd agent file (made by ldd-train bc)")
+    try:
+        agent = Agent.from_spec(blob["spec"])
+        agent.load_state_dict(blob["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise UnsafeFileError(f"{path}: not a usable ldd agent ({type(e).__name__}: {e})") from None
+    return agent, blob.get("extra", {})
+
+
+class Init(NamedTuple):
+    """What ``--init PATH`` gives: a whole ``agent`` (agent file) or a ``teacher`` model whose encoder
+    the agent takes (teacher file), the vocabularies of its token ids, and its identity."""
+    agent: Agent | None
+    teacher: Any
+    vocabs: dict
+    info: dict
+
+
+def load_init(path: str | Path, n_actions: int) -> Init:
+    """An agent file (or a bc run directory) or a teacher file (or a pretraining run directory)."""
+    from .teacher import load_teacher
+    p = Path(path)
+    if p.is_dir():
+        p = p / "agent.pt" if (p / "agent.pt").is_file() else p / "teacher.pt"
+    if not p.is_file():
+        raise FileNotFoundError(f"--init {path}: no agent.pt or teacher.pt there (expected a run directory "
+                                f"of ldd-train bc or pretrain, or the file itself)")
+    blob = load_plain(p, what="initialisation")
+    info = {"path": str(p.resolve())}
+    if isinstance(blob, dict) and blob.get("kind") == "agent":
+        agent, extra = load_agent(p)
+        if agent.n_actions != int(n_actions):
+            raise ValueError(f"--init {path}: the agent has {agent.n_actions} actions, the environment "
+                             f"{n_actions}")
+        return Init(agent, None, extra.get("vocabs", {}), {**info, "kind": "agent", "spec": agent.spec()})
+    model, extra = load_teacher(p)
+    return Init(None, model, extra.get("vocabs", {}), {**info, "kind": "teacher", "spec": model.spec(),
+                                                       "objective": extra.get("objective", "dynamics")})
+
+
+def init_agent(init: Init, fields: dict, n_actions: int) -> Agent:
+    """A fresh agent from ``init`` (a copy each call), reading ``fields`` (the observation converter's)."""
+    if init.agent is not None:
+        agent = Agent.from_spec(init.agent.spec())
+        agent.load_state_dict(init.agent.state_dict())
+    else:
+        agent = Agent.from_teacher(init.teacher, n_actions, init=True)
+    if set(agent.inputs) - set(fields):
+        raise ValueError(f"--init {init.info['path']}: the agent reads {sorted(agent.inputs)}, the "
+                         f"observations give {sorted(fields)} (a --teacher of another shape?)")
+    return agent
