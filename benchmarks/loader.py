@@ -1,10 +1,11 @@
 """Frames/s of our ``[B, T]`` lane stream against ``nle.dataset.TtyrecDataset``, same games, same run.
 
     python benchmarks/loader.py [--games 16] [--max-steps 1000] [--batch 8] [--seq 32] [--repeat 5]
-                                [--decode-threads N] [--out bench-out/loader]
+                                [--decode-threads N] [--codec blosc|zstd] [--out bench-out/loader]
 
 Games are recorded here with NLE (walking policy), then (a) put in a TtyrecDataset sqlite db in a
-temp dir and (b) ingested with ``ldd-data ingest ttyrec``. Each side reads one full pass over all
+temp dir and (b) ingested with ``ldd-data ingest ttyrec`` (its default codec unless ``--codec``;
+a dataset already in ``--out`` is reused, so give each codec its own). Each side reads one full pass over all
 games as B lanes of T frames (tty_chars, tty_colors, tty_cursor, done), NLE with its threadpool of
 B threads (its documented use; it decodes the ttyrecs in C++ on those threads), ours in-process in
 three configurations: the stream's defaults (one prefetch thread makes the batches; ``ours``), no
@@ -96,6 +97,7 @@ def main() -> None:
     ap.add_argument("--train-steps", type=int, default=30, help="pretraining steps for the data-wait figure")
     ap.add_argument("--decode-threads", type=int, default=1,
                     help="decode threads of the ours_decode_ahead figure")
+    ap.add_argument("--codec", default=None, help="chunk codec of the ingested dataset (default: ingest's)")
     ap.add_argument("--out", default="bench-out/loader")
     a = ap.parse_args()
     N = a.decode_threads
@@ -109,7 +111,7 @@ def main() -> None:
         record(rec_parent / "games", a.games, "walk", 0, a.max_steps, progress=False)
         (rec_parent / "games" / "done").touch()
     if not (data / "manifest.json").exists():
-        ingest_ttyrec([rec_parent / "games"], data, progress=False)
+        ingest_ttyrec([rec_parent / "games"], data, progress=False, **({"codec": a.codec} if a.codec else {}))
     with tempfile.TemporaryDirectory() as tmp:
         db = nle_db(rec_parent, Path(tmp))
         nle_pass(db, a.batch, a.seq)  # warm the page cache, the vocab cache and compiled kernels
@@ -125,7 +127,11 @@ def main() -> None:
         best = {k: min(v, key=lambda r: r[1]) for k, v in runs.items()}
     nf, nt = best["nle"]
     fps = {k: f / t for k, (f, t) in best.items()}
-    res = {"games": a.games, "B": a.batch, "T": a.seq, "repeat": a.repeat, "nle_threads": a.batch,
+    import ldd_data
+    ds = ldd_data.open(data)
+    codecs = sorted({ds.array(k, "tty_chars").codec for k in range(len(ds.shards))})
+    res = {"codec": "+".join(codecs), "games": a.games, "B": a.batch, "T": a.seq, "repeat": a.repeat,
+           "nle_threads": a.batch,
            "ours_threads": f"1 prefetch (inline: 0; decode_ahead: 1 prefetch + {N} decode)",
            "nle_frames": nf, "nle_s": round(nt, 3), "nle_fps": round(fps["nle"]),
            "ours_frames": best["ours"][0],
@@ -143,6 +149,7 @@ def main() -> None:
     for label, k in rows:
         f, t = best[k]
         print(f"{label:<40}{f:8d} frames {t:7.3f} s {round(fps[k]):9d} frames/s")
+    print(f"dense arrays: {res['codec']}")
     print(f"ratio frames/s {res['fps_ratio']}x (no prefetch thread {res['fps_ratio_inline']}x, decode ahead "
           f"{res['fps_ratio_decode_ahead']}x, with text {res['fps_ratio_with_text']}x), "
           f"wall time for the same games "

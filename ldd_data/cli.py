@@ -203,9 +203,10 @@ def label(dataset, model_dir, name):
 
 def codec_option(f):
     """--codec, shared by every ingest command (``ldd_envs.commands`` uses it too)."""
-    return click.option("--codec", type=click.Choice(["lz4", "zstd"]), default="lz4", show_default=True,
-                        help="Chunk codec of the dense arrays: lz4 reads ~4x faster, "
-                             "zstd is ~2.5x smaller.")(f)
+    from .format.chunk_codecs import DEFAULT_CODEC, WRITE_CODECS  # Zarr v3 core codecs only
+    return click.option("--codec", type=click.Choice(WRITE_CODECS), default=DEFAULT_CODEC, show_default=True,
+                        help="Chunk codec of the dense arrays, both Zarr v3 core codecs: blosc (LZ4 "
+                             "inside) reads fastest, zstd is ~2.3x smaller.")(f)
 
 
 def inputs_options(f):

@@ -69,7 +69,7 @@ def play(env, policy, seed: int, index: int, max_steps: int | None = None) -> di
 
 def _convert(w, index: int, env_id: str, env_kwargs: dict, policy: str, split: str, seed: int,
              max_steps: int | None, action_free: bool, known: frozenset[str],
-             codec: str = "lz4") -> dict[str, Any]:
+             codec: str = "blosc") -> dict[str, Any]:
     w.set_codec(codec)  # the writer is the worker's own (parallel.run makes it)
     key = slot_key(env_id, env_kwargs, policy, split, seed, index)
     entry = {"source": f"rollout:{env_id}:{policy}/{split}/seed={seed}/{index}", "sha256": key}
@@ -116,9 +116,9 @@ def _env_cache(env_id: str, kwargs_json: str):
 def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "expert", split: str = "train",
                     seed: int = 0, max_steps: int | None = None, action_free: bool = True, workers: int = 1,
                     env_kwargs: dict | None = None, progress: bool = True,
-                    codec: str = "lz4") -> IngestReport:
+                    codec: str = "blosc") -> IngestReport:
     """Play ``episodes`` episodes into dataset ``out``; returns the report, also written to
-    ``out/ingest-report.json``. ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller,
+    ``out/ingest-report.json``. ``codec``: of the dense arrays' chunks, "blosc" or "zstd" (smaller,
     slower to read)."""
     out = Path(out)
     env_kwargs = dict(env_kwargs or {})

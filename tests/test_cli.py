@@ -103,12 +103,13 @@ def test_ingest_commands_pass_the_codec(tmp_path, monkeypatch, command):
             "alfworld": ["ingest", "alfworld", src],
             "touchdown": ["ingest", "touchdown", src, "--graph", src]}[command]
     args = args + ["--out", tmp_path / "ds"]
-    for extra, want in (([], "lz4"), (["--codec", "zstd"], "zstd")):
+    for extra, want in (([], "blosc"), (["--codec", "zstd"], "zstd")):
         r = run(*args, *extra)
         assert r.exit_code == 0, r.output
         assert seen[-1] == want
-    r = run(*args, "--codec", "snappy")
-    assert r.exit_code == 2 and "snappy" in r.output
+    for bad in ("snappy", "lz4"):  # lz4 (format 1.1's numcodecs.lz4) is read, never offered for writing
+        r = run(*args, "--codec", bad)
+        assert r.exit_code == 2 and bad in r.output
 
 
 def test_ingest_ttyrec_prefetch_flag_reaches_the_ingester(tmp_path, monkeypatch):

@@ -4,7 +4,9 @@ without the GIL, and ``Pending``, a chunk on its way from the reading thread to 
 Split from the array reader (``zarr_read``) along the thread boundary: everything here runs on, or
 hands work to, the decode threads; the reader keeps all bookkeeping on the reading thread and only
 meets this module through ``Pending``. The array a ``Pending`` belongs to is duck-typed (its
-``codec``, ``_nbytes``, ``_decode`` and ``_check``), so this module does not import the reader.
+``kind``, ``_decode``, ``_decode_rows``, ``_check`` and ``_finish``), so this module does not import
+the reader. A chunk reaches a kernel as rows of library calls (``FastShardArray._rows``): one for a
+zstd or legacy lz4 chunk, one per LZ4 block of a Blosc frame.
 """
 from __future__ import annotations
 
@@ -15,13 +17,12 @@ import numpy as np
 
 from ..jit import HAVE_NUMBA
 from . import chunk_codecs
-from .chunk_codecs import ctypes_addr
 
-_many: dict[str, object] = {}  # codec -> its compiled kernel, or False (none)
+_many: dict[str, object] = {}  # library kind ("zstd" or "lz4") -> its compiled kernel, or False (none)
 
 
 def _decode_many(codec: str):
-    """A Numba kernel (nogil) calling ZSTD_decompress or LZ4_decompress_safe for a run of chunks,
+    """A Numba kernel (nogil) calling ZSTD_decompress or LZ4_decompress_safe for a run of rows,
     or None (no Numba or no library): a decode thread then needs the GIL once per run, not three
     times per chunk, which otherwise costs more in hand-offs between threads than the decode it moves."""
     if (chunk_codecs.ZSTD if codec == "zstd" else chunk_codecs.LZ4) is None:
@@ -62,12 +63,15 @@ def _decode_many(codec: str):
 class Pending:
     """A chunk being decoded ahead: its buffer, its stored bytes (or the error reading them), and
     once ``submit_groups`` has sent it to a decode thread, the future of its run of chunks."""
-    __slots__ = ("array", "i", "buf", "raw", "error", "fut", "pos")
+    __slots__ = ("array", "i", "buf", "raw", "error", "fut", "pos", "rows", "post")
 
     def __init__(self, array: Any, i: int, buf: np.ndarray, raw: bytes | None,
                  error: BaseException | None = None):
         self.array, self.i, self.buf, self.raw, self.error = array, i, buf, raw, error
         self.fut, self.pos = None, 0
+        # the library calls that decode it (None: array._decode in Python), what follows them
+        self.rows: list[tuple[int, int, int, int]] | None = None
+        self.post = None
 
     @staticmethod
     def submit_groups(pool, items: list[Pending], groups: int) -> None:
@@ -75,35 +79,42 @@ class Pending:
         items = [it for it in items if it.error is None]
         if not items:
             return
-        by_codec: dict[str, list[Pending]] = {}  # a dataset may mix codecs (absorbed shards)
+        by_kind: dict[str | None, list[Pending]] = {}  # a dataset may mix codecs (absorbed shards)
         for it in items:
-            by_codec.setdefault(it.array.codec, []).append(it)
-        for codec, group in by_codec.items():
-            Pending._submit(pool, group, groups, _decode_many(codec), 4 if codec == "lz4" else 0)
+            by_kind.setdefault(it.array.kind if it.rows is not None else None, []).append(it)
+        for kind, group in by_kind.items():
+            Pending._submit(pool, group, groups, None if kind is None else _decode_many(kind))
 
     @staticmethod
-    def _submit(pool, items: list[Pending], groups: int, many, skip: int) -> None:
+    def _submit(pool, items: list[Pending], groups: int, many) -> None:
         per = -(-len(items) // groups)
         for j in range(0, len(items), per):
             run = items[j:j + per]
-            if many is not None:  # the source skips lz4's size header; the length, the crc tail too
-                args = np.array([(it.buf.ctypes.data, it.array._nbytes, ctypes_addr(it.raw) + skip,
-                                  len(it.raw) - 4 - skip) for it in run], np.uint64)
-                res = np.zeros(len(run), np.uint64)
+            if many is not None:
+                rows = [r for it in run for r in it.rows]
+                args = np.array(rows, np.uint64).reshape(len(rows), 4)
+                res = np.zeros(len(rows), np.uint64)
                 fut = pool.submit(many, args, res)
                 fut.codes = res
+                pos = 0
+                for it in run:
+                    it.fut, it.pos = fut, pos
+                    pos += len(it.rows)
             else:
                 fut = pool.submit(Pending._decode_run, run)
                 fut.codes = None
-            for pos, it in enumerate(run):
-                it.fut, it.pos = fut, pos
+                for pos, it in enumerate(run):
+                    it.fut, it.pos = fut, pos
 
     @staticmethod
     def _decode_run(run: list[Pending]) -> list[BaseException | None]:
         errors: list[BaseException | None] = []
         for it in run:
             try:
-                it.array._decode(it.i, it.buf, it.raw)
+                if it.rows is None:
+                    it.array._decode(it.i, it.buf, it.raw)
+                else:  # no kernel: the same library calls through ctypes
+                    it.array._decode_rows(it.i, it.buf, it.raw, it.rows, it.post)
                 errors.append(None)
             except BaseException as e:
                 errors.append(e)
@@ -121,9 +132,12 @@ class Pending:
         except BaseException:  # cancelled: the pool was shut down
             return False
         if self.fut.codes is not None:
-            r = int(self.fut.codes[self.pos])
-            # lz4's int result was stored as uint64: back to its sign
-            self.array._check(self.i, r - (1 << 64) if self.array.codec == "lz4" and r >= 1 << 63 else r)
+            lz4 = self.array.kind == "lz4"
+            for k, row in enumerate(self.rows):
+                r = int(self.fut.codes[self.pos + k])
+                # lz4's int result was stored as uint64: back to its sign
+                self.array._check(self.i, r - (1 << 64) if lz4 and r >= 1 << 63 else r, row[1])
+            self.array._finish(self.post, self.buf)
         elif out[self.pos] is not None:
             raise out[self.pos]
         self.raw = None

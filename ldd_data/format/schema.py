@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-FORMAT_VERSION = "1.1"
+FORMAT_VERSION = "1.4"  # what a dataset written at the defaults records (blosc chunks)
 # Readers accept any dataset whose major version they know. Minor versions add what an older
 # reader of the same major still reads (perhaps more slowly): 1.1 added lz4 chunks ("numcodecs.lz4",
 # which a 1.0 reader hands to zarr-python); 1.0 datasets (zstd only) stay as they are.
@@ -24,6 +24,11 @@ LABELS_SINCE = "1.3"
 # pressed on a frame, their times). Only a dataset that declares one is written as 1.2; a 1.1
 # reader stops at its field spec, naming the dtype.
 LISTS_SINCE = "1.2"
+# 1.4 added blosc chunks (the Zarr v3 core "blosc" codec around LZ4, the new default): a reader
+# before 1.4 hands them to zarr-python, which reads them, more slowly. Recorded once a blosc shard
+# is committed; zstd-only datasets keep their version.
+BLOSC_SINCE = "1.4"
+CODEC_SINCE = {"lz4": LZ4_SINCE, "blosc": BLOSC_SINCE}  # the version a shard of that codec needs
 
 
 def version_tuple(v: str) -> tuple[int, ...]:

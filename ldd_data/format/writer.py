@@ -29,11 +29,11 @@ from typing import Any
 from ..version import __version__
 from . import merge
 from . import statistics as st
-from .chunk_codecs import CODECS
+from .chunk_codecs import CODECS, DEFAULT_CODEC
 from .files import WriterError, atomic_write_json, read_json
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
 from .recovery import WriterLock, load_stats, remove_empty_staging, remove_orphans, remove_skeleton
-from .schema import (EPISODE_LANGUAGE, LZ4_SINCE, Episode, FieldSpec, Provenance, fields_version,
+from .schema import (EPISODE_LANGUAGE, CODEC_SINCE, Episode, FieldSpec, Provenance, fields_version,
                      normalise_fields, split_problem, step_schema, version_tuple)
 from .shard_write import write_shard
 from .step_batch import step_batch
@@ -105,7 +105,7 @@ class TrajectoryWriter:
 
     def __init__(self, path: str | os.PathLike, fields=None, name: str | None = None,
                  shard_bytes: int = 64 << 20, commit_interval: float = 60.0, compression_level: int = 3,
-                 codec: str = "lz4"):
+                 codec: str = DEFAULT_CODEC):
         self.set_codec(codec)
         self.root = Path(path)
         self.shard_bytes = int(shard_bytes)
@@ -131,9 +131,11 @@ class TrajectoryWriter:
         self.closed = False
 
     def set_codec(self, codec: str) -> None:
-        """The chunk codec of the dense arrays of shards written from now on: "lz4" (the default)
-        decodes ~4x faster than "zstd" (decoding limits the training loader), "zstd" stores ~2.5x
-        smaller. Shards of one dataset may differ (resume, absorb); readers decide per array. A
+        """The chunk codec of the dense arrays of shards written from now on (``chunk_codecs``):
+        "blosc" (the default: Blosc around LZ4) decodes fastest (decoding limits the training
+        loader), "zstd" stores ~2.3x smaller; both are Zarr v3 core codecs. "lz4" writes format
+        1.1's numcodecs.lz4 chunks, which other Zarr implementations do not read (kept for tests of
+        old data). Shards of one dataset may differ (resume, absorb); readers decide per array. A
         setter so ingesters can pass it to the writers parallel workers open."""
         if codec not in CODECS:
             raise WriterError(f"codec {codec!r}: not one of {', '.join(CODECS)}")
@@ -419,8 +421,8 @@ class TrajectoryWriter:
         start = self.manifest["counts"]["steps"] + sum(p["steps"] for p in self._pending)
         shard = write_shard(self.root, sid, start, batches, rows, self.fields, self._step_schema,
                             self.codec, self.compression_level)
-        if self.dense and shard["steps"] and self.codec == "lz4":
-            self._need_version(LZ4_SINCE)
+        if self.dense and shard["steps"] and self.codec in CODEC_SINCE:
+            self._need_version(CODEC_SINCE[self.codec])
         self._pending.append(shard)
 
     def _need_version(self, v: str) -> None:

@@ -1,12 +1,14 @@
-"""A fast reader for the Zarr v3 arrays our writer makes (one shard, bytes -> lz4 or zstd -> crc32c).
+"""A fast reader for the Zarr v3 arrays our writer makes (one shard, bytes -> blosc, zstd or lz4 -> crc32c).
 
 zarr-python costs ~2 ms per read in its async machinery, which dominates random [T]-step windows.
 Our arrays are always one shard with a fixed codec chain, so reading a chunk is: look it up in the
 shard index (read once, crc32c-checked), check the chunk's crc32c, decompress. Arrays with any
 other layout are read with zarr-python instead (`open_fast` returns None for them).
 Spec: Zarr v3 core + the sharding_indexed and crc32c codec specifications. The inner compressor is
-the core "zstd" codec or "numcodecs.lz4" (zarr-python's name for numcodecs' LZ4: a 4-byte
-little-endian decompressed size, then one LZ4 block), chosen per array when it is written.
+the core "blosc" codec around LZ4 (a Blosc frame of LZ4 blocks, see ``chunk_codecs.blosc_streams``),
+the core "zstd" codec, or the legacy "numcodecs.lz4" of format 1.1 (zarr-python's name for
+numcodecs' LZ4: a 4-byte little-endian decompressed size, then one LZ4 block), chosen per array
+when it is written.
 
 Split from the decode threads (``decode_threads``), the codec libraries (``chunk_codecs``) and the
 writer (``zarr_write``): this file is the reading thread's side only.
@@ -20,10 +22,11 @@ from pathlib import Path
 
 import google_crc32c
 import numpy as np
-from numcodecs import LZ4, Zstd
+from numcodecs import LZ4, Blosc, Zstd
 
 from . import chunk_codecs
-from .chunk_codecs import INNER_NAME, ctypes_addr, zstd_content_size
+from .chunk_codecs import (BloscUnsupported, blosc_single, blosc_streams, codec_of, ctypes_addr, unshuffle,
+                           zstd_content_size)
 from .decode_threads import Pending
 from .files import DatasetError
 
@@ -31,7 +34,8 @@ EMPTY = np.uint64(2**64 - 1)  # a shard index entry of a chunk that is not store
 
 
 def _expected_codecs(meta: dict) -> tuple[list[int], str] | None:
-    """(inner chunk shape, "lz4" or "zstd") when the array has exactly our layout, else None."""
+    """(inner chunk shape, one of ``chunk_codecs.CODECS``) when the array has exactly our layout,
+    else None."""
     try:
         (shard,) = meta["codecs"]
         cfg = shard["configuration"]
@@ -40,7 +44,7 @@ def _expected_codecs(meta: dict) -> tuple[list[int], str] | None:
         little = all(c.get("configuration", {}).get("endian", "little") == "little"
                      for c in cfg["codecs"] + cfg["index_codecs"] if c["name"] == "bytes")
         grid = meta["chunk_grid"]["configuration"]["chunk_shape"]
-        codec = {v: k for k, v in INNER_NAME.items()}.get(inner[1]) if len(inner) == 3 else None
+        codec = codec_of(cfg["codecs"][1], np.dtype(meta["data_type"])) if len(inner) == 3 else None
         if (shard["name"] == "sharding_indexed" and codec is not None and inner[::2] == ["bytes", "crc32c"]
                 and index == ["bytes", "crc32c"] and cfg.get("index_location", "end") == "end" and little
                 and meta["chunk_key_encoding"]["name"] == "default"
@@ -77,7 +81,8 @@ class FastShardArray:
         self.file = path / "c" / "/".join("0" * len(self.shape))
         self._crc = google_crc32c.value
         self.codec = codec
-        self._zstd = Zstd() if codec == "zstd" else LZ4()  # the fallback decoder
+        self.kind = "zstd" if codec == "zstd" else "lz4"  # the library (and decode kernel) it calls
+        self._fallback = {"zstd": Zstd, "lz4": LZ4, "blosc": Blosc}[codec]()  # numcodecs' decoder
         self._fd = None
         self._index = None
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
@@ -142,10 +147,14 @@ class FastShardArray:
                                    f"expected {self._nbytes}")
         return raw
 
-    def _check(self, i: int, r: int) -> None:
+    def _lib(self):
+        """The loaded library this array's chunks are decoded with (None: numcodecs decodes)."""
+        return chunk_codecs.ZSTD if self.kind == "zstd" else chunk_codecs.LZ4
+
+    def _check(self, i: int, r: int, expected: int | None = None) -> None:
         """Raise for what libzstd's ZSTD_decompress (or liblz4's LZ4_decompress_safe) returned for
-        chunk ``i``, unless it is a whole chunk."""
-        if self.codec == "lz4":
+        chunk ``i``, unless it is ``expected`` bytes (the whole chunk; a Blosc frame's block)."""
+        if self.kind == "lz4":
             if r < 0 or r >= 1 << 63:  # negative; from a kernel, as the int64 it was stored as
                 raise DatasetError(f"{self.file}: chunk {i} does not decompress (malformed LZ4 block)")
         else:
@@ -153,8 +162,75 @@ class FastShardArray:
             if is_error(r):
                 raise DatasetError(f"{self.file}: chunk {i} does not decompress "
                                    f"({error_name(r).decode(errors='replace')})")
-        if r != self._nbytes:
-            raise DatasetError(f"{self.file}: chunk {i} decompresses to {r} bytes, expected {self._nbytes}")
+        want = self._nbytes if expected is None else expected
+        if r != want:
+            part = "" if want == self._nbytes else "a Blosc block of "
+            raise DatasetError(f"{self.file}: {part}chunk {i} decompresses to {r} bytes, expected {want}")
+
+    def _rows(self, i: int, buf: np.ndarray, raw: bytes):
+        """How the library decodes chunk ``i`` (``raw``, as stored) into ``buf``: rows of (dst
+        address, capacity, src address, src length), one library call each, and what to do after
+        them (a Blosc frame's shuffled bytes to unshuffle into ``buf``: (tmp, type size, block
+        size), else None). None for a Blosc frame only the reference decoder reads. Blocks that
+        Blosc stored as they are get copied here. The caller keeps ``raw`` alive."""
+        src = ctypes_addr(raw)
+        if self.codec != "blosc":  # lz4: after numcodecs' size header; both: before the crc tail
+            skip = 4 if self.codec == "lz4" else 0
+            return [(buf.ctypes.data, self._nbytes, src + skip, len(raw) - 4 - skip)], None
+        one = blosc_single(raw, len(raw) - 4, self._nbytes)
+        if one is not None:
+            return [(buf.ctypes.data, self._nbytes, src + 24, one)], None
+        try:
+            streams, typesize, blocksize = blosc_streams(raw, len(raw) - 4, self._nbytes)
+        except BloscUnsupported:
+            return None
+        except ValueError as e:
+            raise DatasetError(f"{self.file}: chunk {i} {e}") from None
+        tmp = np.empty(self._nbytes, np.uint8) if typesize > 1 else None  # one per call: threads
+        target = buf.reshape(-1).view(np.uint8) if tmp is None else tmp
+        dst = target.ctypes.data
+        rows = []
+        for s_off, s_len, d_off, d_len in streams:
+            if s_len == d_len:
+                target[d_off:d_off + d_len] = np.frombuffer(raw, np.uint8, d_len, s_off)
+            else:
+                rows.append((dst + d_off, d_len, src + s_off, s_len))
+        return rows, None if tmp is None else (tmp, typesize, blocksize)
+
+    def _finish(self, post, buf: np.ndarray) -> None:
+        """After a chunk's rows: unshuffle a Blosc frame's bytes (``post`` from ``_rows``) into ``buf``."""
+        if post is not None:
+            tmp, typesize, blocksize = post
+            unshuffle(tmp, buf.reshape(-1).view(np.uint8), typesize, blocksize)
+
+    def _decode_rows(self, i: int, buf: np.ndarray, raw: bytes, rows, post) -> None:
+        """Decode chunk ``i`` as ``_rows`` planned it, through ctypes (a decode thread without a kernel)."""
+        if self.codec != "blosc":  # one call, given ``raw`` as the library's wrapper takes it
+            self._decode(i, buf, raw)
+            return
+        for dst, cap, src, n in rows:
+            self._check(i, chunk_codecs.LZ4(src, dst, n, cap), cap)
+        self._finish(post, buf)
+
+    def _decode_blosc(self, i: int, buf: np.ndarray, raw: bytes) -> None:
+        """A Blosc frame: its LZ4 blocks through liblz4, or the whole frame through numcodecs."""
+        if chunk_codecs.LZ4 is not None:
+            one = blosc_single(raw, len(raw) - 4, self._nbytes)
+            if one is not None:  # the frame of one LZ4 block our writer makes of one-byte values
+                self._check(i, chunk_codecs.LZ4(ctypes_addr(raw) + 24, buf.ctypes.data, one, self._nbytes))
+                return
+        plan = self._rows(i, buf, raw) if chunk_codecs.LZ4 is not None else None
+        if plan is not None:
+            self._decode_rows(i, buf, raw, *plan)
+            return
+        declared = int.from_bytes(raw[4:8], "little") if len(raw) >= 20 else -1  # the header's nbytes
+        if declared != self._nbytes:  # c-blosc would decode a short frame into `buf` without a word
+            raise DatasetError(f"{self.file}: chunk {i} decompresses to {declared} bytes, "
+                               f"expected {self._nbytes}")
+        try:
+            self._fallback.decode(memoryview(raw)[:-4], out=buf)
+        except Exception as e:  # a Blosc error on data whose crc passed: a broken writer
+            raise DatasetError(f"{self.file}: chunk {i} does not decompress ({e})") from None
 
     def _decode(self, i: int, buf: np.ndarray, raw: bytes | None = None) -> None:
         """Read (unless given ``raw``), check and decompress chunk ``i`` into ``buf``."""
@@ -163,6 +239,9 @@ class FastShardArray:
             if raw is None:
                 buf.fill(self.fill)
                 return
+        if self.codec == "blosc":
+            self._decode_blosc(i, buf, raw)
+            return
         if self.codec == "lz4":
             self._decode_lz4(i, buf, raw)
             return
@@ -177,7 +256,7 @@ class FastShardArray:
             raise DatasetError(f"{self.file}: chunk {i} decompresses to {declared} bytes, "
                                f"expected {self._nbytes}")
         try:
-            self._zstd.decode(body, out=buf)
+            self._fallback.decode(body, out=buf)
         except Exception as e:  # a zstd error on data whose crc passed: a broken writer
             raise DatasetError(f"{self.file}: chunk {i} does not decompress ({e})") from None
 
@@ -188,7 +267,7 @@ class FastShardArray:
             self._check(i, r)
             return
         try:
-            self._zstd.decode(memoryview(raw)[:-4], out=buf)
+            self._fallback.decode(memoryview(raw)[:-4], out=buf)
         except Exception as e:  # an lz4 error on data whose crc passed: a broken writer
             raise DatasetError(f"{self.file}: chunk {i} does not decompress ({e})") from None
 
@@ -236,10 +315,13 @@ class FastShardArray:
                 break
             if i in self._cache or i in self._pending or self._index[i, 0] == EMPTY:
                 continue
+            buf = self._buffer()
             try:
-                it = Pending(self, i, self._buffer(), self._raw(i))
+                it = Pending(self, i, buf, self._raw(i))
+                if self._lib() is not None:  # else (or for a frame only numcodecs reads) in Python
+                    it.rows, it.post = self._rows(i, buf, it.raw) or (None, None)
             except DatasetError as e:
-                it = Pending(self, i, self._buffer(), None, e)
+                it = Pending(self, i, buf, None, e)
             self._pending[i] = it
             items.append(it)
         return items

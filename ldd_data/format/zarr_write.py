@@ -1,5 +1,5 @@
-"""The writer of our Zarr v3 arrays: one shard, bytes -> lz4 or zstd -> crc32c, as ``zarr_read``
-reads them fast (and zarr-python reads them too; tests check).
+"""The writer of our Zarr v3 arrays: one shard, bytes -> blosc (lz4), zstd or the legacy lz4 ->
+crc32c, as ``zarr_read`` reads them fast (and zarr-python and TensorStore read them too; tests check).
 
 zarr-python spends ~7x the compression time in its async pipeline when writing a shard; our
 arrays are simple enough to encode directly. Split from the reader: writing needs none of the
@@ -13,11 +13,9 @@ from pathlib import Path
 
 import google_crc32c
 import numpy as np
-from numcodecs import LZ4, Zstd
+from numcodecs import LZ4, Blosc, Zstd
 
-from .chunk_codecs import CODECS
-
-# arrays are simple enough to encode directly. zarr-python reads what this writes (tests check).
+from .chunk_codecs import BLOSC_CLEVEL, BLOSC_SHUFFLE, CODECS, DEFAULT_CODEC, inner_codec
 
 def _fill_value(dtype: np.dtype):
     return False if dtype == np.bool_ else 0.0 if dtype.kind == "f" else 0
@@ -36,9 +34,9 @@ def write_group(path: Path, attributes: dict) -> None:
 
 
 def write_array(path: Path, data: np.ndarray, chunk_frames: int, level: int = 3,
-                attributes: dict | None = None, codec: str = "lz4") -> None:
+                attributes: dict | None = None, codec: str = DEFAULT_CODEC) -> None:
     """Write ``data`` [n, ...] as a one-shard Zarr v3 array at ``path`` (bytes -> ``codec`` -> crc32c;
-    ``level`` is zstd's, unused by lz4)."""
+    ``level`` is zstd's, unused by the others)."""
     if codec not in CODECS:
         raise ValueError(f"codec {codec!r}: not one of {', '.join(CODECS)}")
 
@@ -48,10 +46,14 @@ def write_array(path: Path, data: np.ndarray, chunk_frames: int, level: int = 3,
     dtype = data.dtype
     le = dtype.newbyteorder("<")
     data = np.ascontiguousarray(data, dtype=le)
-    # numcodecs' LZ4 writes the 4-byte size header zarr-python's numcodecs.lz4 expects
-    compressor = Zstd(level=level) if codec == "zstd" else LZ4(acceleration=1)
-    inner = ({"name": "zstd", "configuration": {"level": level, "checksum": False}} if codec == "zstd"
-             else {"name": "numcodecs.lz4", "configuration": {"acceleration": 1}})
+    inner = inner_codec(codec, le, level)
+    if codec == "blosc":  # numcodecs' Blosc (c-blosc 1.x) takes the type size from the block's dtype
+        shuffle = BLOSC_SHUFFLE[inner["configuration"]["shuffle"]]
+        compressor = Blosc(cname="lz4", clevel=BLOSC_CLEVEL, shuffle=shuffle, blocksize=0)
+    elif codec == "zstd":
+        compressor = Zstd(level=level)
+    else:  # numcodecs' LZ4 writes the 4-byte size header zarr-python's numcodecs.lz4 expects
+        compressor = LZ4(acceleration=1)
     blobs, index = [], np.empty((n_chunks, 2), "<u8")
     offset = 0
     for i in range(n_chunks):

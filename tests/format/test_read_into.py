@@ -9,7 +9,7 @@ from ldd_data.format import chunk_codecs, zarr_read, zarr_write
 from tests.conftest import ALL_FIELDS, make_episode
 
 
-@pytest.fixture(scope="module", params=["lz4", "zstd"])
+@pytest.fixture(scope="module", params=["blosc", "lz4", "zstd"])
 def ds_path(tmp_path_factory, request):
     rng = np.random.default_rng(5)
     out = tmp_path_factory.mktemp("ri") / "ds"
@@ -168,6 +168,8 @@ def corrupt_chunk(shard, off: int, n: int, how: str) -> None:
         raw[off + 20] ^= 0x40
     elif bytes(raw[off:off + 4]) == b"\x28\xb5\x2f\xfd":
         raw[off] ^= 0x40
+    elif raw[off] == 2 and raw[off + 2] >> 5 == 1:  # a Blosc frame of one LZ4 block: after its headers
+        raw[off + 24:off + n - 4] = b"\xff" * (n - 28)
     else:
         raw[off + 4:off + n - 4] = b"\xff" * (n - 8)
     if how != "crc":

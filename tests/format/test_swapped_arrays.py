@@ -19,7 +19,9 @@ def dataset(tmp_path):
     """Two shards (3 and 5 steps) of two fields with the same shape, type and codec."""
     rng = np.random.default_rng(0)
     path = tmp_path / "ds"
-    with TrajectoryWriter(path, fields=FIELDS) as w:
+    # zstd: it compresses the constant field's 126-byte chunk; Blosc stores chunks under 128 bytes
+    # as they are, so both files would have one size, which no size check tells apart
+    with TrajectoryWriter(path, fields=FIELDS, codec="zstd") as w:
         for n in (3, 5):
             w.add_episode(Episode(steps={"glyphs": rng.integers(0, 255, (n, 6, 7), np.uint8),
                                          "colors": np.full((n, 6, 7), 7, np.uint8)}, source="t"))

@@ -128,13 +128,13 @@ def _convert(w: TrajectoryWriter, kind: str, data: bytes, rel: str, split: str |
 
 def ingest_alfworld(root_or_files: str | os.PathLike | Iterable[str | os.PathLike], out: str | os.PathLike,
                     split: str | None = None, action_free: bool = False, progress: bool = True,
-                    codec: str = "lz4", allow_empty: bool = False,
+                    codec: str = "blosc", allow_empty: bool = False,
                     follow_symlinks: bool = False) -> IngestReport:
     """Ingest ALFRED ``traj_data.json`` trees and ALFWorld ``.jsonl`` traces into dataset ``out``.
 
     ``split``: override the split (default: ALFRED's split folder, a trace's ``split`` key, else
     ``train``). ``action_free``: store no actions (the PDDL plan stays in the episode metadata).
-    ``codec``: of the dense arrays' chunks, "lz4" or "zstd". Returns the report, also written to
+    ``codec``: of the dense arrays' chunks, "blosc" or "zstd". Returns the report, also written to
     ``out/ingest-report.json``. A folder with nothing to ingest is a warning, and fails the run
     unless ``allow_empty``; ``follow_symlinks``: follow symlinks that lead out of a folder given.
     """

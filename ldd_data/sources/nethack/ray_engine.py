@@ -38,7 +38,7 @@ def _from_row(r) -> GameFiles:
 
 
 def run_ray(games: list[GameFiles], out: Path, workers: int, split: str, salt: str,
-            known: frozenset[str] = frozenset(), codec: str = "lz4",
+            known: frozenset[str] = frozenset(), codec: str = "blosc",
             steps: str = "record") -> Iterator[dict[str, Any]]:
     import ray  # optional (ldd[ray]): imported only when this engine runs
 

@@ -34,7 +34,7 @@ __all__ = ["REPORT", "ingest_ttyrec"]
 
 
 def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known: frozenset[str],
-             following: dict | None = None, codec: str = "lz4", steps: str = "record") -> dict[str, Any]:
+             following: dict | None = None, codec: str = "blosc", steps: str = "record") -> dict[str, Any]:
     """``following``: parts of a game -> the parts of the game its worker converts next, whose
     decompression starts in a background thread while this one is converted."""
     w.set_codec(codec)  # the writer is the worker's own (parallel.run makes it)
@@ -49,12 +49,12 @@ def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known:
 
 def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, workers: int = 1,
                   engine: str = "local", split: str = "train", salt: str = "ldd",
-                  progress: bool = True, prefetch: bool = True, codec: str = "lz4",
+                  progress: bool = True, prefetch: bool = True, codec: str = "blosc",
                   follow_symlinks: bool = False, allow_empty: bool = False,
                   steps: str = "record") -> IngestReport:
     """Ingest every game under ``sources`` into dataset ``out``; returns the report, also written to
     ``out/ingest-report.json``.
-    ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller, slower to read).
+    ``codec``: of the dense arrays' chunks, "blosc" or "zstd" (smaller, slower to read).
     ``steps``: "record" (one step per terminal-output record) or "keypress" (one per logged key,
     the screen shown when it was pressed: NLE's convention); see ``convert.convert_game``.
 

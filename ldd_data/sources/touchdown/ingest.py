@@ -174,12 +174,12 @@ def _read_lines(path: Path) -> list[tuple[int, str]]:
 
 def ingest_touchdown(paths: Iterable[str | os.PathLike], graph_dir: str | os.PathLike | TouchdownGraph,
                      out: str | os.PathLike, segmentation: str | os.PathLike | None = None,
-                     split: str | None = None, progress: bool = True, codec: str = "lz4",
+                     split: str | None = None, progress: bool = True, codec: str = "blosc",
                      allow_empty: bool = False) -> IngestReport:
     """Ingest every route of the JSON-lines files ``paths`` into dataset ``out``; returns the report
     (also written to ``out/ingest-report.json``). ``graph_dir``: the directory of ``nodes.txt`` and
     ``links.txt`` (or a loaded TouchdownGraph). ``split``: for all files; default from each file name.
-    ``codec``: of the dense arrays' chunks, "lz4" or "zstd" (smaller, slower to read).
+    ``codec``: of the dense arrays' chunks, "blosc" or "zstd" (smaller, slower to read).
     A file with no route in it gets an ``ignored`` entry and a warning, and fails the run unless
     ``allow_empty``."""
     from tqdm import tqdm
