@@ -131,11 +131,18 @@ def info(dataset):
 @main.command()
 @click.argument("dataset")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def stats(dataset, as_json):
+@click.option("--plot", type=click.Path(dir_okay=False), default=None,
+              help="Also draw OUT.png (or .svg): episode lengths, per-split counts, top tokens.")
+def stats(dataset, as_json, plot):
     """Counts, episode lengths, per-field statistics and bytes on disk."""
     from .stats import dataset_stats, format_stats
+    if plot and not plot.lower().endswith((".png", ".svg")):
+        raise click.BadParameter(f"{plot}: a .png or .svg file", param_hint="--plot")
     s = dataset_stats(_open(dataset))
     click.echo(json.dumps(s, ensure_ascii=False) if as_json else format_stats(s))
+    if plot:
+        from .stats_plot import plot_stats
+        click.echo(f"wrote {plot_stats(s, plot)}", err=as_json)
 
 
 @main.command()
@@ -163,16 +170,46 @@ def validate(dataset, no_checksums):
 @click.option("--episode", "episode_id", type=int, required=True, help="Episode id.")
 @click.option("--step", type=click.IntRange(min=0), default=0, show_default=True,
               help="Step within the episode.")
-def show(dataset, episode_id, step):
+@click.option("--png", type=click.Path(dir_okay=False), default=None,
+              help="Also draw the step into this PNG file (as `render` does).")
+def show(dataset, episode_id, step, png):
     """Print one step: screens and grids as text, then its language fields."""
     from .show import render_step
     ds = _open(dataset)
     try:
         click.echo(render_step(ds, episode_id, step))
+        if png:
+            from .render import render as draw
+            click.echo(f"wrote {draw(ds, episode_id, png, steps=str(step))['path']}")
     except (KeyError, IndexError) as e:
         raise click.ClickException(str(e.args[0] if e.args else e)) from None
     except ValueError as e:  # a damaged shard the format layer reports as such
         raise click.ClickException(f"{dataset}: {e}") from None
+
+
+@main.command()
+@click.argument("dataset")
+@click.option("--episode", "episode_id", type=int, required=True, help="Episode id.")
+@click.option("--steps", default=None, help="A:B (B excluded), A: (to the end) or A; default: step 0.")
+@click.option("--out", required=True, type=click.Path(dir_okay=False),
+              help="FILE.png (one step), FILE.gif or FILE.mp4 (one frame per step; mp4 needs ldd[video]).")
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=4.0, show_default=True,
+              help="Frames per second of a GIF or MP4.")
+@click.option("--font-size", type=click.IntRange(min=6, max=48), default=14, show_default=True,
+              help="Terminal font size in points (a cell is about 0.6 x 1.2 of it in pixels).")
+def render(dataset, episode_id, steps, out, fps, font_size):
+    """Draw steps of an episode: NetHack screens as a terminal shows them, grids as coloured cells
+    with a legend, the language fields as a caption."""
+    from .render import render as draw
+    ds = _open(dataset)
+    try:
+        r = draw(ds, episode_id, out, steps=steps, fps=fps, size=font_size)
+    except (KeyError, IndexError) as e:
+        raise click.ClickException(str(e.args[0] if e.args else e)) from None
+    except ValueError as e:
+        raise click.ClickException(str(e)) from None
+    click.echo(f"{r['path']}: {r['frames']} frame{'s' if r['frames'] != 1 else ''} "
+               f"(steps {r['steps'][0]}..{r['steps'][1] - 1}), {r['width']}x{r['height']} pixels")
 
 
 @main.command("export-hf")

@@ -25,6 +25,34 @@ def render_grid(a: np.ndarray, as_text: bool) -> list[str]:
     return [np.array2string(a, threshold=200)]
 
 
+KEY_NAMES = {8: "BS", 9: "TAB", 10: "LF", 13: "CR", 27: "ESC", 32: "SPACE", 127: "DEL"}
+
+
+def key_name(code: int) -> str:
+    """A keypress byte as a person would name it: ``','``, ``'k'``, ``^D``, ``ESC``, ``M-a``."""
+    if code in KEY_NAMES:
+        return KEY_NAMES[code]
+    if 32 < code < 127:
+        return repr(chr(code))
+    if 0 <= code < 32:
+        return "^" + chr(code + 64)
+    if 128 <= code < 256:  # NetHack's meta keys (M-x is x with the high bit set)
+        return "M-" + key_name(code - 128).strip("'")
+    return "?"
+
+
+def keypress_actions(ds: Dataset) -> bool:
+    """True when the dataset's actions are keypress bytes (NetHack: a terminal, or said so)."""
+    spec = {f.name: f for f in ds.fields}
+    action = spec.get("action")
+    return "tty_chars" in spec or (action is not None and "keypress" in (action.description or ""))
+
+
+def action_text(ds: Dataset, code: int) -> str:
+    """``44 (',')`` for a NetHack key, else the number."""
+    return f"{code} ({key_name(code)})" if keypress_actions(ds) and code >= 0 else str(code)
+
+
 def render_step(ds: Dataset, episode_id: int, t: int) -> str:
     info = ds.episode_info(episode_id)
     step = ds.window(episode_id, t, 1)
@@ -47,7 +75,9 @@ def render_step(ds: Dataset, episode_id: int, t: int) -> str:
             else:
                 L.append(f"{f.name}: {a.tolist()}")
         elif f.kind == "action":
-            L.append(f"action: {raw['action']} (source: {raw['action_source']})")
+            a = raw["action"]
+            shown = action_text(ds, int(a)) if a is not None else a
+            L.append(f"action: {shown} (source: {raw['action_source']})")
         else:
             L.append(f"{f.name}: {raw[f.name]!r}")
     L.append(f"done: {raw['done']}  reward: {raw['reward']}  timestamp: {raw['timestamp']}")

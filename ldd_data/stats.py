@@ -26,8 +26,10 @@ def length_distribution(lengths: np.ndarray) -> dict[str, Any]:
     if lengths.size == 0:
         return {"count": 0}
     q = np.percentile(lengths, [10, 50, 90, 99])
-    edges = np.unique(np.logspace(0, np.log10(max(lengths.max(), 1)) + 1e-9, 9).astype(np.int64))
-    hist, edges = np.histogram(lengths, bins=np.append(edges, edges[-1] + 1) if edges.size == 1 else edges)
+    # log-spaced bins from the shortest episode to one past the longest: [from, to) each
+    lo, hi = max(int(lengths.min()), 1), int(lengths.max())
+    edges = np.unique(np.round(np.geomspace(lo, hi + 1, 9)).astype(np.int64))
+    hist, edges = np.histogram(lengths, bins=edges)
     return {"count": int(lengths.size), "min": int(lengths.min()), "max": int(lengths.max()),
             "mean": float(lengths.mean()), "p10": float(q[0]), "median": float(q[1]), "p90": float(q[2]),
             "p99": float(q[3]),
@@ -49,6 +51,11 @@ def dataset_stats(ds: Dataset) -> dict[str, Any]:
     }
 
 
+def plural(n: int, word: str) -> str:
+    """``1 episode``, ``2 episodes``."""
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
 def _symbol(v: int, spec_name: str) -> str:
     if "char" in spec_name and 32 <= v < 127:
         return repr(chr(v))
@@ -56,19 +63,20 @@ def _symbol(v: int, spec_name: str) -> str:
 
 
 def format_stats(s: dict[str, Any], top: int = 10) -> str:
-    L = [f"dataset {s['name']} (format {s['format_version']}): {s['episodes']} episodes, {s['steps']} steps, "
-         f"{s['source_files']} source files, {s['bytes_on_disk']['total'] / 1e6:.2f} MB on disk "
+    L = [f"dataset {s['name']} (format {s['format_version']}): {plural(s['episodes'], 'episode')}, "
+         f"{plural(s['steps'], 'step')}, {plural(s['source_files'], 'source file')},"
+         f" {s['bytes_on_disk']['total'] / 1e6:.2f} MB on disk "
          f"(parquet {s['bytes_on_disk']['parquet'] / 1e6:.2f}, zarr {s['bytes_on_disk']['zarr'] / 1e6:.2f})"]
     for key in ("splits", "sources"):
         L.append(f"{key}:")
         for k, v in sorted(s[key].items()):
-            L.append(f"  {k:<32} {v['episodes']:>9} episodes {v['steps']:>12} steps")
+            L.append(f"  {k:<32} {plural(v['episodes'], 'episode'):>18} {plural(v['steps'], 'step'):>18}")
     el = s["episode_length"]
     if el.get("count"):
         L.append(f"episode length: min {el['min']}  p10 {el['p10']:.0f}  median {el['median']:.0f}  "
                  f"mean {el['mean']:.1f}  p90 {el['p90']:.0f}  p99 {el['p99']:.0f}  max {el['max']}")
         for h in (h for h in el["histogram"] if h["episodes"]):
-            L.append(f"  [{h['from']:>7}, {h['to']:>7})  {h['episodes']}")
+            L.append(f"  [{h['from']:>7}, {h['to']:>7})  {plural(h['episodes'], 'episode')}")
     for name, ls in s.get("label_sets", {}).items():
         conf = f"{ls['mean_confidence']:.3f}" if ls.get("mean_confidence") is not None else "-"
         cover = "" if ls["shards"] is None else f", {ls['shards']} of {ls['of']} shards"

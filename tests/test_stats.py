@@ -66,3 +66,25 @@ def test_stats_cli_json_and_text(known):
     assert "2 episodes, 5 steps" in r.output
     assert ("msg              text  non-empty 60.0% of 5  tokens 6  vocab 3  "
             "top: hello:3, world:2, there:1") in r.output
+
+
+def test_histogram_starts_at_the_shortest_episode_and_counts_read_right(known, tmp_path):
+    s = dataset_stats(ldd_data.open(known))
+    hist = s["episode_length"]["histogram"]
+    assert hist[0]["from"] == 2 and hist[-1]["to"] == 4  # lengths 2 and 3: no bin below the minimum
+    assert sum(h["episodes"] for h in hist) == 2
+    r = CliRunner().invoke(main, ["stats", str(known)])
+    assert "train" in r.output and "1 episode " in r.output and "1 episodes" not in r.output
+    assert "0 source files" in r.output
+
+
+def test_stats_plot(known, tmp_path):
+    from PIL import Image
+    out = tmp_path / "stats.png"
+    r = CliRunner().invoke(main, ["stats", str(known), "--plot", str(out)])
+    assert r.exit_code == 0, r.output
+    assert r.output.strip().endswith(f"wrote {out}")
+    with Image.open(out) as im:
+        assert im.format == "PNG" and im.size[0] == 1100  # 11 inches at 100 dpi
+    r = CliRunner().invoke(main, ["stats", str(known), "--plot", str(tmp_path / "stats.bmp")])
+    assert r.exit_code == 2 and "stats.bmp: a .png or .svg file" in r.output
