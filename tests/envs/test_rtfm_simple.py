@@ -154,3 +154,17 @@ def test_words_vocabulary_covers_the_text_and_is_in_the_field():
     assert len(set(R.WORDS)) == len(R.WORDS) and R.WORDS[0] == "<pad>"
     assert CELL_WORDS_FIELD.description.split(WORDS_MARK)[1].split() == list(R.WORDS)
     assert np.array_equal(R.cell_words(env._obs()["symbols"]), env._obs()["cell_words"])
+
+
+def test_recorded_dataset_has_the_cell_words(tmp_path):
+    import ldd_data
+    from ldd_envs.rollouts import ingest_rollouts
+    r = ingest_rollouts("rtfm-simple-v0", tmp_path / "ds", 4, policy="random", split="dev", progress=False)
+    assert r["summary"]["win_rate"] is not None
+    ds = ldd_data.open(tmp_path / "ds")
+    spec = {f.name: f for f in ds.fields}["cell_words"]
+    assert (spec.dtype, spec.shape) == ("uint8", (6, 6, R.NAME_TOKENS))
+    assert spec.description.split(WORDS_MARK)[1].split() == list(R.WORDS)
+    steps = ds.steps(0, ds.num_steps, ["symbols", "cell_words"])
+    assert ds.num_steps > 8 and np.array_equal(steps["cell_words"], R.cell_words(steps["symbols"]))
+    assert set(ds.episodes["split"].to_pylist()) == {"dev"}
