@@ -53,6 +53,7 @@ FORWARD, LEFT, RIGHT, STOP = range(4)
 ACTION_NAMES = ("forward", "left", "right", "stop")
 SPLITS = ("train", "dev", "test")
 WHERE = "docs/touchdown.md"
+VIEW_CACHE = 20_000   # views kept per environment (~45 MB at most)
 _GRAPHS: dict[str, TouchdownGraph] = {}   # resolved graph folder -> graph: every env of a process shares it
 
 
@@ -127,6 +128,7 @@ class SymTouchdownEnv(LddEnv):
             "segmentation": gym.spaces.Box(0, 255, (rows, 47), np.uint8),
             "action_mask": gym.spaces.Box(0, 1, (len(ACTION_NAMES),), bool),
         })
+        self._views: dict[tuple[str, float], tuple[np.ndarray, str]] = {}
         self._done = True
 
     # ------------------------------------------------------------------ graph moves
@@ -200,16 +202,29 @@ class SymTouchdownEnv(LddEnv):
         self._done = terminated or truncated
         return self._obs(), float(reward), terminated, truncated, self._info()
 
+    def _view(self, yaw: float) -> tuple[np.ndarray, str]:
+        """The view facing the heading and its caption, kept per (panorama, heading): reading a map
+        out of the .npz and captioning it cost ~2 ms, and agents turn back and forth."""
+        key = (self.panoid, self.heading)
+        hit = self._views.get(key)
+        if hit is None:
+            view = view_window(self.maps.get(self.panoid), self.heading, yaw)
+            view.flags.writeable = False
+            hit = self._views[key] = (view, caption(view))
+            if len(self._views) > VIEW_CACHE:
+                self._views.pop(next(iter(self._views)))
+        return hit
+
     def _obs(self) -> dict[str, Any]:
         i = self.graph.index[self.panoid]
         yaw = float(self.graph.yaw[i])
-        view = view_window(self.maps.get(self.panoid), self.heading, yaw)
+        view, text = self._view(yaw)
         mask = np.ones(len(ACTION_NAMES), bool)
         mask[FORWARD] = self._ahead() is not None
         mask[LEFT] = mask[RIGHT] = len(self._links(self.panoid)) > 1
         return {"panoid": self.panoid, "heading": np.float32(self.heading), "yaw": np.float32(yaw),
-                "lat": float(self.graph.lat[i]), "lng": float(self.graph.lng[i]), "segmentation": view,
-                "caption": caption(view), "instruction": self.instruction, "action_mask": mask}
+                "lat": float(self.graph.lat[i]), "lng": float(self.graph.lng[i]), "segmentation": view.copy(),
+                "caption": text, "instruction": self.instruction, "action_mask": mask}
 
     def _info(self) -> dict[str, Any]:
         info = {"won": self.won, "lost": self.lost, "reason": self.reason, "steps": self.t,

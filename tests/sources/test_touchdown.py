@@ -107,6 +107,28 @@ def test_shortest_paths_on_walks_are_consistent(graph):
     assert d[g.index[t]] == 0 and np.isfinite(d).sum() > 29000
 
 
+def test_array_bfs_and_astar_equal_the_plain_searches(graph):
+    """The level-by-level BFS equals a queue BFS over the in-links, and the single-pair A* in metres
+    equals the full Dijkstra, on the real graph."""
+    from collections import deque
+    g, rng = graph, np.random.default_rng(7)
+    for _ in range(3):
+        t = int(rng.integers(len(g)))
+        ref = np.full(len(g), np.inf)
+        ref[t], q = 0.0, deque([t])
+        while q:
+            v = q.popleft()
+            for u in g._in[v]:
+                if ref[u] == np.inf:
+                    ref[u] = ref[v] + 1
+                    q.append(u)
+        np.testing.assert_array_equal(g._bfs(t), ref)
+    target = g.panoids[int(rng.integers(len(g)))]
+    full = g._dijkstra(g.index[target])
+    for i in rng.integers(len(g), size=20):
+        assert g._astar_m(int(i), g.index[target]) == pytest.approx(full[i], rel=1e-9, abs=1e-6)
+
+
 def test_small_graph_exact_distances_and_direction(tmp_path):
     # a -> b -> c -> d along a meridian (0.001 deg apart), a <-> d directly is missing; e isolated.
     (tmp_path / "nodes.txt").write_text("a,0,0.000,0\nb,0,0.001,0\nc,0,0.002,0\nd,0,0.003,0\ne,0,1,1\n")

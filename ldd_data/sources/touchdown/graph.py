@@ -20,11 +20,13 @@ import hashlib
 import heapq
 import math
 import os
-from collections import OrderedDict, deque
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from ...jit import njit
 
 EARTH_RADIUS_M = 6_371_008.8  # mean Earth radius (IUGG), metres
 METRICS = ("hops", "metres")
@@ -173,7 +175,11 @@ class TouchdownGraph:
         return dist
 
     def distance(self, a: str, b: str, metric: str = "hops") -> float:
-        """Shortest-path distance from ``a`` to ``b`` along links (``inf`` if unreachable)."""
+        """Shortest-path distance from ``a`` to ``b`` along links (``inf`` if unreachable). In metres
+        without every distance to ``b`` cached, one A* search (the straight-line distance is a lower
+        bound of every path's length): milliseconds where ``distances_to`` takes a second."""
+        if metric == "metres" and (self._i(b), metric) not in self._cache:
+            return self._astar_m(self._i(a), self._i(b))
         return float(self.distances_to(b, metric)[self._i(a)])
 
     def shortest_path(self, a: str, b: str, metric: str = "hops") -> list[str]:
@@ -197,19 +203,40 @@ class TouchdownGraph:
     def _edge_m(self, i: int, j: int) -> float:
         return haversine_m(self.lat[i], self.lng[i], self.lat[j], self.lng[j])
 
+    def _in_csr(self) -> tuple[np.ndarray, np.ndarray]:
+        """The in-links as CSR arrays (``indptr``, ``indices``), made once."""
+        if getattr(self, "_csr", None) is None:
+            lens = np.array([len(x) for x in self._in], dtype=np.int64)
+            indptr = np.concatenate([[0], np.cumsum(lens)])
+            indices = np.array([u for x in self._in for u in x], dtype=np.int64)
+            self._csr = (indptr, indices)
+        return self._csr
+
     def _bfs(self, t: int) -> np.ndarray:
-        dist = np.full(len(self), np.inf)
-        dist[t] = 0.0
-        q = deque([t])
-        inn = self._in
-        while q:
-            v = q.popleft()
-            d = dist[v] + 1.0
-            for u in inn[v]:
-                if dist[u] == np.inf:
-                    dist[u] = d
-                    q.append(u)
-        return dist
+        # over CSR arrays, compiled: ~1 ms on the 29,641-panorama graph where a queue of Python
+        # lists took ~0.25 s, which an environment paid at every reset to a new goal
+        indptr, indices = self._in_csr()
+        return _bfs_csr(indptr, indices, t, len(self))
+
+    def _astar_m(self, a: int, b: int) -> float:
+        lat, lng = self.lat, self.lng
+
+        def h(u: int) -> float:
+            return haversine_m(lat[u], lng[u], lat[b], lng[b])
+        best = {a: 0.0}
+        heap = [(h(a), 0.0, a)]
+        while heap:
+            _, g, v = heapq.heappop(heap)
+            if v == b:
+                return g
+            if g > best[v]:
+                continue
+            for u in self._out[v]:
+                ng = g + haversine_m(lat[v], lng[v], lat[u], lng[u])
+                if ng < best.get(u, math.inf):
+                    best[u] = ng
+                    heapq.heappush(heap, (ng + h(u), ng, u))
+        return math.inf
 
     def _dijkstra(self, t: int) -> np.ndarray:
         n = len(self)
@@ -227,3 +254,24 @@ class TouchdownGraph:
                     dist[u] = nd
                     heapq.heappush(heap, (nd, u))
         return np.array(dist, dtype=np.float64)
+
+
+@njit
+def _bfs_csr(indptr: np.ndarray, indices: np.ndarray, t: int, n: int) -> np.ndarray:
+    """Hops from every node to ``t`` along links (``indices[indptr[v]:indptr[v + 1]]``: the nodes with
+    a link into ``v``); ``inf`` where ``t`` cannot be reached."""
+    dist = np.full(n, np.inf)
+    queue = np.empty(n, np.int64)
+    dist[t] = 0.0
+    queue[0] = t
+    head, tail = 0, 1
+    while head < tail:
+        v = queue[head]
+        head += 1
+        for k in range(indptr[v], indptr[v + 1]):
+            u = indices[k]
+            if dist[u] == np.inf:
+                dist[u] = dist[v] + 1.0
+                queue[tail] = u
+                tail += 1
+    return dist
