@@ -5,7 +5,9 @@
 Each environment is stepped by its random policy (resetting at episode ends) for --steps steps; the
 RTFM ids (today's rtfm-s1/s2, the new rtfm-simple-v0, each with and without the cell_words observation
 where it differs from the default) in 3 interleaved rounds, median, with the ratios simple/s1 and
-s1+words/s1;
+s1+words/s1; the Messenger ids likewise (today's messenger-stage1/2 against the -upstream ids, stage 2
+with the original level files and crowd text from ../shared/data/messenger when present), ratios
+upstream/today's; symtouchdown-v0 on the real street graph with synthetic segmentation maps;
 NetHack is also stepped raw (``gymnasium.make("NetHackChallenge-v0")``, the same observation keys,
 random actions) in the same run, and the ratio wrapper/raw is printed. Last line: one JSON object.
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -53,6 +56,34 @@ def bench_rtfm(steps: int, rounds: int = 3) -> dict[str, float]:
     return res
 
 
+# Messenger: (row, env id, arguments); "+files" rows read ../shared/data/messenger (crowd text, level files)
+MESSENGER_DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "messenger"
+MESSENGER_ROWS = (("messenger-stage1", "messenger-stage1", {}),
+                  ("messenger-stage1-upstream", "messenger-stage1-upstream", {}),
+                  ("messenger-stage2", "messenger-stage2", {}),
+                  ("messenger-stage2+files", "messenger-stage2", {"text_path": str(MESSENGER_DATA)}),
+                  ("messenger-stage2-upstream+files", "messenger-stage2-upstream",
+                   {"text_path": str(MESSENGER_DATA)}))
+
+
+def bench_messenger(steps: int, rounds: int = 3) -> dict[str, float]:
+    rows = [r for r in MESSENGER_ROWS if "+files" not in r[0] or (MESSENGER_DATA / "vgdl").is_dir()]
+    if len(rows) < len(MESSENGER_ROWS):
+        print(f"(no level files at {MESSENGER_DATA}: the +files rows are left out)")
+    runs: dict[str, list[float]] = {name: [] for name, _, _ in rows}
+    for _, env_id, kw in rows:
+        bench_env(env_id, min(500, steps), **kw)  # warm up
+    for _ in range(rounds):
+        for name, env_id, kw in rows:
+            runs[name].append(bench_env(env_id, steps, **kw))
+    res = {name: float(np.median(v)) for name, v in runs.items()}
+    res["ratio_messenger_s1_upstream_vs_s1"] = res["messenger-stage1-upstream"] / res["messenger-stage1"]
+    if "messenger-stage2-upstream+files" in res:
+        res["ratio_messenger_s2_upstream_vs_s2"] = (res["messenger-stage2-upstream+files"]
+                                                     / res["messenger-stage2+files"])
+    return res
+
+
 def bench_raw_nle(steps: int) -> float:
     import gymnasium as gym
     import nle  # noqa: F401
@@ -71,6 +102,40 @@ def bench_raw_nle(steps: int) -> float:
     return steps / dt
 
 
+TOUCHDOWN_GRAPH = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "touchdown"
+
+
+def bench_symtouchdown(steps: int) -> float | None:
+    """symtouchdown-v0 on the real street graph with synthetic maps (random class ids, one per panorama
+    within 8 links of 20 random-walk routes; the real maps are not shipped): None without the graph."""
+    import tempfile
+
+    from ldd_envs.touchdown import load_graph
+    if not (TOUCHDOWN_GRAPH / "nodes.txt").exists():
+        return None
+    g = load_graph(TOUCHDOWN_GRAPH)
+    rng = np.random.default_rng(0)
+    routes, near = [], set()
+    while len(routes) < 20:
+        path = [g.panoids[int(rng.integers(len(g)))]]
+        while len(path) < 6 and (nxt := [q for q in g.neighbours(path[-1]) if q not in path]):
+            path.append(nxt[int(rng.integers(len(nxt)))])
+        if len(path) == 6:
+            routes.append({"route_id": len(routes), "navigation_text": "go on", "route_panoids": path})
+            frontier = set(path)
+            for _ in range(8):
+                frontier = {q for p in frontier for q in g.neighbours(p)} - near
+                near |= frontier
+            near |= set(path)
+    with tempfile.TemporaryDirectory() as d:
+        (Path(d) / "train.json").write_text("".join(json.dumps(r) + "\n" for r in routes))
+        np.savez(Path(d) / "maps.npz", **{p: rng.integers(0, 19, (47, 128)).astype(np.uint8) for p in near})
+        kw = {"routes": d, "graph": str(TOUCHDOWN_GRAPH), "segmentation": str(Path(d) / "maps.npz"),
+              "max_steps": 8}
+        bench_env("symtouchdown-v0", min(500, steps), **kw)
+        return bench_env("symtouchdown-v0", steps, **kw)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000)
@@ -82,12 +147,21 @@ def main():
         print(f"{name:<24}{v:>12,.0f} steps/s" if not name.startswith("ratio") else f"{name:<24}{v:>12.2f}",
               flush=True)
     res.update(rtfm)
+    messenger = bench_messenger(args.steps)
+    for name, v in messenger.items():
+        print(f"{name:<32}{v:>12,.0f} steps/s" if not name.startswith("ratio") else f"{name:<32}{v:>12.2f}",
+              flush=True)
+    res.update(messenger)
     for env_id in ldd_envs.env_ids():
-        if env_id.startswith("rtfm-"):
-            continue  # measured above
+        if env_id.startswith(("rtfm-", "messenger-", "symtouchdown")):
+            continue  # measured above, or below with its own data
         bench_env(env_id, min(500, args.steps))  # warm up (imports, compiled kernels)
         res[env_id] = bench_env(env_id, args.steps)
         print(f"{env_id:<24}{res[env_id]:>12,.0f} steps/s", flush=True)
+    td = bench_symtouchdown(args.steps)
+    if td is not None:
+        res["symtouchdown-v0"] = td
+        print(f"{'symtouchdown-v0':<24}{td:>12,.0f} steps/s (synthetic maps)", flush=True)
     bench_raw_nle(500)
     res["nle_raw"] = bench_raw_nle(args.steps)
     print(f"{'nle_raw':<24}{res['nle_raw']:>12,.0f} steps/s")
