@@ -31,13 +31,14 @@ def _project_errors() -> tuple[type[BaseException], ...]:
     from .sources.alfworld.alfred import AlfredError
     from .sources.alfworld.record import AlfworldUnavailable
     from .sources.alfworld.traces import TraceError
+    from .sources.nethack.nld import NldError
     from .sources.nethack.xlogfile import XlogfileError
     from .sources.touchdown.graph import GraphError
     from .sources.touchdown.ingest import RouteError
     from .sources.touchdown.views import SegmentationError
     from .sources.ttyrec.container import TtyrecError
     return (DatasetError, SchemaError, AlfredError, AlfworldUnavailable, TraceError, XlogfileError,
-            GraphError, RouteError, SegmentationError, TtyrecError)
+            GraphError, RouteError, SegmentationError, TtyrecError, NldError)
 
 
 def os_error_message(e: OSError, where: str | None = None) -> str:
@@ -303,6 +304,31 @@ def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, steps, a
     report = recordings.ingest_ttyrec(sources, out, workers=workers, engine=engine, split=split, salt=salt,
                                       progress=True, prefetch=prefetch, codec=codec,
                                       follow_symlinks=follow_symlinks, allow_empty=allow_empty, steps=steps)
+    report_and_exit(report, out)
+
+
+@ingest.command("nld")
+@click.argument("db", type=click.Path(exists=True, dir_okay=False))
+@click.option("--out", required=True, type=OUT_DIR, help="Dataset directory (created, or resumed).")
+@click.option("--dataset", "nld_dataset", default=None,
+              help="Dataset name in the database (default: its only one).")
+@click.option("--root", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Where the recordings are (default: the root the database records).")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Parallel worker processes.")
+@click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True)
+@click.option("--split", default="train", show_default=True, callback=check_split)
+@click.option("--salt", default="ldd", show_default=True, help="Salt of the player-name pseudonyms.")
+@click.option("--steps", type=click.Choice(["record", "keypress"]), default="record", show_default=True,
+              help="As for `ingest ttyrec`.")
+@codec_option
+def ingest_nld(db, out, nld_dataset, root, workers, engine, split, salt, steps, codec):
+    """The games of an nle.dataset database (ttyrecs.db of NLD-AA / NLD-NAO, as nle.dataset.populate_db
+    makes it) into a dataset, reading the files where they are: the episodes `ingest ttyrec` makes of
+    the same files. Writes OUT/ingest-report.json."""
+    from .sources.nethack.nld import ingest_nld as run
+    report = run(db, out, dataset=nld_dataset, root=root, workers=workers, engine=engine, split=split,
+                 salt=salt, steps=steps, codec=codec, progress=True)
     report_and_exit(report, out)
 
 

@@ -186,6 +186,15 @@ def _directory(root: Path, files: list[Path], found: Inputs) -> None:
         games = _altorg_dir(root, files, found)
     else:
         games = []
+        # NLE writes a folder per run (nle_data/<run>/nle.<pid>.*): each such folder below is an NLE
+        # directory (parts named relative to the root given, as an nle.dataset database names them)
+        below: dict[Path, list[Path]] = defaultdict(list)
+        for p in files:
+            if p.parent != root:
+                below[p.parent].append(p)
+        for d in sorted(below):
+            if any(NLE_NAME_RE.match(p.name) for p in below[d]):
+                games += _nle_dir(root, below[d], found.problems)
     claimed = {p for g in games for p in g.parts} | {Path(e["source"]) for e in found.ignored}
     for p in files:
         if p in claimed or COMPANION_RE.match(p.name):

@@ -26,7 +26,7 @@ from ...format.writer import TrajectoryWriter
 from ..report import REPORT, IngestReport, stopped
 from ..ttyrec import container
 from .convert import STEPS, convert_game
-from .layout import GameFiles, find_inputs
+from .layout import GameFiles, Inputs, find_inputs
 from .ray_engine import run_ray
 from .screen import NETHACK_TTY_FIELDS
 
@@ -51,7 +51,7 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
                   engine: str = "local", split: str = "train", salt: str = "ldd",
                   progress: bool = True, prefetch: bool = True, codec: str = "blosc",
                   follow_symlinks: bool = False, allow_empty: bool = False,
-                  steps: str = "record") -> IngestReport:
+                  steps: str = "record", inputs: Inputs | None = None) -> IngestReport:
     """Ingest every game under ``sources`` into dataset ``out``; returns the report, also written to
     ``out/ingest-report.json``.
     ``codec``: of the dense arrays' chunks, "blosc" or "zstd" (smaller, slower to read).
@@ -68,7 +68,8 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
         raise ValueError(f"steps {steps!r}: use one of {', '.join(STEPS)}")
     out = Path(out)
     t0 = time.perf_counter()
-    found = find_inputs(list(sources), follow_symlinks)
+    # ``inputs``: games found elsewhere (``ingest nld`` reads them from an nle.dataset database)
+    found = inputs if inputs is not None else find_inputs(list(sources), follow_symlinks)
     games, problems = found.games, found.problems
     out.mkdir(parents=True, exist_ok=True)
     entries: list[dict[str, Any]] = list(found.ignored)
