@@ -9,7 +9,10 @@ s1+words/s1; the Messenger ids likewise (today's messenger-stage1/2 against the 
 with the original level files and crowd text from ../shared/data/messenger when present), ratios
 upstream/today's; symtouchdown-v0 on the real street graph with synthetic segmentation maps;
 NetHack is also stepped raw (``gymnasium.make("NetHackChallenge-v0")``, the same observation keys,
-random actions) in the same run, and the ratio wrapper/raw is printed. Last line: one JSON object.
+random actions) in interleaved rounds with our wrapper stepped the same way (its language is read
+lazily: an agent of the screen alone never pays for it), with every field read at every step, and
+driven by our random policy like the rows above; the ratios wrapper/raw are printed
+(``--nethack-only``: these rows alone). Last line: one JSON object.
 """
 from __future__ import annotations
 
@@ -105,6 +108,48 @@ def bench_raw_nle(steps: int) -> float:
 TOUCHDOWN_GRAPH = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "touchdown"
 
 
+def bench_nethack_wrapper(steps: int, read_all: bool = False) -> float:
+    """Our wrapper stepped exactly as bench_raw_nle steps NLE (the same random action choice), so
+    the difference is the wrapper's; ``read_all``: every field of every observation is read."""
+    import ldd_envs
+    from ldd_envs.nethack import Observation
+    env = ldd_envs.make("nethack")
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset()
+    n = env.action_space.n
+    t = time.perf_counter()
+    for _ in range(steps):
+        if read_all:
+            for k in Observation.KEYS:
+                obs[k]
+        obs, _, term, trunc, _ = env.step(int(rng.integers(n)))
+        if term or trunc:
+            obs, _ = env.reset()
+    dt = time.perf_counter() - t
+    env.close()
+    return steps / dt
+
+
+def bench_nethack(steps: int, rounds: int = 3) -> dict[str, float]:
+    """Raw NLE against our wrapper: stepped as raw NLE is (its language read lazily, so here
+    never), with every field read at every step, and driven by our random policy as the other
+    environments are; interleaved rounds, median of each."""
+    runs: dict[str, list[float]] = {"nethack": [], "nethack_same_actions": [], "nethack_all_fields_read": [],
+                                    "nle_raw": []}
+    bench_env("nethack", 500)  # warm up (imports, compiled kernels)
+    bench_raw_nle(500)
+    for _ in range(rounds):
+        runs["nle_raw"].append(bench_raw_nle(steps))
+        runs["nethack_same_actions"].append(bench_nethack_wrapper(steps))
+        runs["nethack_all_fields_read"].append(bench_nethack_wrapper(steps, read_all=True))
+        runs["nethack"].append(bench_env("nethack", steps))
+    res = {k: float(np.median(v)) for k, v in runs.items()}
+    res["ratio_nethack_wrapper_vs_raw"] = res["nethack_same_actions"] / res["nle_raw"]
+    res["ratio_nethack_all_fields_vs_raw"] = res["nethack_all_fields_read"] / res["nle_raw"]
+    res["ratio_nethack_random_policy_vs_raw"] = res["nethack"] / res["nle_raw"]
+    return res
+
+
 def bench_symtouchdown(steps: int) -> float | None:
     """symtouchdown-v0 on the real street graph with synthetic maps (random class ids, one per panorama
     within 8 links of 20 random-walk routes; the real maps are not shipped): None without the graph."""
@@ -136,12 +181,27 @@ def bench_symtouchdown(steps: int) -> float | None:
         return bench_env("symtouchdown-v0", steps, **kw)
 
 
+def report_nethack(steps: int) -> dict[str, float]:
+    nh = bench_nethack(steps)
+    for name in ("nle_raw", "nethack_same_actions", "nethack_all_fields_read", "nethack"):
+        print(f"{name:<24}{nh[name]:>12,.0f} steps/s")
+    print(f"NetHack wrapper / raw NLE: {nh['ratio_nethack_wrapper_vs_raw']:.2f} (every field read: "
+          f"{nh['ratio_nethack_all_fields_vs_raw']:.2f}; with our random policy's own cost: "
+          f"{nh['ratio_nethack_random_policy_vs_raw']:.2f})", flush=True)
+    return nh
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--nethack-only", action="store_true", help="only the NetHack rows")
     args = ap.parse_args()
     import ldd_envs
     res = {}
+    if args.nethack_only:
+        res.update(report_nethack(args.steps))
+        print(json.dumps({k: round(v, 4) for k, v in res.items()}))
+        return
     rtfm = bench_rtfm(args.steps)
     for name, v in rtfm.items():
         print(f"{name:<24}{v:>12,.0f} steps/s" if not name.startswith("ratio") else f"{name:<24}{v:>12.2f}",
@@ -153,7 +213,7 @@ def main():
               flush=True)
     res.update(messenger)
     for env_id in ldd_envs.env_ids():
-        if env_id.startswith(("rtfm-", "messenger-", "symtouchdown")):
+        if env_id.startswith(("rtfm-", "messenger-", "symtouchdown", "nethack")):
             continue  # measured above, or below with its own data
         bench_env(env_id, min(500, args.steps))  # warm up (imports, compiled kernels)
         res[env_id] = bench_env(env_id, args.steps)
@@ -162,12 +222,7 @@ def main():
     if td is not None:
         res["symtouchdown-v0"] = td
         print(f"{'symtouchdown-v0':<24}{td:>12,.0f} steps/s (synthetic maps)", flush=True)
-    bench_raw_nle(500)
-    res["nle_raw"] = bench_raw_nle(args.steps)
-    print(f"{'nle_raw':<24}{res['nle_raw']:>12,.0f} steps/s")
-    if "nethack" in res:
-        res["ratio_nethack_wrapper_vs_raw"] = res["nethack"] / res["nle_raw"]
-        print(f"NetHack wrapper / raw NLE: {res['ratio_nethack_wrapper_vs_raw']:.2f}")
+    res.update(report_nethack(args.steps))
     print(json.dumps({k: round(v, 4) for k, v in res.items()}))
 
 

@@ -1,26 +1,94 @@
 """NetHack through NLE (``NetHackChallenge-v0``, human monk) with the observation of our datasets.
 
-The observation has exactly the per-step fields of a dataset ingested from ttyrec recordings
-(``ldd_data.sources.nethack.screen.NETHACK_TTY_FIELDS``: tty chars, colours, cursor, message,
-status, overlay, parsed stats), read off the same 24x80 screen by the same functions, so a model
-pretrained on recordings runs on the environment unchanged. The action is the index into NLE's
-action list; ``info['key']`` and the ``action`` a dataset stores are the key byte, as in recordings.
-NetHackChallenge refuses seeds, so episodes are not reproducible (NLE's choice).
+The observation (an ``Observation`` mapping) has exactly the per-step fields of a dataset ingested
+from ttyrec recordings (``ldd_data.sources.nethack.screen.NETHACK_TTY_FIELDS``: tty chars, colours,
+cursor, message, status, overlay, parsed stats), read off the same 24x80 screen by the same
+functions, so a model pretrained on recordings runs on the environment unchanged. The language
+fields are read when first asked for, each distinct status block and message row once
+(``Language``). The action is the index into NLE's action list; ``info['key']`` and the
+``action`` a dataset stores are the key byte, as in recordings. NetHackChallenge refuses seeds, so
+episodes are not reproducible (NLE's choice).
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from ldd_data.sources.nethack.kernels import window_candidates
 from ldd_data.sources.nethack.policy import CHARACTER, ENV_ID, WALK_KEYS, choose_action
-from ldd_data.sources.nethack.screen import NETHACK_TTY_FIELDS, message_line, overlay_text, status_lines
+from ldd_data.sources.nethack.screen import (NETHACK_TTY_FIELDS, message_line, overlay_text, status_lines,
+                                             window_edge)
 from ldd_data.sources.nethack.status import STAT_FIELDS, parse_status
-from ldd_data.sources.tty import COLS, ROWS
+from ldd_data.sources.tty import COLS, MESSAGE_ROW, ROWS, STATUS_ROW
 
 from .base import LddEnv, Policy
+
+
+_LANGUAGE = ("message", "status", "overlay") + STAT_FIELDS
+_MARKERS = (b"(end)", b"--More--", b" of ")  # one of them is on a window's last line
+
+
+class Language:
+    """Reads the language fields of screens, remembering what it read: most screens repeat the
+    status block and the message row of an earlier one, so each distinct one is parsed once
+    (keyed by its bytes), and windows are looked for only where a marker of a window's last
+    line is on the screen (a C-level bytes search). The same fields as ``language_fields``."""
+
+    def __init__(self, limit: int = 4096):
+        self.limit = limit
+        self.status: dict[bytes, dict[str, Any]] = {}
+        self.message: dict[bytes, str] = {}
+
+    def read(self, chars: np.ndarray) -> dict[str, Any]:
+        key = chars[STATUS_ROW:].tobytes()
+        status = self.status.get(key)
+        if status is None:
+            if len(self.status) >= self.limit:
+                self.status.clear()
+            text = status_lines(chars)
+            status = self.status[key] = {"status": text, **parse_status(text)}
+        below = chars[MESSAGE_ROW + 1:].tobytes()
+        edge = window_edge(chars) if any(m in below for m in _MARKERS) else None
+        if edge is None:
+            row = chars[MESSAGE_ROW].tobytes()
+            message = self.message.get(row)
+            if message is None:
+                if len(self.message) >= self.limit:
+                    self.message.clear()
+                message = self.message[row] = message_line(chars)
+            return {"message": message, "overlay": None, **status}
+        return {"message": message_line(chars), "overlay": overlay_text(chars), **status}
+
+
+class Observation(Mapping):
+    """One step's observation: the screen arrays at once, the language fields read from them the
+    first time one is asked for (an agent that reads only the screen never pays for them)."""
+
+    __slots__ = ("_language", "_values")
+    KEYS = ("tty_chars", "tty_colors", "tty_cursor", *_LANGUAGE, "action_mask")
+
+    def __init__(self, values: dict[str, Any], language: Language):
+        self._values, self._language = values, language
+
+    def __getitem__(self, key: str) -> Any:
+        v = self._values
+        if key not in v and key in _LANGUAGE:
+            v.update(self._language.read(v["tty_chars"]))
+        return v[key]
+
+    def __iter__(self):
+        return iter(self.KEYS)
+
+    def __len__(self) -> int:
+        return len(self.KEYS)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self.KEYS
+
+    def __repr__(self) -> str:
+        return f"Observation({dict(self)!r})"
 
 
 class NetHackEnv(LddEnv):
@@ -38,21 +106,13 @@ class NetHackEnv(LddEnv):
             "tty_colors": gym.spaces.Box(-127, 127, (ROWS, COLS), np.int8),
             "tty_cursor": gym.spaces.Box(0, 255, (2,), np.uint8)})
         self._mask = np.ones(len(self.keys), bool)
-        self._status_cache: dict[str, dict] = {}
+        self._language = Language()
         self._last = None
 
-    def _obs(self, o: dict[str, np.ndarray]) -> dict[str, Any]:
-        chars = o["tty_chars"].copy()  # NLE reuses its buffers
-        status = status_lines(chars)
-        stats = self._status_cache.get(status)
-        if stats is None:
-            if len(self._status_cache) > 4096:
-                self._status_cache.clear()
-            stats = self._status_cache[status] = parse_status(status)
-        obs = {"tty_chars": chars, "tty_colors": o["tty_colors"].copy(), "tty_cursor": o["tty_cursor"].copy(),
-               "message": message_line(chars), "status": status,
-               "overlay": overlay_text(chars) if window_candidates(chars[None])[0] else None,
-               **{k: stats[k] for k in STAT_FIELDS}, "action_mask": self._mask}
+    def _obs(self, o: dict[str, np.ndarray]) -> Observation:
+        # copies: NLE reuses its buffers
+        obs = Observation({"tty_chars": o["tty_chars"].copy(), "tty_colors": o["tty_colors"].copy(),
+                           "tty_cursor": o["tty_cursor"].copy(), "action_mask": self._mask}, self._language)
         self._last = obs
         return obs
 

@@ -59,3 +59,36 @@ def test_rollouts_resume_workers_and_actions(tmp_path):
     r = CliRunner().invoke(main, ["ingest", "rollouts", "--env", "nethack", "--policy", "clever",
                                   "--episodes", "1", "--out", str(tmp_path / "c")])
     assert r.exit_code == 1 and "policy 'clever'" in r.output and "walk" in r.output
+
+
+def test_lazy_language_equals_the_batch_reader_over_a_random_game():
+    """The observation reads its language only when asked, remembering status blocks and message
+    rows by their bytes; whatever it remembers, every field equals language_fields of the screen."""
+    env = ldd_envs.make("nethack")
+    policy = ldd_envs.make_policy("random", env, seed=4)
+    obs, _ = env.reset()
+    policy.reset(env, seed=4)
+    env._language.limit = 64  # the caches fill and are cleared many times
+    seen = []
+    for i in range(600):
+        if i % 3 == 0:  # left unread: its fields must still come right when read later
+            seen.append(obs)
+        else:
+            lang = language_fields(obs["tty_chars"][None])
+            assert {k: obs[k] for k in lang} == {k: v[0] for k, v in lang.items()}, i
+        obs, _, term, trunc, _ = env.step(policy.act(obs, env))
+        if term or trunc:
+            obs, _ = env.reset()
+    assert "message" not in seen[-1]._values  # never asked: never read
+    for o in seen:
+        lang = language_fields(o["tty_chars"][None])
+        assert {k: o[k] for k in lang} == {k: v[0] for k, v in lang.items()}
+    assert set(dict(seen[0])) == set(seen[0])
+    # a window over a stale message (random games do not always open one)
+    menu = seen[0]["tty_chars"].copy()
+    for r, text in ((0, "Weapons"), (1, "a - a dagger"), (2, "(end)")):
+        menu[r, 40:] = 32
+        menu[r, 40:40 + len(text)] = np.frombuffer(text.encode(), np.uint8)
+    got, want = env._language.read(menu), language_fields(menu[None])
+    assert got == {k: v[0] for k, v in want.items()} and got["overlay"] == "Weapons\na - a dagger"
+    env.close()
