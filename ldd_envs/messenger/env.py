@@ -42,6 +42,7 @@ naming the files, and ``game_pool`` which games the role assignment was drawn fr
 """
 from __future__ import annotations
 
+import re
 import string
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,6 +72,13 @@ SYMBOLS_DESCRIPTION = ("Messenger grid [y, x, channel], uint8 ids: channel 0 ent
                        "13 sword; 0 empty), channel 1 the agent without the message (15), channel 2 the "
                        "agent with the message (16)")
 FIELDS = [FieldSpec("symbols", "uint8", (H, W, 3), "grid", SYMBOLS_DESCRIPTION)] if FieldSpec else []
+# words per manual sentence, counted as ldd_train's tokenizer counts them (lower-cased \w+ runs), so a
+# model can cut the tokenised manual back into its sentences (the EMMA encoder does)
+SENTENCE_LEN_DESCRIPTION = ("Messenger manual: number of words (lower-cased \\w+ runs, the tokenizer's rule) "
+                            "of each of the 3 sentences, in the manual's order")
+SENTENCE_LEN = (FieldSpec("manual_sentence_len", "uint8", (3,), "scalar", SENTENCE_LEN_DESCRIPTION)
+                if FieldSpec else None)
+_WORD = re.compile(r"\w+")
 
 
 @dataclass
@@ -105,7 +113,8 @@ class MessengerEnv(LddEnv):
     ``max_steps`` (4 / 64), ``message_prob`` (stage 1), ``speed``, ``movement_types`` (stage 2),
     ``min_start_dist`` (stage 2), ``no_movement_p``, ``timeout_reward``, ``timeout_mode`` ("add",
     "replace"), ``levels_path`` (stage 2: a folder with ``stage_2/`` and ``stage_2_nd/``),
-    ``train_sampling`` ("uniform", "half"), ``manual_rule`` ("ours", "upstream"; stage 1).
+    ``train_sampling`` ("uniform", "half"), ``manual_rule`` ("ours", "upstream"; stage 1),
+    ``sentence_lengths`` (adds the field ``manual_sentence_len [3]``: words per manual sentence).
     """
 
     fields = FIELDS
@@ -116,7 +125,7 @@ class MessengerEnv(LddEnv):
                  speed: float = 0.5, movement_types: tuple[str, ...] = MOVEMENTS, min_start_dist: int = 3,
                  no_movement_p: float = 0.15, timeout_reward: float = -1.0, render_mode: str | None = "ansi",
                  timeout_mode: str = "add", levels_path: str | None = None, train_sampling: str = "uniform",
-                 manual_rule: str = "ours"):
+                 manual_rule: str = "ours", sentence_lengths: bool = False):
         if stage not in (1, 2):
             raise ValueError(f"stage {stage}: only stages 1 and 2 are implemented")
         if not set(movement_types) <= set(MOVEMENTS) or not movement_types:
@@ -135,6 +144,9 @@ class MessengerEnv(LddEnv):
         if levels_path is not None and stage != 2:
             raise ValueError("levels_path: the level files are stage-2 levels; stage 1 has fixed positions")
         self.timeout_mode, self.train_sampling, self.manual_rule = timeout_mode, train_sampling, manual_rule
+        self.sentence_lengths = sentence_lengths
+        if sentence_lengths and SENTENCE_LEN is not None:
+            self.fields = [*FIELDS, SENTENCE_LEN]
         if text_path is not None:
             tp = Path(text_path)
             if tp.is_dir():
@@ -160,6 +172,8 @@ class MessengerEnv(LddEnv):
             "manual": spaces.Text(max_length=4096, min_length=0, charset=string.printable + "’€™"),
             "action_mask": spaces.MultiBinary(len(ACTION_NAMES)),
         })
+        if sentence_lengths:
+            self.observation_space.spaces["manual_sentence_len"] = spaces.Box(0, 255, (3,), np.uint8)
         self.entities: list[Entity] = []
         self.agent = STAGE1_START
         self.has_message = False
@@ -215,6 +229,8 @@ class MessengerEnv(LddEnv):
         else:
             self.manual_sentences = make_manual(self.text, rng, self.game, movements)
         self.manual = " ".join(self.manual_sentences)
+        self._sentence_len = np.array([min(255, len(_WORD.findall(x.lower())))
+                                       for x in self.manual_sentences], np.uint8)
         self.t, self.done = 0, False
         self.last_info = self._info(None)
         return self._obs(), dict(self.last_info)
@@ -304,7 +320,10 @@ class MessengerEnv(LddEnv):
         return g
 
     def _obs(self) -> dict[str, Any]:
-        return {"symbols": self._symbols(), "manual": self.manual, "action_mask": self.action_mask()}
+        obs = {"symbols": self._symbols(), "manual": self.manual, "action_mask": self.action_mask()}
+        if self.sentence_lengths:
+            obs["manual_sentence_len"] = self._sentence_len
+        return obs
 
     def _info(self, reason: str | None) -> dict[str, Any]:
         won = reason in ("delivered", "message") if self.stage == 1 else reason == "delivered"

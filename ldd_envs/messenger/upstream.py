@@ -13,6 +13,9 @@ scripts of messenger-emma and language-dynamics-distillation), beside the ids re
   movement variants (``stage_2`` for train / val, ``stage_2_nd`` for test) come from it. Without them
   the generator of ``env.py`` is used and ``info["layout"]`` says ``generated``.
 
+They also give ``manual_sentence_len [3]`` (words per manual sentence, in the manual's order), so the
+EMMA encoder can cut the tokenised manual into upstream's list of sentences.
+
 Step limits stay those of messenger-emma's training scripts: 4 (stage 1, the script's default) and 64
 (``training/stage_2/stage_2.sh``). The LDD README ran both stages with ``--max_steps 10``: pass
 ``max_steps=10`` for that.
@@ -23,7 +26,7 @@ from pathlib import Path
 
 from .env import MessengerEnv
 
-UPSTREAM = {"timeout_mode": "replace", "train_sampling": "half"}
+UPSTREAM = {"timeout_mode": "replace", "train_sampling": "half", "sentence_lengths": True}
 
 
 def _levels_in(text_path) -> str | None:

@@ -13,9 +13,11 @@ The manual arrives in one of two layouts:
   Messenger manual joined into one text, punctuation dropped by the tokenizer): every token is a key,
   with the features of a bidirectional GRU over the whole manual, so a token's key carries its
   neighbourhood; an entity's weights over the tokens of one sentence add up to its weight on it;
-* ``[S, L]`` (one row of ids per sentence): upstream's layout: each sentence's key and value are
-  attention-pooled over its tokens (a learned score per token, softmax over the sentence), and the
-  entity attends over the S sentences.
+* ``[S, L]`` (one row of ids per sentence), or ``[L]`` with the field ``manual_sentence_len [S]``
+  (words per sentence, which the ``messenger-*-upstream`` environments and their datasets give):
+  upstream's layout: the manual is cut into its sentences (at most ``sentence_width`` words each),
+  each sentence's key and value are attention-pooled over its tokens (a learned score per token,
+  softmax over the sentence), and the entity attends over the S sentences.
 
 Text encoders: ``text_encoder="learned"`` (embedding + bi-GRU, trained with the rest; the default,
 as no pretrained model can be downloaded here) or ``"bert"`` with ``bert_path`` (a local folder that
@@ -39,6 +41,20 @@ from torch.nn import functional as F
 from .base import Core, Encoder, EncoderOutput, FieldInfo, TextEncoder, encode_distinct
 
 AVATAR_IDS = (15, 16)   # Messenger's agent without / with the message (ldd_envs.messenger.vocab)
+SENTENCE_FIELD = "manual_sentence_len"
+
+
+def split_sentences(ids: torch.Tensor, lengths: torch.Tensor, width: int) -> torch.Tensor:
+    """Token ids [N, L] of sentences laid end to end, and their word counts [N, S] -> [N, S, width] ids,
+    one sentence a row (cut at ``width``; 0 = padding, also where the manual was cut short)."""
+    N, L = ids.shape
+    lengths = lengths.long()
+    start = torch.cumsum(lengths, 1) - lengths
+    offset = torch.arange(width, device=ids.device)
+    pos = start.unsqueeze(-1) + offset                                      # [N, S, width]
+    valid = (offset < lengths.unsqueeze(-1)) & (pos < L)
+    out = ids.gather(1, pos.clamp(max=L - 1).flatten(1)).view(*pos.shape)
+    return out * valid
 
 
 class LearnedText(nn.Module):
@@ -133,7 +149,7 @@ class EmmaEncoder(Encoder):
                  kernel: int = 2, hidden: int = 128, recurrent: bool = True,
                  avatar_ids: tuple[int, ...] = AVATAR_IDS,
                  text_encoder: str = "learned", bert_path: str | None = None, vocab_path=None,
-                 bert_trainable: bool = False):
+                 bert_trainable: bool = False, sentence_field: str | None = None, sentence_width: int = 32):
         super().__init__()
         grids = [n for n, f in fields.items() if f.kind == "grid" and f.classes > 0]
         grid = grid or (grids[0] if grids else None)
@@ -147,8 +163,13 @@ class EmmaEncoder(Encoder):
         self.shape = tuple(info.shape)
         self.depth = info.shape[2] if len(info.shape) == 3 else 1
         self.classes = info.classes
-        self.sentences = len(text.shape) == 2                     # [S, L]: one row per sentence
-        self.inputs = (grid, manual)
+        if sentence_field is None and SENTENCE_FIELD in fields and len(text.shape) == 1:
+            sentence_field = SENTENCE_FIELD                        # given: cut the manual into sentences
+        if sentence_field is not None and sentence_field not in fields:
+            raise ValueError(f"sentence_field {sentence_field!r} is not among the fields {list(fields)}")
+        self.sentence_field, self.sentence_width = sentence_field, int(sentence_width)
+        self.sentences = len(text.shape) == 2 or sentence_field is not None
+        self.inputs = (grid, manual) + ((sentence_field,) if sentence_field else ())
         self.sprite = nn.Embedding(self.classes, emb, padding_idx=0)
         self.register_buffer("avatar", torch.tensor([a for a in avatar_ids if a < self.classes] or [-1]),
                              persistent=False)
@@ -173,9 +194,10 @@ class EmmaEncoder(Encoder):
 
     @staticmethod
     def wants(available: dict[str, str]) -> list[str]:
-        """The first grid and the manual."""
+        """The first grid, the manual and, when there, the words per manual sentence."""
         grids = [n for n, k in available.items() if k == "grid"]
-        return grids[:1] + [n for n in ("manual",) if available.get(n) in ("text", "episode_text")]
+        return (grids[:1] + [n for n in ("manual",) if available.get(n) in ("text", "episode_text")]
+                + [n for n in (SENTENCE_FIELD,) if n in available])
 
     def keys_values(self, ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Manual ids [N, L] or [N, S, L] -> keys, values [N, K, E] and a mask [N, K] (K: tokens or
@@ -202,7 +224,10 @@ class EmmaEncoder(Encoder):
         e = self.sprite(g)                                                   # [N, H, W, C, E]
         is_avatar = torch.isin(g, self.avatar)
         is_entity = (g > 0) & ~is_avatar
-        keys, values, kmask = self.keys_values(obs[self.manual].long())
+        manual = obs[self.manual].long()
+        if self.sentence_field is not None:
+            manual = split_sentences(manual, obs[self.sentence_field], self.sentence_width)
+        keys, values, kmask = self.keys_values(manual)
         N, H, W, C, E = e.shape
         scores = torch.einsum("nhwce,nke->nhwck", e, keys) / self.scale
         scores = scores.masked_fill(~kmask.view(N, 1, 1, 1, -1), -1e9)

@@ -158,6 +158,12 @@ def test_without_level_files_the_generator_is_used_and_said():
     assert (info["layout"], info["init_state"], info["variant"]) == ("generated", None, None)
     _, info = ldd_envs.make("messenger-stage1-upstream").reset(seed=0)
     assert info["layout"] == "stage1_cells"
+    # the upstream ids add the words-per-sentence field; the old ids' fields stay as recorded
+    obs, _ = env.reset(seed=3)
+    assert [f.name for f in env.fields] == ["symbols", "manual_sentence_len"]
+    assert set(env.step_values(obs)) == {"symbols", "manual_sentence_len"}
+    assert obs["manual_sentence_len"].sum() == len(re.findall(r"\w+", obs["manual"].lower()))
+    assert [f.name for f in ldd_envs.make("messenger-stage2").fields] == ["symbols"]
 
 
 @needs_data

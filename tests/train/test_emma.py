@@ -10,7 +10,8 @@ import ldd_envs
 import ldd_envs.messenger  # noqa: F401
 from ldd_train.models import DynamicsModel, FieldInfo, build_encoder
 from ldd_train.models.agent import Agent
-from ldd_train.models.emma import EmmaEncoder
+from ldd_train.data.vocab import tokenize
+from ldd_train.models.emma import EmmaEncoder, split_sentences
 from ldd_train.rl import observations
 
 SMALL = {"emb": 16, "text_emb": 16, "text_hidden": 16, "channels": 8, "hidden": 32}
@@ -29,45 +30,58 @@ def constructed_batch(rng, n):
     grid = np.zeros((n, 10, 10, 3), np.int64)
     flat = np.zeros((n, L), np.int64)
     sents = np.zeros((n, 3, S_LEN), np.int64)
+    lengths = np.zeros((n, 3), np.uint8)                 # words per sentence, in manual order
     spans = np.zeros((n, 3, 2), np.int64)            # token span of each entity's sentence in ``flat``
     cells = np.zeros((n, 3, 2), np.int64)
     roles = np.zeros((n, 3), np.int64)
+    # all random draws at once (numpy per-call overhead dominates otherwise)
+    ents = rng.random((n, 6)).argsort(1)[:, :3]
+    pos = rng.random((n, 100)).argsort(1)[:, :4]
+    order = rng.random((n, 3)).argsort(1)
+    pre, post = rng.integers(0, 3, (n, 3)), rng.integers(0, 2, (n, 3))
+    fill = rng.integers(0, len(FILLER), (n, 3, 3)) + ID[FILLER[0]]
+    ys, xs = pos // 10, pos % 10
+    rows = np.arange(n)[:, None]
+    grid[rows, ys[:, :3], xs[:, :3], 0] = ents + 2
+    grid[np.arange(n), ys[:, 3], xs[:, 3], 1] = 15
+    cells[..., 0], cells[..., 1] = ys[:, :3], xs[:, :3]
+    roles[:] = np.arange(3)
     for i in range(n):
-        ents = rng.choice(6, 3, replace=False)
-        pos = rng.choice(100, 4, replace=False)
-        grid[i, pos[3] // 10, pos[3] % 10, 1] = 15
-        order, k = rng.permutation(3), 0
-        for j in range(3):
-            grid[i, pos[j] // 10, pos[j] % 10, 0] = ents[j] + 2
-            cells[i, j] = (pos[j] // 10, pos[j] % 10)
-            roles[i, j] = j
-        for slot, j in enumerate(order):
-            pre = list(rng.choice(FILLER, rng.integers(0, 3)))
-            toks = pre + [NAMES[ents[j]], "is", ROLES[j]] + list(rng.choice(FILLER, rng.integers(0, 2)))
-            ids = [ID[t] for t in toks]
+        k = 0
+        for slot, j in enumerate(order[i]):
+            ids = ([*fill[i, slot, :pre[i, slot]], ID[NAMES[ents[i, j]]], ID["is"], ID[ROLES[j]]]
+                   + list(fill[i, slot, 2:2 + post[i, slot]]))
             flat[i, k:k + len(ids)] = ids
             spans[i, j] = (k, k + len(ids))
             sents[i, slot, :len(ids)] = ids
+            lengths[i, slot] = len(ids)
             k += len(ids)
     return (torch.from_numpy(grid), torch.from_numpy(flat), torch.from_numpy(sents), spans, cells,
-            torch.from_numpy(roles), order)
+            torch.from_numpy(roles), torch.from_numpy(lengths))
 
 
-@pytest.mark.parametrize("layout", ["tokens", "sentences"])
+@pytest.mark.parametrize("layout", ["tokens", "sentences", "lengths"])
 def test_each_entity_attends_to_the_sentence_that_names_it(layout):
+    """tokens: the flat manual; sentences: [3, S_LEN] rows; lengths: the flat manual cut by the
+    words-per-sentence field the -upstream environments give."""
     torch.manual_seed(0)
-    shape = (L,) if layout == "tokens" else (3, S_LEN)
+    shape = (3, S_LEN) if layout == "sentences" else (L,)
     fields = {"symbols": FieldInfo("grid", "uint8", (10, 10, 3), classes=17),
               "manual": FieldInfo("episode_text", "int64", shape, vocab_size=len(WORDS))}
+    if layout == "lengths":
+        fields["manual_sentence_len"] = FieldInfo("scalar", "uint8", (3,))
     enc = EmmaEncoder(fields, recurrent=False, **SMALL)
     probe = torch.nn.Linear(16, 3)
     opt = torch.optim.Adam([*enc.parameters(), *probe.parameters()], lr=2e-2)
     rng = np.random.default_rng(0)
 
     def run(n):
-        grid, flat, sents, spans, cells, roles, order = constructed_batch(rng, n)
-        manual = flat if layout == "tokens" else sents
-        placed, weights = enc.attend({"symbols": grid, "manual": manual})
+        grid, flat, sents, spans, cells, roles, lengths = constructed_batch(rng, n)
+        obs = {"symbols": grid, "manual": sents if layout == "sentences" else flat,
+               "manual_sentence_len": lengths}
+        if layout == "lengths":
+            assert torch.equal(split_sentences(flat, lengths, S_LEN), sents)
+        placed, weights = enc.attend(obs)
         idx = torch.arange(n).unsqueeze(1)
         ys, xs = torch.from_numpy(cells[..., 0]), torch.from_numpy(cells[..., 1])
         vec = placed.permute(0, 2, 3, 1)[idx, ys, xs]
@@ -80,10 +94,10 @@ def test_each_entity_attends_to_the_sentence_that_names_it(layout):
         loss.backward()
         opt.step()
     with torch.no_grad():
-        vec, weights, roles, spans, cells, sents = run(200)
+        vec, weights, roles, spans, cells, sents = run(120)
         acc = (probe(vec).argmax(-1) == roles).float().mean().item()
         mass = []
-        for i in range(200):
+        for i in range(120):
             for j in range(3):
                 w = weights[i, cells[i, j, 0], cells[i, j, 1], 0]          # the entity's layer
                 if layout == "tokens":
@@ -105,7 +119,15 @@ def messenger_conv():
 
 def test_emma_in_the_agent_and_the_dynamics_model(messenger_conv):
     env, conv = messenger_conv
-    assert set(conv.fields) == {"symbols", "manual"} and conv.fields["manual"].kind == "episode_text"
+    assert set(conv.fields) == {"symbols", "manual", "manual_sentence_len"}
+    assert conv.fields["manual"].kind == "episode_text"
+    # the words-per-sentence field cuts the tokenised manual back into the environment's sentences
+    vocab = conv.vocabs["manual"]
+    for seed in range(20):
+        o = env.reset(seed=seed)[0]
+        assert o["manual_sentence_len"].tolist() == [len(tokenize(x)) for x in env.manual_sentences]
+        rows = split_sentences(conv([o])["manual"], torch.from_numpy(o["manual_sentence_len"])[None], 32)[0]
+        assert rows.tolist() == [vocab.encode(x, 32).tolist() for x in env.manual_sentences]
     obs = [env.reset(seed=s)[0] for s in range(4)]
     x = {k: v.unsqueeze(0) for k, v in conv(obs).items()}            # [T=1, B=4] time-major for the agent
     torch.manual_seed(0)
