@@ -59,6 +59,14 @@ def colour(i: int) -> tuple[int, int, int]:
     return _QUALITATIVE[(i - 1) % len(_QUALITATIVE)]
 
 
+WALL_RGB = (96, 96, 96)
+
+
+def fill(i: int, names: dict[int, str]) -> tuple[int, int, int]:
+    """The colour a cell of id ``i`` is drawn in: walls grey (they are the frame, not the game)."""
+    return WALL_RGB if names.get(i) == "wall" else colour(i)
+
+
 def _ink(rgb) -> tuple[int, int, int]:
     """Black or white text, whichever reads on ``rgb``."""
     return (0, 0, 0) if 0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2] > 140 else (255, 255, 255)
@@ -92,11 +100,12 @@ def draw_grid(grid: np.ndarray, names: dict[int, str], cell: int, font=None):
                     continue
                 inset = 0 if k == 0 else max(1, cell * k // 6)
                 box = [x0 + inset, y0 + inset, x0 + cell - 1 - inset, y0 + cell - 1 - inset]
-                d.rectangle(box, fill=colour(i))
+                d.rectangle(box, fill=fill(i, names))
                 top = i
-            if font is not None and top and cell >= 20:
+            if font is not None and top and cell >= 20 and names.get(top) != "wall":
                 label = _short(names.get(top, str(top)))
-                d.text((x0 + cell / 2, y0 + cell / 2), label, fill=_ink(colour(top)), font=font, anchor="mm")
+                d.text((x0 + cell / 2, y0 + cell / 2), label, fill=_ink(fill(top, names)), font=font,
+                       anchor="mm")
             if cell >= 8:
                 d.rectangle([x0, y0, x0 + cell - 1, y0 + cell - 1], outline=GRID_LINE_RGB)
     return img
@@ -121,6 +130,6 @@ def draw_legend(ids: Sequence[int], names: dict[int, str], font, row: int = 18):
     d = ImageDraw.Draw(img)
     for k, (i, t) in enumerate(zip(ids, text)):
         y = 2 + k * row
-        d.rectangle([2, y + 2, row - 2, y + row - 2], fill=colour(i), outline=(90, 90, 90))
+        d.rectangle([2, y + 2, row - 2, y + row - 2], fill=fill(i, names), outline=(90, 90, 90))
         d.text((row + 4, y + row / 2), t, fill=(0, 0, 0), font=font, anchor="lm")
     return img
