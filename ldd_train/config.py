@@ -61,8 +61,17 @@ class PretrainConfig:
                             "still reads the whole window", default=0, low=0)
     mode: str = _help("window sampling: random (uniform windows) | lanes (episodes back to back)",
                       default="random", choices=("random", "lanes"))
-    lr: float = _help("Adam learning rate", default=3e-4, low=0, low_open=True)
-    weight_decay: float = _help("AdamW weight decay", default=0.0, low=0)
+    lr: float = _help("peak AdamW learning rate (reached after --warmup steps)", default=3e-4, low=0,
+                      low_open=True)
+    schedule: str = _help("learning-rate decay after the warm-up: cosine | linear (to --lr-final x --lr at "
+                          "the last step) | constant", default="cosine",
+                          choices=("cosine", "linear", "constant"))
+    warmup: float = _help("linear learning-rate warm-up from 0: a fraction of --steps when < 1, else a "
+                          "number of steps", default=0.05, low=0)
+    lr_final: float = _help("learning rate at the last step, as a fraction of --lr", default=0.1, low=0,
+                            high=1)
+    weight_decay: float = _help("AdamW weight decay of weight matrices and kernels (biases, embeddings and "
+                                "the decoder's copy prior are not decayed)", default=0.0, low=0)
     grad_clip: float = _help("gradient norm clip (0 = off)", default=1.0, low=0)
     seed: int = _help("seed of the model initialisation and the data order", default=0, low=0)
     text_len: int = _help("tokens kept per step text field", default=32, low=1)
@@ -77,6 +86,9 @@ class PretrainConfig:
                            "no held-out split", default=0.1, low=0, high=1, high_open=True)
     eval_every: int = _help("steps between held-out evaluations (0 = only at the end)", default=200, low=0)
     eval_batches: int = _help("batches per held-out evaluation", default=8, low=0)
+    select: str = _help("weights written to teacher.pt: best (the evaluation with the highest held-out cell "
+                        "accuracy; its step is in config.json and result.json) | last", default="best",
+                        choices=("best", "last"))
     checkpoint_every: int = _help("steps between checkpoints (0 = only at the end)", default=200, low=0)
     keep_checkpoints: int = _help("checkpoints kept besides the last (0 = all)", default=3, low=0)
     log_every: int = _help("steps between metric rows", default=10, low=1)
@@ -155,6 +167,7 @@ def click_options(cls, skip: tuple[str, ...] = ()):
             if f.name in skip:
                 continue
             typ, flag, help_ = hints[f.name], "--" + f.name.replace("_", "-"), f.metadata.get("help", "")
+            help_ = f"{help_}  [default: {_default_text(f, typ)}]"  # options default to None: say it here
             if typ is bool:
                 fn = click.option(f"{flag}/--no-{f.name.replace('_', '-')}", default=None, help=help_)(fn)
             elif typ is dict:
@@ -165,6 +178,18 @@ def click_options(cls, skip: tuple[str, ...] = ()):
                 fn = click.option(flag, type=_click_type(typ, f.metadata), default=None, help=help_)(fn)
         return fn
     return deco
+
+
+def _default_text(f: dataclasses.Field, typ) -> str:
+    """A field's default as ``--help`` shows it (the options themselves default to None)."""
+    v = f.default_factory() if f.default is dataclasses.MISSING else f.default
+    if typ is bool:
+        return ("--" if v else "--no-") + f.name.replace("_", "-")
+    if typ is dict:
+        return " ".join(f"{k}={json.dumps(x)}" for k, x in v.items()) or "none"
+    if typ is list:
+        return ",".join(map(str, v)) or "none"
+    return "none" if v == "" else str(v)
 
 
 def from_options(cls, options: dict, base: Any | None = None):

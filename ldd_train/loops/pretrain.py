@@ -27,23 +27,29 @@ from ldd_data.format.schema import EPISODE_LANGUAGE
 from .. import __version__
 from ..config import ConfigError, InputError, PretrainConfig, from_dict, to_dict
 from ..data import WindowStream
-from ..evaluation import accumulate, batch_terms, evaluate, new_sums, reduce_sums, summarise
+from ..evaluation import (accumulate, batch_terms, evaluate, new_sums, progress_fields, reduce_sums,
+                          select_teacher, summarise)
 from ..models import ENCODERS, DynamicsModel, FieldInfo, default_encoder, save_teacher
 from ..models.grid_text import add_word_tokens
+from ..optimisation import lr_factor, make_optimizer, set_lr, warmup_steps
 from ..registry import resolve
 from ..runs import Metrics, RunDir, rng_state, set_rng_state
 
 log = logging.getLogger(__name__)
 
-CHECKPOINT_VERSION = 2  # 2: plain data only (RNG states as tensors and lists), vocabularies included
+# 2: plain data only (RNG states as tensors and lists), vocabularies included; 3: tallies per screen
+# region and the best held-out model so far
+CHECKPOINT_VERSION = 3
 # split names that are held out, best first (a dataset's dev split, then val*, eval*, test*): the
 # environments write train/dev/test, Messenger val, ALFRED valid_seen/valid_unseen/tests_*
 HELD_OUT_PREFIXES = ("dev", "val", "eval", "test")
 # settings a resumed run may change; anything else must match the saved config
 RESUMABLE_CHANGES = {"steps", "eval_every", "checkpoint_every", "log_every", "progress", "threads",
-                     "prefetch", "device", "keep_checkpoints"}
-METRIC_COLUMNS = ["loss", "cell_acc", "changed_acc", "copy_acc", "cells", "changed", "frames_per_s",
-                  "data_wait_frac", "elapsed_s"]
+                     "prefetch", "device", "keep_checkpoints", "select"}
+REGION_COLUMNS = [f"{r}_{a}" for r in ("map", "message", "status")
+                  for a in ("acc", "copy_acc", "changed_acc")]
+METRIC_COLUMNS = ["loss", "cell_acc", "changed_acc", "kept_acc", "copy_acc", *REGION_COLUMNS, "cells",
+                  "changed", "lr", "frames_per_s", "data_wait_frac", "elapsed_s"]
 
 
 # --------------------------------------------------------------------------- setup
@@ -290,10 +296,12 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
                           f"model cannot be built with them ({why})") from None
     ignore = 0 if infos[target].kind in ("text", "episode_text") else None
     inputs = model.inputs
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    regions = model.regions()
+    opt = make_optimizer(model, cfg.lr, cfg.weight_decay)
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
 
-    step, acc = 0, new_sums()
+    step, acc = 0, new_sums(regions)
+    best: dict = {}   # the best held-out evaluation so far: step, score, eval, model weights
     if start is not None:
         ck = run.load(start)
         if ck.get("version") != CHECKPOINT_VERSION:
@@ -310,7 +318,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
             raise InputError(f"{run.path}: checkpoint {start} was read from other data than this run "
                              f"selects ({e})") from None
         set_rng_state(ck["rng"][rank])
-        step, acc = ck["step"], dict(ck["acc"][rank])
+        step, acc, best = ck["step"], dict(ck["acc"][rank]), dict(ck.get("best") or {})
     if rank == 0:
         run.write_json("config.json", {
             "config": to_dict(cfg), "model": model.spec(), "parameters": model.parameter_counts(),
@@ -334,7 +342,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
         bar = tqdm(total=cfg.steps, initial=step, desc="pretrain", unit="step", dynamic_ncols=True)
     last_eval: dict[str, float] = {}
     it = iter(train)
-    t_start = time.perf_counter()
+    t_start, timed = time.perf_counter(), {"frames": 0.0, "s": 0.0}   # this session's training speed
     while step < cfg.steps:
         t0 = time.perf_counter()
         try:
@@ -342,7 +350,9 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
         except StopIteration:  # a finite stream (epochs set) ran out
             break
         t1 = time.perf_counter()
-        terms = batch_terms(net, batch, target, inputs, cfg.loss_steps, ignore, device)
+        set_lr(opt, cfg.lr * lr_factor(step, cfg.steps, cfg.schedule, warmup_steps(cfg.warmup, cfg.steps),
+                                       cfg.lr_final))
+        terms = batch_terms(net, batch, target, inputs, cfg.loss_steps, ignore, device, regions)
         opt.zero_grad(set_to_none=True)
         terms["loss"].backward()
         if cfg.grad_clip:
@@ -353,32 +363,44 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
         acc["frames"] += float(batch["mask"][:, 1:].sum())
         acc["data_s"] += t1 - t0
         acc["total_s"] += time.perf_counter() - t0
+        timed["frames"] += float(batch["mask"][:, 1:].sum())
+        timed["s"] += time.perf_counter() - t0
         if step % cfg.log_every == 0 or step == cfg.steps:
             summary = summarise(reduce_sums(acc, world))
-            acc = new_sums()
+            acc = new_sums(regions)
             if rank == 0:
-                metrics.log(step, "train", {**summary, "elapsed_s": time.perf_counter() - t_start})
+                metrics.log(step, "train", {**summary, "lr": opt.param_groups[0]["lr"],
+                                            "elapsed_s": time.perf_counter() - t_start})
                 if bar is not None:
-                    bar.set_postfix(loss=f"{summary['loss']:.3f}", acc=f"{summary['cell_acc']:.3f}",
-                                    copy=f"{summary['copy_acc']:.3f}")
+                    bar.set_postfix(progress_fields(summary, last_eval), refresh=False)
         if rank == 0 and ((cfg.eval_every and step % cfg.eval_every == 0) or step == cfg.steps):
             last_eval = evaluate(model, eval_stream(), target, inputs, cfg.loss_steps, ignore, device)
             if last_eval:
                 metrics.log(step, "eval", last_eval)
+                if not best or last_eval["cell_acc"] >= best["score"]:   # ties: the later step
+                    best = {"step": step, "score": last_eval["cell_acc"], "eval": last_eval,
+                            "model": {k: v.detach().clone() for k, v in model.state_dict().items()}}
         if (cfg.checkpoint_every and step % cfg.checkpoint_every == 0) or step == cfg.steps:
-            save_checkpoint(run, cfg, model, opt, train, acc, step, rank, world)
+            save_checkpoint(run, cfg, model, opt, train, acc, step, rank, world, best)
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
-    result = {"run": str(run.path), "steps": step, "eval": last_eval, "parameters": model.parameter_counts(),
+    chosen = select_teacher(cfg.select, step, last_eval, best)
+    result = {"run": str(run.path), "steps": step, "eval": last_eval, "teacher": chosen,
+              "frames_per_s": timed["frames"] / max(timed["s"], 1e-9), "parameters": model.parameter_counts(),
               "rank": rank}
     if rank == 0:
+        if chosen["step"] != step:
+            model.load_state_dict(best["model"])
         save_teacher(model, run.path / "teacher.pt", extra={
-            "config": to_dict(cfg), "steps": step, "eval": last_eval, "dataset": source,
+            "config": to_dict(cfg), "steps": step, "teacher": chosen, "eval": chosen["eval"],
+            "dataset": source,
             # the model's token ids mean these words: data it reads later is tokenised with them
             "vocabs": {n: v.to_json() for n, v in train.vocabs.items()}})
         metrics.close()
+        saved = run.read_json("config.json")
+        run.write_json("config.json", {**saved, "teacher": {k: v for k, v in chosen.items() if k != "eval"}})
         run.write_json("result.json", result)
     if world > 1:
         dist.barrier()
@@ -386,7 +408,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
 
 
 def save_checkpoint(run: RunDir, cfg, model, opt, train: WindowStream, acc: dict, step: int, rank: int,
-                    world: int) -> None:
+                    world: int, best: dict) -> None:
     mine = {"stream": train.state_dict(), "rng": rng_state(), "acc": dict(acc)}
     if world > 1:
         every: list = [None] * world
@@ -397,7 +419,7 @@ def save_checkpoint(run: RunDir, cfg, model, opt, train: WindowStream, acc: dict
         run.save(step, {"version": CHECKPOINT_VERSION, "step": step, "spec": model.spec(),
                         "model": model.state_dict(), "optimizer": opt.state_dict(),
                         "streams": [e["stream"] for e in every], "rng": [e["rng"] for e in every],
-                        "acc": [e["acc"] for e in every], "config": to_dict(cfg),
+                        "acc": [e["acc"] for e in every], "config": to_dict(cfg), "best": best,
                         # `evaluate --model CHECKPOINT` reads the data with the run's vocabularies
                         "vocabs": {n: v.to_json() for n, v in train.vocabs.items()}},
                  keep=cfg.keep_checkpoints)

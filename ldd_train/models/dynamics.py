@@ -43,6 +43,12 @@ class DynamicsModel(nn.Module):
     def inputs(self) -> tuple[str, ...]:
         return self.encoder.inputs
 
+    def regions(self) -> dict:
+        """name -> boolean cell mask of the target's screen regions, where the encoder names them (a
+        NetHack screen: ``map``, ``message``, ``status``); {} otherwise. Scores are reported per region."""
+        named = getattr(self.encoder, "regions", None)
+        return named(self.target) if named is not None else {}
+
     def spec(self) -> dict:
         return {"encoder": self.encoder_name, "settings": self.settings, "head": self.head_settings,
                 "target": self.target, "fields": {n: f.to_dict() for n, f in self.fields.items()}}

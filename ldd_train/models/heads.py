@@ -48,7 +48,7 @@ class CellDecoder(nn.Module):
         if current is not None and self.copy_gain is not None:
             known = (current >= 0) & (current < self.classes)
             idx = current.clamp(0, self.classes - 1).long().unsqueeze(-1)
-            bonus = self.copy_gain[idx] * known.unsqueeze(-1)
+            bonus = (self.copy_gain[idx] * known.unsqueeze(-1)).to(logits.dtype)   # bfloat16 under autocast
             logits = logits.scatter_add_(-1, idx, bonus)  # in place: the logits are fresh, no copy
         return logits
 

@@ -24,7 +24,8 @@ class NetHackEncoder(Encoder):
     name = "nethack"
 
     def __init__(self, fields: dict[str, FieldInfo], emb: int = 32, hidden: int = 256, crop: int = 9,
-                 channels: int = 32, text_emb: int = 32, text_hidden: int = 64, recurrent: bool = True):
+                 channels: int = 32, text_emb: int = 32, text_hidden: int = 64, recurrent: bool = True,
+                 text_cells: bool = True):
         super().__init__()
         if "tty_chars" not in fields:
             raise ValueError("the nethack encoder needs a tty_chars field")
@@ -42,6 +43,12 @@ class NetHackEncoder(Encoder):
         self.down = nn.Sequential(nn.Conv2d(channels, channels, 3, stride=2, padding=1), nn.ReLU(),
                                   nn.Conv2d(channels, channels, 3, stride=2, padding=1), nn.ReLU())
         self.screen_fc = nn.Linear(channels * 6 * 20, hidden)
+        # the decoder's cells on the text rows the model may read get their current character (ids + 1;
+        # 0 = hidden): without it a message row cell cannot tell a letter (cleared next step, almost
+        # always) from a blank, while the copy prior already knows it. ``rep`` still reads language
+        # through the text fields only.
+        self.text_cells = (nn.Embedding(257, channels, padding_idx=0) if text_cells and self.text_fields
+                           else None)
         parts = hidden
         if self.use_cursor:
             self.crop_conv = nn.Sequential(nn.Conv2d(emb, channels, 3, padding=1), nn.ReLU(),
@@ -61,6 +68,15 @@ class NetHackEncoder(Encoder):
     @staticmethod
     def wants(available: dict[str, str]) -> list[str]:
         return [n for n in ("tty_chars", "tty_colors", "tty_cursor", "message", "status") if n in available]
+
+    @staticmethod
+    def regions(target: str) -> dict[str, torch.Tensor]:
+        """The screen's regions as row masks of a tty_chars target: the message row, the map rows
+        between it and the status rows, the two status rows."""
+        if target != "tty_chars":
+            return {}
+        rows = torch.arange(ROWS)[:, None].expand(ROWS, COLS)
+        return {"map": (rows > 0) & (rows < STATUS_ROW), "message": rows == 0, "status": rows >= STATUS_ROW}
 
     def copy_source(self, obs: dict, target: str):
         if target != "tty_chars":
@@ -97,6 +113,10 @@ class NetHackEncoder(Encoder):
             feats.append(encode_distinct(enc, obs[n].flatten(0, 1))[1])
         h = self.fuse(torch.cat(feats, -1)).view(B, T, -1)
         h, state = self.recur(h, state, done)
+        if self.text_cells is not None:
+            shown = self.copy_source(obs, "tty_chars").flatten(0, 1) + 1
+            shown[:, 1:STATUS_ROW] = 0
+            cells = cells + self.text_cells(shown).permute(0, 3, 1, 2)
         return EncoderOutput(h, state, cells.view(B, T, *cells.shape[1:]))
 
     def _crop(self, x: torch.Tensor, cursor: torch.Tensor) -> torch.Tensor:

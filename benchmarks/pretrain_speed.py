@@ -1,0 +1,187 @@
+"""NetHack dynamics pretraining speed on CPU: training frames per second of our model against the
+upstream design's head, and ours with torch.compile, channels-last and bfloat16 autocast, each on/off.
+
+    python benchmarks/pretrain_speed.py [--dataset DIR] [--batch-size 4] [--seq-len 8] [--rounds 3]
+
+Every variant trains from the same initial weights on the same batches (real NLE games: recorded
+and ingested into a temporary dataset unless --dataset is given), one training step (forward,
+cross-entropy, backward, AdamW) at a time; rounds interleave the variants so machine load hits them
+alike. ``upstream`` is our encoder with the upstream LDD dynamics head, ``Linear(512, 24*80*256)``
+on a 512-d projection of the representation (252M parameters). A variant is *correct* when its loss
+on the first batch matches the plain float32 model's (within 2% for bfloat16, 1e-4 otherwise) and
+*as accurate* when its held-out-batch cell accuracy after the timed steps is within 0.002 of plain.
+Last line: one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from torch import nn
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+class UpstreamHead(nn.Module):
+    """The upstream dynamics head: rep -> 512 -> one logit per cell and class (no copy prior)."""
+
+    def __init__(self, rep_dim: int, rows: int = 24, cols: int = 80, classes: int = 256):
+        super().__init__()
+        self.shape = (rows, cols, classes)
+        self.proj = nn.Linear(rep_dim, 512)
+        self.out = nn.Linear(512, rows * cols * classes)
+
+    def forward(self, rep: torch.Tensor) -> torch.Tensor:
+        return self.out(torch.relu(self.proj(rep))).view(*rep.shape[:-1], *self.shape)
+
+
+class UpstreamModel(nn.Module):
+    """Our encoder with the upstream head, with the DynamicsModel call signature."""
+
+    def __init__(self, ours):
+        super().__init__()
+        self.encoder = copy.deepcopy(ours.encoder)
+        self.head = UpstreamHead(self.encoder.rep_dim)
+        self.inputs, self.target = ours.inputs, ours.target
+
+    def regions(self) -> dict:
+        return {}
+
+    def forward(self, obs, state=None, done=None, last: int = 0):
+        out = self.encoder(obs, state, done)
+        rep = out.rep[:, -last:] if last else out.rep
+        return self.head(rep), out
+
+
+def dataset(args) -> str:
+    if args.dataset:
+        return args.dataset
+    from ldd_data.sources.nethack.record import record
+    from ldd_data.sources.nethack.recordings import ingest_ttyrec
+    tmp = Path(tempfile.mkdtemp(prefix="pretrain-speed-"))
+    record(tmp / "rec", args.games, "walk", 0, 300, progress=False)
+    ingest_ttyrec([tmp / "rec"], tmp / "ds", progress=False)
+    return str(tmp / "ds")
+
+
+def batches(path: str, args):
+    import ldd_data
+    from ldd_train.config import PretrainConfig
+    from ldd_train.data import WindowStream
+    from ldd_train.loops.pretrain import choose_fields, field_infos
+    ds = ldd_data.open(path)
+    cfg = PretrainConfig(dataset=path)
+    encoder, target, step, episode = choose_fields(ds, cfg)
+    s = WindowStream(ds, batch_size=args.batch_size, seq_len=args.seq_len + 1, fields=step,
+                     episode_text=episode, seed=0, mode="random", num_batches=args.steps + 1, prefetch=0)
+    out = list(s)
+    return encoder, target, field_infos(s, episode), out[:-1], out[-1]
+
+
+def train_steps(model, opt, data, target, autocast: bool) -> tuple[float, float]:
+    """Seconds and frames of one pass of training steps over ``data``."""
+    from ldd_train.evaluation import batch_terms
+    frames, t0 = 0.0, time.perf_counter()
+    for b in data:
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+            terms = batch_terms(model, b, target, model.inputs, 0, None, "cpu")
+        opt.zero_grad(set_to_none=True)
+        terms["loss"].float().backward()
+        opt.step()
+        frames += float(b["mask"][:, 1:].sum())
+    return time.perf_counter() - t0, frames
+
+
+@torch.no_grad()
+def score(model, batch, target, autocast: bool) -> dict:
+    from ldd_train.evaluation import batch_terms
+    model.eval()
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+        t = batch_terms(model, batch, target, model.inputs, 0, None, "cpu")
+    model.train()
+    return {"loss": float(t["loss"]), "cell_acc": float(t["cell_acc"]), "copy_acc": float(t["copy_acc"])}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", default="", help="a NetHack dataset (default: record and ingest --games)")
+    ap.add_argument("--games", type=int, default=4)
+    ap.add_argument("--batch-size", type=int, default=4)
+    ap.add_argument("--seq-len", type=int, default=8)
+    ap.add_argument("--steps", type=int, default=3, help="training steps per variant per round")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--no-upstream", action="store_true", help="skip the 252M-parameter upstream head")
+    ap.add_argument("--no-compile", action="store_true", help="skip torch.compile (needs a C++ compiler)")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    from ldd_train.models import DynamicsModel
+    from ldd_train.optimisation import make_optimizer
+    encoder, target, infos, data, held = batches(dataset(args), args)
+    torch.manual_seed(0)
+    plain = DynamicsModel(encoder, infos, target)
+    first = score(plain, data[0], target, False)
+    variants = {"ours": {}, "ours+channels_last": {"channels_last": True},
+                "ours+bf16_autocast": {"autocast": True}}
+    if not args.no_compile:
+        variants["ours+compile"] = {"compile": True}
+    if not args.no_upstream:
+        variants["upstream_head"] = {"upstream": True}
+    runs, report = {}, {}
+    for name, opts in variants.items():
+        model = UpstreamModel(plain) if opts.get("upstream") else copy.deepcopy(plain)
+        if opts.get("channels_last"):
+            model = model.to(memory_format=torch.channels_last)
+        run = model
+        if opts.get("compile"):
+            try:
+                run = torch.compile(model)
+                t = time.perf_counter()
+                train_steps(run, make_optimizer(model, 0.0, 0.0), data[:1], target, False)
+                report.setdefault(name, {})["compile_s"] = round(time.perf_counter() - t, 1)
+            except Exception as e:  # no compiler, or inductor refuses the model: say so, go on
+                report[name] = {"error": f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"}
+                continue
+        runs[name] = (model, run, make_optimizer(model, 3e-4, 0.0), opts)
+        first_loss = score(run, data[0], target, opts.get("autocast", False))["loss"]
+        report.setdefault(name, {})["first_loss"] = first_loss
+    rates: dict[str, list[float]] = {n: [] for n in runs}
+    for r in range(args.rounds):
+        for name, (_, run, opt, opts) in runs.items():
+            dt, frames = train_steps(run, opt, data, target, opts.get("autocast", False))
+            rates[name].append(frames / dt)
+            print(f"round {r + 1}: {name:20s} {frames / dt:8.1f} frames/s", flush=True)
+    base = statistics.median(rates["ours"])
+    for name, (_, run, _, opts) in runs.items():
+        fps = statistics.median(rates[name])
+        tol = 0.02 * abs(first["loss"]) if opts.get("autocast") else 1e-4 * max(1.0, abs(first["loss"]))
+        held_out = score(run, held, target, opts.get("autocast", False))
+        report[name].update({"frames_per_s": round(fps, 2), "ratio_to_ours": round(fps / base, 3),
+                             "held_out_batch": held_out})
+        if not opts.get("upstream"):
+            report[name]["correct"] = abs(report[name]["first_loss"] - first["loss"]) <= tol
+    plain_acc = report["ours"]["held_out_batch"]["cell_acc"]
+    for name in runs:
+        if name != "upstream_head":
+            report[name]["as_accurate"] = report[name]["held_out_batch"]["cell_acc"] >= plain_acc - 0.002
+    good = [n for n in runs if n != "upstream_head" and report[n]["correct"] and report[n]["as_accurate"]]
+    fastest = max(good, key=lambda n: report[n]["frames_per_s"])
+    params = {n: sum(p.numel() for p in m.parameters()) for n, (m, _, _, _) in runs.items()}
+    for name in report:
+        print(f"{name:20s} {json.dumps(report[name])}")
+    print(json.dumps({"benchmark": "pretrain_speed", "batch_size": args.batch_size, "seq_len": args.seq_len,
+                      "threads": args.threads, "rounds": args.rounds, "parameters": params,
+                      "variants": report, "fastest_correct": fastest,
+                      "upstream_ratio": report.get("upstream_head", {}).get("ratio_to_ours")}))
+
+
+if __name__ == "__main__":
+    main()
