@@ -1,6 +1,8 @@
 """Parallel ingest: worker processes write datasets of their own, then one commit merges them.
 
-Every parallel ingester (ttyrec recordings, rollouts) shares this: items are split over workers,
+Every parallel ingester (ttyrec recordings and nle.dataset databases, rollouts) shares this, on
+either engine: local worker processes, or Ray tasks (``run_ray``, one machine or a cluster). Items
+are split over workers,
 each worker runs ``convert(writer, item) -> report entry`` into ``<out>/_workers/wNNN`` (a complete
 dataset), entries stream back to the main process for its progress bar and report, and at the end
 ``TrajectoryWriter.absorb`` merges all worker datasets in one manifest commit.
@@ -36,6 +38,7 @@ from .format.writer import TrajectoryWriter
 log = logging.getLogger(__name__)
 
 WORKERS_DIR = "_workers"
+ENGINES = ("local", "ray")
 POLL_S = 0.5  # how often the main loop checks on workers, and workers on their parent
 STALE_WAIT_S = 10.0  # how long recovery waits for a killed run's worker to notice and exit
 STOP_WAIT_S = 30.0  # how long a worker that was told to stop may take before it is terminated
@@ -140,11 +143,17 @@ class ParallelRun:
         self.close()
 
     def run(self, chunks: Sequence[Sequence], convert: Callable[[TrajectoryWriter, Any], dict],
-            problems: list[str] | None = None) -> Iterator[dict[str, Any]]:
+            problems: list[str] | None = None, engine: str = "local") -> Iterator[dict[str, Any]]:
         """Convert every item of ``chunks`` (one list per worker), yielding each report entry as it
-        is done. A single chunk is written in this process, straight into ``out``. The lock is
+        is done. A single chunk is written in this process, straight into ``out``. ``engine="ray"``:
+        the items go to Ray tasks instead (``run_ray``; ``len(chunks)`` CPUs locally). The lock is
         released when this ends, however it ends."""
         try:
+            if engine == "ray":
+                yield from run_ray(chunks, self.out, self.fields, convert)
+                return
+            if engine != "local":
+                raise ValueError(f"engine {engine!r}: use one of {', '.join(ENGINES)}")
             chunks = [list(c) for c in chunks if len(c)]
             if len(chunks) <= 1:
                 with TrajectoryWriter(self.out, fields=self.fields, name=self.out.name) as w:
@@ -154,6 +163,54 @@ class ParallelRun:
             yield from _run_workers(chunks, self.out, self.fields, convert, problems)
         finally:
             self.close()
+
+
+def run_ray(chunks: Sequence[Sequence], out: Path, fields, convert: Callable[[TrajectoryWriter, Any], dict],
+            tasks_per_cpu: int = 4) -> Iterator[dict[str, Any]]:
+    """The same conversion on Ray, for corpora that want a cluster: the items become Ray tasks of a
+    few items each (``tasks_per_cpu`` per CPU, so fast and slow items even out), each writing a
+    dataset of its own under ``<out>/_workers/``; entries come back as tasks finish, and the run ends
+    with the merge of every task's dataset (``recover``), as the local engine does. Locally
+    ``ray.init`` starts a one-node cluster with one CPU per chunk; with ``RAY_ADDRESS`` set it joins
+    that cluster, whose every node must see ``out`` at the same path (shared storage). A task that
+    fails ends the run with ``ParallelError`` after what the others committed is merged."""
+    import uuid
+
+    import ray  # optional (ldd[ray]): imported only when this engine runs
+    items = [it for c in chunks for it in c]
+    if not items:
+        return
+    cpus = max(1, len([c for c in chunks if len(c)]))
+    started = False
+    if not ray.is_initialized():
+        ray.init(num_cpus=None if os.environ.get("RAY_ADDRESS") else cpus, include_dashboard=False,
+                 log_to_driver=False, configure_logging=False)
+        started = True
+    workdir = out / WORKERS_DIR
+
+    @ray.remote(num_cpus=1, max_retries=0)
+    def task(batch: list, path: str) -> list[dict[str, Any]]:
+        with TrajectoryWriter(path, fields=fields, name=os.path.basename(path)) as w:
+            return [convert(w, it) for it in batch]
+
+    size = max(1, len(items) // (tasks_per_cpu * cpus))
+    try:
+        pending = [task.remote(items[i:i + size], str(workdir / f"ray-{uuid.uuid4().hex[:12]}"))
+                   for i in range(0, len(items), size)]
+        failure = None
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            try:
+                yield from ray.get(done[0])
+            except ray.exceptions.RayError as e:   # the others finish; their work is merged below
+                failure = failure or e
+        if failure is not None:
+            recover(out, fields)
+            raise ParallelError(f"{out}: a Ray task failed: {failure}") from None
+    finally:
+        if started:
+            ray.shutdown()
+    recover(out, fields)
 
 
 def open_run(out: Path, fields) -> ParallelRun:

@@ -116,10 +116,11 @@ def _env_cache(env_id: str, kwargs_json: str):
 def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "expert", split: str = "train",
                     seed: int = 0, max_steps: int | None = None, action_free: bool = True, workers: int = 1,
                     env_kwargs: dict | None = None, progress: bool = True,
-                    codec: str = "blosc") -> IngestReport:
+                    codec: str = "blosc", engine: str = "local") -> IngestReport:
     """Play ``episodes`` episodes into dataset ``out``; returns the report, also written to
     ``out/ingest-report.json``. ``codec``: of the dense arrays' chunks, "blosc" or "zstd" (smaller,
-    slower to read)."""
+    slower to read). ``engine``: "local" (``workers`` processes) or "ray" (Ray tasks on ``workers``
+    local CPUs, or the cluster at ``RAY_ADDRESS``; ``ldd_data.parallel``)."""
     out = Path(out)
     env_kwargs = dict(env_kwargs or {})
     if "split" not in env_kwargs and _takes_split(env_id):
@@ -140,7 +141,7 @@ def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "
     entries, problems = [], []
     bar = tqdm(total=episodes, desc=f"rollouts {env_id}:{policy}", unit="ep", disable=not progress)
     steps = wins = done = 0
-    for e in job.run(chunks, convert, problems):
+    for e in job.run(chunks, convert, problems, engine=engine):
         entries.append(e)
         steps += e["steps"]
         if e["status"] == "ok":
@@ -152,7 +153,8 @@ def ingest_rollouts(env_id: str, out: str | Path, episodes: int, policy: str = "
     ok = [e for e in entries if e["status"] == "ok"]
     win_rate = float(np.mean([e["won"] for e in ok])) if ok else None
     report = IngestReport({"episodes": episodes}, "steps", entries, problems, time.perf_counter() - t0,
-                          {"win_rate": win_rate, "recovered_episodes": recovered, "workers": workers},
+                          {"win_rate": win_rate, "recovered_episodes": recovered, "workers": workers,
+                           "engine": engine},
                           shown=("win_rate",))
     return report.write(out)
 

@@ -3,7 +3,8 @@
 ``screen`` (the fields, the per-screen readers, ``language_fields`` for a batch), with ``status``
 (the status-line parsers) and ``kernels`` (compiled passes over batches) beside it; ``layout``
 and ``xlogfile`` find games and their outcomes; ``convert`` turns one game into one episode;
-``recordings`` (local workers) and ``ray_engine`` (Ray Data) are the two ingest drivers;
+``recordings`` ingests recordings and ``nld`` the games of an nle.dataset database, on either
+engine of ``ldd_data.parallel`` (local workers or Ray);
 ``record`` and ``policy`` play NLE to make recordings of our own. Live play as an environment is
 ``ldd_envs.nethack``, which reads its screens with the same functions.
 """

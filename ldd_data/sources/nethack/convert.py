@@ -1,7 +1,7 @@
 """One NetHack game (its ordered ttyrec parts) into a writer: decode, read the language, write.
 
-Both ingest drivers call :func:`convert_game`: the local one (``recordings``: this process, or
-forked workers) and the Ray one (``ray_engine``). A game is one source and one episode; its source
+Every ingest calls :func:`convert_game` (``recordings``, ``nld``), in this process, forked workers or
+Ray tasks (``ldd_data.parallel``). A game is one source and one episode; its source
 key is the sha256 of its files' sha256s, so a rerun skips games already in and a game whose file
 changed is new. A game that fails to decode leaves nothing behind and comes back as a failed entry.
 """
@@ -32,6 +32,13 @@ LICENCE = "NetHack General Public License"
 BATCH = 1024  # frames decoded, parsed and appended at a time
 STEPS = ("record", "keypress")
 log = logging.getLogger(__name__)
+
+
+def terminal(geometries: list) -> dict[str, Any]:
+    """The terminal a game was played in, as inferred from its parts (``Geometry`` each): the
+    largest size any part needed (never below 80x24), and each part's size and text encoding."""
+    parts = [{"cols": g.cols, "rows": g.rows, "encoding": g.encoding} for g in geometries]
+    return {"cols": max(p["cols"] for p in parts), "rows": max(p["rows"] for p in parts), "parts": parts}
 
 
 def game_key(game: GameFiles) -> tuple[str, list[str]]:
@@ -81,7 +88,8 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
     frames = 0
     try:
         infos: list = []
-        batches = decode(game.parts, batch_size=BATCH, info_out=infos)
+        geometries: list = []
+        batches = decode(game.parts, batch_size=BATCH, info_out=infos, geometry_out=geometries)
         first = next(batches, None)  # opens the first part: its format is known from here on
         head = _episode_header(game, key, shas, salt, infos[0] if infos else None)
         head["meta"]["steps"] = steps
@@ -110,7 +118,8 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
             if frames == 0:
                 raise ValueError("no terminal output in the recording" if steps == "record" else
                                  "no keypress logged while a frame was on screen")
-            h.finish(won=head["won"], score=head["score"], death=head["death"])
+            h.finish(won=head["won"], score=head["score"], death=head["death"],
+                     metadata={"terminal": terminal(geometries)})
     except Exception as e:  # noqa: BLE001 - any failure of one game is reported, the next goes on
         if is_write_error(e):
             raise  # the disk is full (or read-only): no later game would fare better

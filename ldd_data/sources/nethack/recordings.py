@@ -27,7 +27,6 @@ from ..report import REPORT, IngestReport, stopped
 from ..ttyrec import container
 from .convert import STEPS, convert_game
 from .layout import GameFiles, Inputs, find_inputs
-from .ray_engine import run_ray
 from .screen import NETHACK_TTY_FIELDS
 
 __all__ = ["REPORT", "ingest_ttyrec"]
@@ -105,21 +104,15 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
 
 def _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take,
          steps) -> None:
-    if engine == "ray":
-        try:
-            for e in run_ray(games, out, max(1, workers), split, salt, known, codec=codec, steps=steps):
-                take(e)
-        finally:
-            job.close()
-    else:
-        sizes = [sum(p.stat().st_size for p in g.parts if p.exists()) for g in games]
-        chunks = parallel.split_by_size(games, sizes, max(1, workers))
-        following = ({tuple(a.parts): b.parts for c in chunks for a, b in itertools.pairwise(c)}
-                     if prefetch else None)
-        convert = functools.partial(_convert, split=split, salt=salt, known=known, following=following,
-                                    codec=codec, steps=steps)
-        try:
-            for e in job.run(chunks, convert, problems):
-                take(e)
-        finally:
-            container.forget_prefetched()
+    sizes = [sum(p.stat().st_size for p in g.parts if p.exists()) for g in games]
+    chunks = parallel.split_by_size(games, sizes, max(1, workers))
+    # prefetching the next game is a local worker's (a Ray task's games are its own)
+    following = ({tuple(a.parts): b.parts for c in chunks for a, b in itertools.pairwise(c)}
+                 if prefetch and engine == "local" else None)
+    convert = functools.partial(_convert, split=split, salt=salt, known=known, following=following,
+                                codec=codec, steps=steps)
+    try:
+        for e in job.run(chunks, convert, problems, engine=engine):
+            take(e)
+    finally:
+        container.forget_prefetched()
