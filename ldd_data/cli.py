@@ -124,6 +124,10 @@ def info(dataset):
     click.echo(f"{ds.num_episodes} episodes, {ds.num_steps} steps, {len(m['sources'])} source files")
     for s, c in m["counts"]["splits"].items():
         click.echo(f"  split {s:<12} {c['episodes']:>8} episodes {c['steps']:>12} steps")
+    from .sources.tty import terminal_sizes
+    if sizes := terminal_sizes(ds.episodes):  # recordings: the terminal each game was played in
+        click.echo("terminal sizes: " + ", ".join(f"{k} ({n} episode{'s' * (n != 1)})"
+                                                  for k, n in sizes.items()))
     click.echo("fields:")
     for f in ds.fields:
         click.echo(f"  {f.name:<16} {f.kind:<7} {f.dtype:<8} {list(f.shape)!s:<10} {f.description}")

@@ -8,6 +8,7 @@ import numpy as np
 
 from .format.dataset import Dataset
 from .label import label_sets_stats
+from .sources.tty import terminal_sizes
 
 
 def _bytes_on_disk(ds: Dataset) -> dict[str, int]:
@@ -48,6 +49,7 @@ def dataset_stats(ds: Dataset) -> dict[str, Any]:
         "fields": m["stats"].get("steps", {}), "episode_fields": m["stats"].get("episodes", {}),
         "source_files": len(m["sources"]), "bytes_on_disk": _bytes_on_disk(ds),
         "label_sets": label_sets_stats(ds),
+        "terminal_sizes": terminal_sizes(ds.episodes),  # recordings: episodes per inferred terminal size
     }
 
 
@@ -71,6 +73,9 @@ def format_stats(s: dict[str, Any], top: int = 10) -> str:
         L.append(f"{key}:")
         for k, v in sorted(s[key].items()):
             L.append(f"  {k:<32} {plural(v['episodes'], 'episode'):>18} {plural(v['steps'], 'step'):>18}")
+    if s.get("terminal_sizes"):
+        L.append("terminal sizes: " + ", ".join(f"{k} ({plural(n, 'episode')})"
+                                                for k, n in s["terminal_sizes"].items()))
     el = s["episode_length"]
     if el.get("count"):
         L.append(f"episode length: min {el['min']}  p10 {el['p10']:.0f}  median {el['median']:.0f}  "

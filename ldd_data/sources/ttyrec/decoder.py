@@ -77,7 +77,7 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
            max_record_bytes: int = MAX_RECORD_BYTES,
            geometry: Geometry | Sequence[Geometry] | None = None, sgr: str = "xterm",
            engine: str = "auto", replay_bytes: int = DEFAULT_REPLAY_BYTES,
-           info_out: list | None = None) -> Iterator[FrameBatch]:
+           info_out: list | None = None, geometry_out: list | None = None) -> Iterator[FrameBatch]:
     """Decode one game (a file, or its ordered part files) into batches of at most
     ``batch_size`` frames. See the module docstring for what the arrays mean.
 
@@ -92,6 +92,8 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
     (numba when it is installed). Both give identical frames.
     ``info_out``: a list that gets each part's TtyrecInfo (compression, version) once the part
     is opened, so a caller needs no separate ``detect`` (which would decompress its start again).
+    ``geometry_out``: a list that gets each part's Geometry (the terminal it was emulated at) as
+    the part is opened.
     Raises TtyrecError (after yielding every frame decoded before the damage).
     """
     if isinstance(paths, (str, bytes, os.PathLike)):
@@ -109,10 +111,14 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
     def parts():
         for i, p in enumerate(paths):
             if geometry is not None:
+                if geometry_out is not None:
+                    geometry_out.append(geometry[i])
                 yield geometry[i], iter_blocks(p, version, max_record_bytes, info_out, i)
                 continue
             geo, kept, err = scan_part(p, version, max_record_bytes, None, compiled, replay_bytes, i,
                                        info_out)
+            if geometry_out is not None:
+                geometry_out.append(geo)
             if kept is None:
                 yield geo, iter_blocks(p, version, max_record_bytes, None, i)
             else:
