@@ -36,18 +36,21 @@ main = data_cli.main
               help=f"Stop an episode after this many actions (default: {data_cli.NETHACK_MAX_STEPS} for "
                    f"nethack, as `record nethack`; the environment's own limit otherwise).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="Local worker processes, or Ray tasks (RAY_ADDRESS: a cluster; see docs/cluster.md).")
 @click.option("--action-free/--with-actions", default=True, show_default=True,
               help="Leave the policy's actions out (the paper's demonstrations are action-free).")
 @click.option("--out", required=True, type=data_cli.OUT_DIR, help="Dataset directory (created, or resumed).")
 @data_cli.codec_option
-def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, action_free, out, codec):
+def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, engine, action_free, out,
+                    codec):
     """Play a policy in an environment and write its episodes (resumable: written slots are skipped)."""
     if max_steps is None and env_id.startswith("nethack"):  # NetHack games have no length of their own
         max_steps = data_cli.NETHACK_MAX_STEPS
     try:
         report = rollouts.ingest_rollouts(env_id, out, episodes, policy=policy, split=split, seed=seed,
                                           max_steps=max_steps, action_free=action_free, workers=workers,
-                                          progress=True, codec=codec)
+                                          progress=True, codec=codec, engine=engine)
     except (KeyError, ValueError) as e:
         raise click.ClickException(str(e.args[0] if e.args else e)) from None
     data_cli.report_and_exit(report, out)
