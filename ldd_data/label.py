@@ -62,6 +62,9 @@ def open_labeller(run_dir: str | Path) -> Labeller:
     spec = read_json(path)
     kind = spec.get("labeller") if isinstance(spec, dict) else None
     found = {ep.name: ep for ep in entry_points(group=ENTRY_POINTS)}
+    if kind not in found:  # a stale ldd.egg-info of a source checkout on sys.path hides the installed one
+        from importlib.metadata import distributions
+        found = {ep.name: ep for d in distributions() for ep in d.entry_points if ep.group == ENTRY_POINTS}
     if kind not in found:
         raise DatasetError(f"{path}: labeller {kind!r} is not installed (installed: "
                            f"{', '.join(sorted(found)) or 'none'}; `pip install -e .` registers ldd's)")

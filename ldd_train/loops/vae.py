@@ -140,7 +140,7 @@ def pretrain_vae(cfg: PretrainConfig, run: RunDir, start: int | None, world: int
     while step < cfg.steps:
         b = {k: v.to(device) for k, v in next(it).items()}
         logits, mu, logvar = model({n: b[n] for n in model.inputs}, None, b["done"])
-        terms = vae_terms(logits, b[target], b["mask"], mu, logvar, model.beta, baseline)
+        terms = vae_terms(logits, b[target], b["mask"], mu, logvar, model.beta_at(step, cfg.steps), baseline)
         opt.zero_grad(set_to_none=True)
         terms["loss"].backward()
         if cfg.grad_clip:

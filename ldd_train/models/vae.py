@@ -22,7 +22,9 @@ DECODER_KEYS = ("hidden", "coarse", "stride")
 
 
 class VaeModel(nn.Module):
-    """``head``: ``latent`` (size of z, 32), ``beta`` (KL weight, 1.0), and the decoder's ``hidden``,
+    """``head``: ``latent`` (size of z, 32), ``beta`` (KL weight, 1.0), ``kl_warmup`` (steps over which the
+    KL weight rises linearly from 0 to ``beta``, against the posterior collapse a decoder that learns
+    the marginal first falls into; default: a quarter of the run), and the decoder's ``hidden``,
     ``coarse`` and ``stride`` (default 1: one coarse cell per grid cell, the decoder's only input)."""
 
     def __init__(self, encoder: str, fields: dict[str, FieldInfo], target: str, settings: dict | None = None,
@@ -33,20 +35,28 @@ class VaeModel(nn.Module):
             raise KeyError(f"target field {target!r} is not among the model's fields {list(fields)}")
         self.encoder_name, self.fields, self.target = encoder, dict(fields), target
         self.settings, self.head_settings = dict(settings or {}), dict(head or {})
-        unknown = set(self.head_settings) - {"latent", "beta", *DECODER_KEYS}
+        unknown = set(self.head_settings) - {"latent", "beta", "kl_warmup", *DECODER_KEYS}
         if unknown:
-            raise TypeError(f"unknown VAE head settings {sorted(unknown)} (latent, beta, "
+            raise TypeError(f"unknown VAE head settings {sorted(unknown)} (latent, beta, kl_warmup, "
                             f"{', '.join(DECODER_KEYS)})")
         self.latent = int(self.head_settings.get("latent", 32))
         self.beta = float(self.head_settings.get("beta", 1.0))
+        self.kl_warmup = self.head_settings.get("kl_warmup")
         self.encoder = build_encoder(encoder, self.fields, **self.settings)
         info = self.fields[target]
         self.grid, self.depth, self.classes = target_layout(info)
         self.has_depth = info.kind == "grid" and len(info.shape) == 3
         self.to_latent = nn.Linear(self.encoder.rep_dim, 2 * self.latent)
+        with torch.no_grad():  # small posterior noise at first, so the decoder learns to read z before
+            self.to_latent.bias[self.latent:].fill_(-5.0)  # the KL term (warming up) asks it to be N(0, I)
         dec = {"stride": 1, **{k: self.head_settings[k] for k in DECODER_KEYS if k in self.head_settings}}
         self.decoder = CellDecoder(self.latent, 0, self.grid, self.depth, self.classes, copy_prior=False,
                                    **dec)
+
+    def beta_at(self, step: int, steps: int) -> float:
+        """The KL weight at optimiser step ``step`` of ``steps``."""
+        warm = int(self.kl_warmup) if self.kl_warmup is not None else steps // 4
+        return self.beta * min(1.0, step / warm) if warm > 0 else self.beta
 
     @property
     def inputs(self) -> tuple[str, ...]:
