@@ -98,7 +98,7 @@ def draw_grid(grid: np.ndarray, names: dict[int, str], cell: int, font=None):
                 i = int(g[y, x, k])
                 if i == 0:
                     continue
-                inset = 0 if k == 0 else max(1, cell * k // 6)
+                inset = max(1, cell * k // 6) if top else 0  # inside what is drawn below it
                 box = [x0 + inset, y0 + inset, x0 + cell - 1 - inset, y0 + cell - 1 - inset]
                 d.rectangle(box, fill=fill(i, names))
                 top = i
@@ -111,11 +111,14 @@ def draw_grid(grid: np.ndarray, names: dict[int, str], cell: int, font=None):
     return img
 
 
+STOP_WORDS = {"the", "a", "an", "of", "with", "without", "to"}
+
+
 def _short(name: str) -> str:
-    words = name.split()
-    if len(words) > 1:  # "fire goblin" -> "fg"
-        return "".join(wd[0] for wd in words[:3])
-    return name[:2]
+    """A cell label: the initials of a name's first two content words ("fire goblin" -> "fg", "the
+    agent with the message" -> "am"), or a one-word name's first two letters."""
+    words = [wd for wd in name.split() if wd.lower() not in STOP_WORDS] or name.split() or ["?"]
+    return "".join(wd[0] for wd in words[:2]) if len(words) > 1 else words[0][:2]
 
 
 def draw_legend(ids: Sequence[int], names: dict[int, str], font, row: int = 18):
