@@ -33,6 +33,14 @@ class LddEnv(gym.Env):
         """Episode-level language of the current episode: any of manual, task, goal, instruction."""
         return {}
 
+    def _count_step(self, action) -> int:
+        """What a ``step`` begins with (environments that keep ``_done`` and the step count ``t``):
+        refuse a finished episode, count the step; the action as an int."""
+        if self._done:
+            raise RuntimeError("step() called on a finished episode; call reset()")
+        self.t += 1
+        return int(action)
+
     def render(self) -> str:  # text for humans
         raise NotImplementedError
 

@@ -97,10 +97,7 @@ class TwoExitsEnv(LddEnv):
         return self._obs(), self._info()
 
     def step(self, action):
-        if self._done:
-            raise RuntimeError("step() called on a finished episode; call reset()")
-        action = int(action)
-        self.t += 1
+        action = self._count_step(action)
         move = {3: -1, 4: 1}.get(action, 0)
         self.col += move
         reward, terminated = 0.0, False

@@ -174,10 +174,7 @@ class SymTouchdownEnv(LddEnv):
         return self._obs(), self._info()
 
     def step(self, action):
-        if self._done:
-            raise RuntimeError("step() called on a finished episode; call reset()")
-        action = int(action)
-        self.t += 1
+        action = self._count_step(action)
         if action == FORWARD:
             nxt = self._ahead()
             if nxt is not None:
