@@ -114,7 +114,9 @@ class MessengerEnv(LddEnv):
     ``min_start_dist`` (stage 2), ``no_movement_p``, ``timeout_reward``, ``timeout_mode`` ("add",
     "replace"), ``levels_path`` (stage 2: a folder with ``stage_2/`` and ``stage_2_nd/``),
     ``train_sampling`` ("uniform", "half"), ``manual_rule`` ("ours", "upstream"; stage 1),
-    ``sentence_lengths`` (adds the field ``manual_sentence_len [3]``: words per manual sentence).
+    ``sentence_lengths`` (adds the field ``manual_sentence_len [3]``: words per manual sentence),
+    ``movement_rule`` ("ours": the best free neighbouring cell, a fleeing entity with no better cell
+    stays; "vgdl": py-vgdl's rule, see ``_vgdl_move``).
     """
 
     fields = FIELDS
@@ -125,7 +127,7 @@ class MessengerEnv(LddEnv):
                  speed: float = 0.5, movement_types: tuple[str, ...] = MOVEMENTS, min_start_dist: int = 3,
                  no_movement_p: float = 0.15, timeout_reward: float = -1.0, render_mode: str | None = "ansi",
                  timeout_mode: str = "add", levels_path: str | None = None, train_sampling: str = "uniform",
-                 manual_rule: str = "ours", sentence_lengths: bool = False):
+                 manual_rule: str = "ours", sentence_lengths: bool = False, movement_rule: str = "ours"):
         if stage not in (1, 2):
             raise ValueError(f"stage {stage}: only stages 1 and 2 are implemented")
         if not set(movement_types) <= set(MOVEMENTS) or not movement_types:
@@ -138,13 +140,14 @@ class MessengerEnv(LddEnv):
         self.render_mode = render_mode
         for name, value, allowed in (("timeout_mode", timeout_mode, ("add", "replace")),
                                      ("train_sampling", train_sampling, ("uniform", "half")),
-                                     ("manual_rule", manual_rule, ("ours", "upstream"))):
+                                     ("manual_rule", manual_rule, ("ours", "upstream")),
+                                     ("movement_rule", movement_rule, ("ours", "vgdl"))):
             if value not in allowed:
                 raise ValueError(f"{name} {value!r}: use one of {allowed}")
         if levels_path is not None and stage != 2:
             raise ValueError("levels_path: the level files are stage-2 levels; stage 1 has fixed positions")
         self.timeout_mode, self.train_sampling, self.manual_rule = timeout_mode, train_sampling, manual_rule
-        self.sentence_lengths = sentence_lengths
+        self.sentence_lengths, self.movement_rule = sentence_lengths, movement_rule
         if sentence_lengths and SENTENCE_LEN is not None:
             self.fields = [*FIELDS, SENTENCE_LEN]
         if text_path is not None:
@@ -287,6 +290,8 @@ class MessengerEnv(LddEnv):
 
     def entity_move(self, e: Entity, rng: np.random.Generator) -> tuple[int, int]:
         """Where a moving entity goes when it moves this step (chaser / fleeing rule)."""
+        if self.movement_rule == "vgdl":
+            return self._vgdl_move(e, rng)
         options = [e.pos]  # staying is allowed only when it is the best (fleeing into a corner)
         for dy, dx in DELTAS[1:]:
             p = (e.pos[0] + dy, e.pos[1] + dx)
@@ -302,6 +307,19 @@ class MessengerEnv(LddEnv):
             best = max(_dist(p, self.agent) for p in options)
             cands = [p for p in moves if _dist(p, self.agent) == best] or [e.pos]
         return cands[rng.integers(len(cands))] if len(cands) > 1 else cands[0]
+
+    def _vgdl_move(self, e: Entity, rng: np.random.Generator) -> tuple[int, int]:
+        """py-vgdl's ``Chaser`` / ``Fleeing``: one of the 4 directions that bring it closer to (take it
+        farther from) the agent, any of the 4 when none does; a move off the grid is stepped back.
+        Entities share no cell here, so a move onto another entity is stepped back too."""
+        d0 = _dist(e.pos, self.agent)
+        steps = [(e.pos[0] + dy, e.pos[1] + dx) for dy, dx in DELTAS[1:]]
+        good = [p for p in steps if (_dist(p, self.agent) < d0 if e.movement == "chaser"
+                                     else _dist(p, self.agent) > d0)] or steps
+        p = good[rng.integers(len(good))] if len(good) > 1 else good[0]
+        if not _in_grid(p) or any(o is not e and o.alive and o.pos == p for o in self.entities):
+            return e.pos
+        return p
 
     # ------------------------------------------------------------------ observations
     def action_mask(self) -> np.ndarray:

@@ -13,6 +13,9 @@ scripts of messenger-emma and language-dynamics-distillation), beside the ids re
   movement variants (``stage_2`` for train / val, ``stage_2_nd`` for test) come from it. Without them
   the generator of ``env.py`` is used and ``info["layout"]`` says ``generated``.
 
+* ``movement_rule="vgdl"``: chasers and fleers move as py-vgdl's ``Chaser`` / ``Fleeing`` choose
+  (one of the directions that close in / get away, any direction when none does).
+
 They also give ``manual_sentence_len [3]`` (words per manual sentence, in the manual's order), so the
 EMMA encoder can cut the tokenised manual into upstream's list of sentences.
 
@@ -26,7 +29,8 @@ from pathlib import Path
 
 from .env import MessengerEnv
 
-UPSTREAM = {"timeout_mode": "replace", "train_sampling": "half", "sentence_lengths": True}
+UPSTREAM = {"timeout_mode": "replace", "train_sampling": "half", "sentence_lengths": True,
+            "movement_rule": "vgdl"}
 
 
 def _levels_in(text_path) -> str | None:

@@ -4,6 +4,7 @@ import re
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import ldd_envs
@@ -96,6 +97,28 @@ def test_variant_movement_is_what_the_entities_do():
         if d <= 1:
             break
     assert moved >= 1
+
+
+def test_vgdl_movement_rule():
+    """py-vgdl's Chaser/Fleeing: a direction that closes in / gets away, off-grid picks are stepped back."""
+    env = ldd_envs.make("messenger-stage2-upstream")
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    fleer, chaser, goal = env.entity("message"), env.entity("enemy"), env.entity("goal")
+    goal.pos = (0, 0)
+    fleer.movement, chaser.movement = "fleeing", "chaser"
+    env.agent, fleer.pos, chaser.pos = (7, 7), (9, 9), (3, 3)
+    assert {env.entity_move(fleer, rng) for _ in range(50)} == {(9, 9)}    # away = off the grid: stays
+    env.agent, fleer.pos = (5, 7), (5, 5)
+    assert {env.entity_move(fleer, rng) for _ in range(80)} == {(4, 5), (5, 4), (6, 5)}
+    # a chaser whose only closing-in cell is taken stays (our rule side-steps to the best free cell)
+    env.agent, chaser.pos, fleer.pos = (0, 5), (0, 7), (0, 6)
+    assert {env.entity_move(chaser, rng) for _ in range(50)} == {(0, 7)}
+    old = MessengerEnv(stage=2)
+    old.reset(seed=0)
+    old.entities = env.entities
+    old.agent = env.agent
+    assert {old.entity_move(chaser, rng) for _ in range(50)} == {(1, 7), (0, 8)}
 
 
 @needs_data
