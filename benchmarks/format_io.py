@@ -1,10 +1,10 @@
 """Write and read throughput of tty-shaped frames: our store vs a raw numpy copy vs `datasets`.
 
-    python benchmarks/format_io.py [--frames 50000] [--out bench-out/format_io]
+    python benchmarks/format_io.py [--frames 50000] [--codec blosc|zstd] [--out bench-out/format_io]
 
-Frames are real NetHack screens (NLE, walking policy), tiled to the requested count. Figures are
-frames per second on this machine (one process; reads are the best of 3 passes, writes one pass);
-the last line is one JSON object.
+Frames are real NetHack screens (NLE, walking policy), tiled to the requested count; the dense
+arrays are written with ``--codec``. Figures are frames per second on this machine (one process;
+reads are the best of 3 passes, writes one pass); the last line is one JSON object.
   write       TrajectoryWriter end to end: validation, statistics, Parquet + Zarr, checksums, commits
   read_seq    Dataset.steps over the whole dataset in blocks of 4096 (all fields), a new reader per
               pass so every chunk is decompressed (the OS file cache is warm)
@@ -67,6 +67,7 @@ def timed(fn, repeat: int = 1):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=50_000)
+    ap.add_argument("--codec", default="blosc", help="chunk codec of the dense arrays (blosc, zstd)")
     ap.add_argument("--out", default="bench-out/format_io")
     args = ap.parse_args()
     import datasets
@@ -85,7 +86,7 @@ def main():
     print(f"{n} frames in {len(eps)} episodes", flush=True)
 
     def write():
-        with ldd_data.TrajectoryWriter(out / "ds", fields=fields) as w:
+        with ldd_data.TrajectoryWriter(out / "ds", fields=fields, codec=args.codec) as w:
             for e in eps:
                 w.add_episode(e)
     t_write, _ = timed(write)
@@ -130,7 +131,7 @@ def main():
         return sum(f.stat().st_size for f in Path(p).rglob("*") if f.is_file()) / 1e6
     win_frames = N_WINDOWS * WINDOW
     r = {
-        "frames": n, "episodes": len(eps),
+        "frames": n, "episodes": len(eps), "codec": args.codec,
         "write_fps": n / t_write,
         "read_seq_fps": n / t_seq, "read_seq_dense_fps": n / t_seq_dense, "read_win_fps": win_frames / t_win,
         "read_win_cold_fps": win_frames / t_win_cold,

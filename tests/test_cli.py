@@ -84,7 +84,7 @@ def test_console_scripts_are_installed():
 
 @pytest.mark.parametrize("command", ["ttyrec", "rollouts", "alfworld", "touchdown"])
 def test_ingest_commands_pass_the_codec(tmp_path, monkeypatch, command):
-    """--codec lz4|zstd (default lz4) reaches the ingester; other values are refused."""
+    """--codec blosc|zstd (default blosc) reaches the ingester; other values (lz4 too) are refused."""
     import importlib
     target = {"ttyrec": ("ldd_data.sources.nethack.recordings", "ingest_ttyrec"),
               "rollouts": ("ldd_envs.rollouts", "ingest_rollouts"),
