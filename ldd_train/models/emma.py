@@ -25,8 +25,10 @@ as no pretrained model can be downloaded here) or ``"bert"`` with ``bert_path`` 
 JSON, ``{"tokens": [...]}`` as ``ldd_train.data.vocab`` writes it, or a list of words): each of our
 word ids is split into the model's word pieces once, the pieces run through the model, and a word's
 feature is the mean of its pieces'. The BERT weights stay frozen (``bert_trainable=False``) as
-upstream keeps them. Differences from upstream's EMMA: an optional LSTM core over time instead of a
-stack of the last 3 frames; the conv reads one frame; learned text encoder by default.
+upstream keeps them. Memory: ``history`` (upstream: 3) stacks the placed grids of the last steps on
+the conv's channels (carried in the state, emptied at an episode's end), and ``recurrent`` adds an
+LSTM core (upstream has none: ``recurrent=False history=3`` is upstream's shape); the defaults are one
+frame and the core, as the other encoders. The text encoder is learned by default.
 """
 from __future__ import annotations
 
@@ -149,7 +151,8 @@ class EmmaEncoder(Encoder):
                  kernel: int = 2, hidden: int = 128, recurrent: bool = True,
                  avatar_ids: tuple[int, ...] = AVATAR_IDS,
                  text_encoder: str = "learned", bert_path: str | None = None, vocab_path=None,
-                 bert_trainable: bool = False, sentence_field: str | None = None, sentence_width: int = 32):
+                 bert_trainable: bool = False, sentence_field: str | None = None, sentence_width: int = 32,
+                 history: int = 1):
         super().__init__()
         grids = [n for n, f in fields.items() if f.kind == "grid" and f.classes > 0]
         grid = grid or (grids[0] if grids else None)
@@ -184,7 +187,10 @@ class EmmaEncoder(Encoder):
         d = self.text.out_dim
         self.key, self.value = nn.Linear(d, emb), nn.Linear(d, emb)
         self.key_score, self.value_score = nn.Linear(d, 1), nn.Linear(d, 1)   # sentence pooling
-        self.conv = nn.Conv2d(emb, channels, kernel)
+        if int(history) < 1:
+            raise ValueError(f"history {history}: the number of frames the conv reads is at least 1")
+        self.history = int(history)
+        self.conv = nn.Conv2d(emb * self.history, channels, kernel)
         H, W = self.shape[:2]
         self.mlp = nn.Sequential(nn.Linear(channels * (H - kernel + 1) * (W - kernel + 1), hidden),
                                  nn.LeakyReLU())
@@ -239,11 +245,38 @@ class EmmaEncoder(Encoder):
         cells = placed.sum(-2) / occupied                                    # mean over occupied layers
         return cells.permute(0, 3, 1, 2), weights
 
+    def initial_state(self, batch_size: int, device=None):
+        """The core's state; with ``history > 1`` also the placed grids of the last ``history - 1``
+        steps ``[B, history - 1, E, H, W]`` (zeros at an episode's start)."""
+        core = super().initial_state(batch_size, device)
+        if self.history == 1:
+            return core
+        H, W = self.shape[:2]
+        return core, torch.zeros(batch_size, self.history - 1, self.cell_dim, H, W, device=device)
+
+    def stack_frames(self, cells: torch.Tensor, past: torch.Tensor | None, done):
+        """cells [B, T, E, H, W] -> each step's last ``history`` grids, oldest first, on the channels
+        [B, T, history * E, H, W], and the history to carry on (emptied after a ``done`` step)."""
+        B, T = cells.shape[:2]
+        hist = past if past is not None else cells.new_zeros(B, self.history - 1, *cells.shape[2:])
+        out = []
+        for t in range(T):
+            out.append(torch.cat([*hist.unbind(1), cells[:, t]], 1))
+            hist = torch.cat([hist[:, 1:], cells[:, t:t + 1]], 1)
+            if done is not None:
+                hist = hist * (~done[:, t]).to(hist.dtype).view(B, 1, 1, 1, 1)
+        return torch.stack(out, 1), hist
+
     def forward(self, obs: dict, state=None, done=None) -> EncoderOutput:
         B, T = obs[self.grid].shape[:2]
         flat = {n: obs[n].flatten(0, 1) for n in self.inputs}
         cells, _ = self.attend(flat)
-        h = F.leaky_relu(self.conv(cells)).flatten(1)
+        cells = cells.view(B, T, *cells.shape[1:])
+        x, core_state = cells, state
+        if self.history > 1:
+            core_state, past = state if state is not None else (None, None)
+            x, past = self.stack_frames(cells, past, done)
+        h = F.leaky_relu(self.conv(x.flatten(0, 1))).flatten(1)
         h = self.mlp(h).view(B, T, -1)
-        h, state = self.recur(h, state, done)
-        return EncoderOutput(h, state, cells.view(B, T, *cells.shape[1:]))
+        h, core_state = self.recur(h, core_state, done)
+        return EncoderOutput(h, core_state if self.history == 1 else (core_state, past), cells)

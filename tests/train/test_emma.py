@@ -194,3 +194,35 @@ def test_local_bert_text_encoder(tmp_path):
         build_encoder("emma", fields, text_encoder="bert", bert_path=str(tmp_path), vocab_path=words[:3])
     with pytest.raises(ValueError, match="no such folder"):
         build_encoder("emma", fields, text_encoder="bert", bert_path=str(tmp_path / "none"), vocab_path=words)
+
+
+def test_history_stacks_the_last_frames_and_forgets_at_episode_ends(messenger_conv):
+    env, conv = messenger_conv
+    torch.manual_seed(0)
+    enc = build_encoder("emma", conv.fields, recurrent=False, history=3, **SMALL).eval()
+    assert enc.conv.in_channels == 3 * SMALL["emb"]                   # upstream's shape: 3 frames
+    obs, _ = env.reset(seed=0)
+    frames = [conv([obs])]
+    rng = np.random.default_rng(0)
+    while len(frames) < 6:
+        obs, _, term, trunc, _ = env.step(int(rng.integers(5)))
+        frames.append(conv([obs]) if not (term or trunc) else conv([env.reset(seed=len(frames))[0]]))
+    x = {k: torch.stack([f[k] for f in frames], 1) for k in frames[0] if k in enc.inputs}   # [1, 6, ...]
+    done = torch.zeros(1, 6, dtype=torch.bool)
+    with torch.no_grad():
+        full = enc(x, enc.initial_state(1), done)
+        a = enc({k: v[:, :4] for k, v in x.items()}, enc.initial_state(1), done[:, :4])
+        b = enc({k: v[:, 4:] for k, v in x.items()}, a.state, done[:, 4:])
+        assert torch.allclose(torch.cat([a.rep, b.rep], 1), full.rep, atol=1e-6)   # state carries the frames
+        moved = dict(x)
+        moved["symbols"] = x["symbols"].clone()
+        moved["symbols"][0, 0] = torch.roll(x["symbols"][0, 0], 3, dims=0)
+        changed = (enc(moved, enc.initial_state(1), done).rep - full.rep).abs().sum(-1)[0] > 1e-6
+        assert changed.tolist() == [True, True, True, False, False, False]   # step 0 is seen for 3 steps
+        done[0, 1] = True                                                    # an episode ends at step 1
+        base = enc(x, enc.initial_state(1), done).rep
+        changed = (enc(moved, enc.initial_state(1), done).rep - base).abs().sum(-1)[0] > 1e-6
+        assert changed.tolist() == [True, True, False, False, False, False]
+    agent = Agent.for_fields(conv.fields, 5, encoder="emma", settings={**SMALL, "history": 3})
+    out = agent({k: v.unsqueeze(0) for k, v in frames[0].items()}, agent.initial_state(1))
+    assert len(out.state) == 2 and out.state[1].shape == (1, 2, SMALL["emb"], 10, 10)
