@@ -25,6 +25,7 @@ import runpy
 import shlex
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -169,6 +170,9 @@ def using_it_lines() -> list[str]:
     return lines
 
 
+# one PPO rollout of 4 environments x 8 steps, one gradient step, episodes of at most 8 steps
+RL_SMALL = ["--envs-per-actor", "4", "--unroll", "8", "--ppo-epochs", "1", "--ppo-minibatches", "1",
+            "--eval-episodes", "4", "--eval-envs", "4", "--threads", "1", "--env-args", "max_steps=8"]
 # (pattern over the line, {option: small value}, options added): the first pattern found applies
 SMALL: list[tuple[str, dict[str, str], list[str]]] = [
     (r"^ldd-data record nethack", {"--episodes": "2"}, ["--max-steps", "150"]),
@@ -178,18 +182,19 @@ SMALL: list[tuple[str, dict[str, str], list[str]]] = [
     (r"^ldd-data ingest rollouts", {"--episodes": "16", "--workers": "1"}, []),
     (r"^ldd-train pretrain", {"--steps": "2"},
      ["--batch-size", "2", "--seq-len", "2", "--eval-batches", "1", "--no-progress", "--threads", "1",
-      "--model-args", "hidden=16"]),
+      "--model-args", "hidden=16", "--text-len", "8", "--episode-text-len", "16"]),
     (r"^ldd-train evaluate ", {}, ["--batches", "1", "--batch-size", "2"]),
-    (r"^ldd-train rl ", {"--frames": "64"}, ["--envs-per-actor", "4", "--unroll", "8", "--eval-episodes", "4",
-                                             "--eval-envs", "4", "--threads", "1"]),
-    (r"^ldd-train evaluate-policy", {"--episodes": "4"}, ["--envs", "4"]),
+    (r"^ldd-train rl ", {"--frames": "32"}, RL_SMALL),
+    (r"^ldd-train evaluate-policy", {"--episodes": "4"}, ["--envs", "4", "--env-arg", "max_steps=8"]),
     (r"^python pipelines/expert_vs_random.py", {},
      ["--envs", "rtfm-s1-v0", "--episodes", "8", "--held-out", "4", "--steps", "2", "--batch-size", "2",
       "--eval-batches", "1", "--out", "runs/expert-vs-random"]),
 ]
 # what a bash recipe reads from its environment, small
-RECIPE_ENV = {"pipelines/rl-messenger.sh": {"DEMOS": "6", "PRETRAIN_STEPS": "2", "FRAMES": "64", "SEEDS": "0",
-                                            "METHODS": "ldd", "EVAL_EVERY": "0", "EVAL_EPISODES": "4"}}
+RECIPE_ENV = {"pipelines/rl-messenger.sh": {
+    "DEMOS": "6", "PRETRAIN_STEPS": "2", "FRAMES": "32", "SEEDS": "0", "METHODS": "ldd", "EVAL_EVERY": "0",
+    "EVAL_EPISODES": "4", "PRETRAIN_ARGS": "--batch-size 2 --seq-len 2 --eval-batches 1 --threads 1",
+    "RL_ARGS": " ".join([*RL_SMALL, "--no-export"])}}  # its table reads eval.csv: no policy.pt2 needed
 
 
 def small(argv: list[str], line: str) -> list[str]:
@@ -253,6 +258,7 @@ def test_using_it_runs_as_written(tmp_path, monkeypatch, one_thread):
         if "alfworld" in argv and "ingest" in argv:
             alfworld_tree(work)
         argv = small(argv, line)
+        t0 = time.monotonic()
         if argv[0] in ("ldd-data", "ldd-train"):
             r = CliRunner().invoke(data_main if argv[0] == "ldd-data" else train_main, argv[1:])
             assert r.exit_code == 0, f"{line}\n{' '.join(argv)}\n{r.output}\n{r.exception!r}"
@@ -266,6 +272,7 @@ def test_using_it_runs_as_written(tmp_path, monkeypatch, one_thread):
         else:
             raise AssertionError(f"README 'Using it': {line!r}: the smoke test does not know how to run it")
         done.append(argv[0])
+        print(f"{time.monotonic() - t0:6.1f} s  {' '.join(argv)}")  # pytest -s shows what each line costs
     assert len(done) >= len(lines) - 1
     import ldd_data
     assert ldd_data.open("data/rtfm-held-out").episodes["split"].to_pylist() == ["test"] * 6
