@@ -4,9 +4,10 @@
   ttyrec: the real decoder path), with its caption;
 * ``rtfm.png``, ``messenger.png`` and ``messenger.gif``: grid games from expert rollouts, cells
   coloured by entity with a legend, the manual and task as caption;
-* ``stats.png``: ``ldd-data stats --plot`` of the Messenger demonstrations;
-* ``learning-curve.png``: ``ldd-train compare`` over a folder of RL runs (``--runs``), or, without
-  it, over the runs of ``pipelines/paper.py --budget smoke`` made here (flat curves: 64 frames).
+* ``stats.png``: ``ldd-data stats --plot`` of the RTFM demonstrations;
+* ``learning-curve.png`` (training return) and ``heldout-win-rate.png``: ``ldd-train compare`` over a
+  folder of RL runs (``--runs``), or, without it, over the runs of ``pipelines/paper.py --budget
+  smoke`` made here (flat curves: 64 frames).
 
     python pipelines/gallery.py [--runs runs/rl-messenger] [--work /tmp/ldd-gallery] [--out docs/gallery]
 
@@ -52,14 +53,14 @@ def main() -> None:
     data("render", work / "nethack", "--episode", 0, "--steps", 60, "--out", out / "nethack.png")
 
     print("RTFM and Messenger: expert rollouts")
-    data("ingest", "rollouts", "--env", "rtfm-s1-v0", "--episodes", 2, "--seed", 0, "--out", work / "rtfm")
+    data("ingest", "rollouts", "--env", "rtfm-s1-v0", "--episodes", 40, "--seed", 0, "--out", work / "rtfm")
     data("render", work / "rtfm", "--episode", 0, "--out", out / "rtfm.png")
     data("ingest", "rollouts", "--env", "messenger-stage1", "--episodes", 40, "--seed", 0,
          "--out", work / "messenger")
     data("render", work / "messenger", "--episode", 1, "--out", out / "messenger.png")
     data("render", work / "messenger", "--episode", 1, "--steps", "0:", "--fps", 2,
          "--out", out / "messenger.gif")
-    data("stats", work / "messenger", "--plot", out / "stats.png")
+    data("stats", work / "rtfm", "--plot", out / "stats.png")
 
     print("learning curve")
     runs = Path(a.runs) if a.runs else work / "paper" / "rl"
@@ -69,7 +70,8 @@ def main() -> None:
                         "--out", str(work / "paper")],
                        check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
     sh("ldd_train.cli", "compare", runs, "--out", work / "report")
-    shutil.copyfile(work / "report" / "eval_win_rate.png", out / "learning-curve.png")
+    shutil.copyfile(work / "report" / "train_return.png", out / "learning-curve.png")
+    shutil.copyfile(work / "report" / "eval_win_rate.png", out / "heldout-win-rate.png")
     for p in sorted(out.iterdir()):
         print(f"{p}: {p.stat().st_size / 1024:.0f} KiB")
 
