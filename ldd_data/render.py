@@ -21,7 +21,7 @@ from . import render_grid, render_terminal
 from .format.dataset import Dataset
 from .format.files import DatasetError
 from .format.schema import EPISODE_LANGUAGE
-from .show import action_text
+from .show import action_text, key_name
 
 FORMATS = {".png": "PNG", ".gif": "GIF", ".mp4": "MP4"}
 CAPTION_RGB = (30, 30, 30)
@@ -85,6 +85,9 @@ def caption_lines(ds: Dataset, info: dict, t: int, step: dict, lay: Layout, widt
     if "action" in step:
         a = step["action"][0]
         lines.append(f"action: {action_text(ds, int(a)) if a is not None and a >= 0 else '-'}")
+    if lay.screen and "keys" in step and step["keys"][0]:  # every key pressed on this screen (ttyrec)
+        lines.append(textwrap.shorten("keys: " + " ".join(key_name(int(k)) for k in step["keys"][0]),
+                                      width_chars, placeholder=" ..."))
     return lines
 
 
