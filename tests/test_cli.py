@@ -126,3 +126,16 @@ def test_ingest_ttyrec_prefetch_flag_reaches_the_ingester(tmp_path, monkeypatch)
         r = run("ingest", "ttyrec", src, "--out", tmp_path / "ds", *extra)
         assert r.exit_code == 0, r.output
         assert seen[-1] is want
+
+
+def test_frames_are_explained_beside_steps(tmp_path):
+    """`record nethack` counts game steps, `ingest ttyrec` frames (terminal-output records): each line says
+    which it counts, so 400 steps recorded and 512 frames ingested read as the same games."""
+    line = IngestReport(found={"games": 1}, amount="frames",
+                        sources=[{"source": "a", "status": "ok", "frames": 512}], seconds=1.0).headline("ds")
+    assert "512 frames (terminal-output records; a game step may print several) in 1.0 s" in line
+    line = IngestReport(found={"episodes": 1}, sources=[{"source": "a", "status": "ok", "steps": 9}])
+    assert "9 steps in" in line.headline("d")
+    r = run("record", "nethack", "--episodes", 1, "--max-steps", 5, "--out", tmp_path / "rec")
+    assert r.exit_code == 0, r.output
+    assert "5 steps (game actions; `ingest ttyrec` counts frames, the terminal-output records" in r.output

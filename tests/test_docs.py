@@ -277,3 +277,5 @@ def test_using_it_runs_as_written(tmp_path, monkeypatch, one_thread):
     import ldd_data
     assert ldd_data.open("data/rtfm-held-out").episodes["split"].to_pylist() == ["test"] * 6
     assert (work / "runs" / "rl-ldd" / "policy.pt2").is_file()
+    made = [d for d in (work / "data").iterdir() if (d / "manifest.json").is_file()]
+    assert len(made) >= 7 and not [d for d in made if (d / "_staging").exists()]  # no empty _staging/ left
