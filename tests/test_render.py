@@ -151,3 +151,13 @@ def test_bad_requests_are_one_line(nethack, tmp_path):
         assert res.output.startswith("Error: ") and why in res.output
     res = CliRunner().invoke(main, ["render", str(nethack.root), "--episode", "7", "--out", "x.png"])
     assert res.exit_code == 1 and "no episode 7" in res.output
+
+
+def test_mp4_has_one_frame_per_step(nethack, tmp_path):
+    pytest.importorskip("imageio_ffmpeg")  # the `video` extra
+    import imageio.v2 as imageio
+    r = render(nethack, 0, tmp_path / "e.mp4", steps="0:3", fps=2)
+    reader = imageio.get_reader(tmp_path / "e.mp4")
+    assert reader.count_frames() == 3 == r["frames"]
+    w, h = reader.get_meta_data()["size"]
+    assert (w, h) == (r["width"] + r["width"] % 2, r["height"] + r["height"] % 2)  # padded to even sides
