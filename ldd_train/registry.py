@@ -105,6 +105,7 @@ def resolve(dataset: str) -> str:
         e = reg[dataset]
         local = local_path(e)
         if _is_dataset(local):
+            log.info("dataset %r: %s (under %s)", dataset, local, root_note())
             return str(local)
         demo = REPO / e.demo if e.demo else None
         if _is_dataset(demo):
