@@ -54,8 +54,10 @@ BUDGETS = {
                                 "text_emb=8", "text_hidden=8")),
     "cpu": Budget(demos=10_000, pretrain_steps=3000, pretrain_batch=24, seq_len=8, frames=300_000,
                   eval_every=100_000, eval_episodes=400, envs=8, unroll=20, actors=0),
-    "gpu": Budget(demos=100_000, pretrain_steps=30_000, pretrain_batch=64, seq_len=16, frames=5_000_000,
-                  eval_every=250_000, eval_episodes=1000, envs=32, unroll=20, actors=0),
+    # the paper: 10k expert demonstrations, 1e8 frames per run (upstream RTFM code), ~3 GPU-days each;
+    # the pretraining sizes are ours (the paper gives ~2 GPU-days, not steps)
+    "gpu": Budget(demos=10_000, pretrain_steps=30_000, pretrain_batch=64, seq_len=16, frames=100_000_000,
+                  eval_every=5_000_000, eval_episodes=1000, envs=32, unroll=20, actors=0),
 }
 
 
