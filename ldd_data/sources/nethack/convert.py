@@ -89,7 +89,8 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
     try:
         infos: list = []
         geometries: list = []
-        batches = decode(game.parts, batch_size=BATCH, info_out=infos, geometry_out=geometries)
+        # native: the language is read off the whole terminal of a wide game, the grids cropped
+        batches = decode(game.parts, batch_size=BATCH, info_out=infos, geometry_out=geometries, native=True)
         first = next(batches, None)  # opens the first part: its format is known from here on
         head = _episode_header(game, key, shas, salt, infos[0] if infos else None)
         head["meta"]["steps"] = steps
@@ -170,9 +171,10 @@ def _key_lists(frame_of: np.ndarray, n: int, keys: np.ndarray, times: np.ndarray
 
 def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
     chars = batch.tty_chars
+    screens = chars if batch.native is None else batch.native
     steps: dict[str, Any] = {"tty_chars": chars, "tty_colors": batch.tty_colors,
                              "tty_cursor": batch.tty_cursor, "timestamp": batch.timestamp,
-                             **language_fields(chars, arrays=True)}
+                             **language_fields(screens, arrays=True)}
     if version >= 2:  # keypresses are logged: the key pressed after each frame
         act = batch.action.astype(np.int64)
         steps["action"] = pa.array(act, pa.int64(), mask=act < 0)
@@ -199,7 +201,7 @@ def _keypress_steps(batch, last_score: int | None) -> tuple[dict[str, Any], int 
     act = k["action"].astype(np.int64)
     steps: dict[str, Any] = {"tty_chars": k["tty_chars"], "tty_colors": k["tty_colors"],
                              "tty_cursor": k["tty_cursor"], "timestamp": k["timestamp"],
-                             **language_fields(k["tty_chars"], arrays=True),
+                             **language_fields(k.get("native", k["tty_chars"]), arrays=True),
                              "action": pa.array(act, pa.int64()), "action_source": "logged"}
     steps["keys"], steps["key_times"] = _key_lists(np.arange(n), n, k["action"], k["timestamp"])
     score = k["score"].astype(np.float64)

@@ -69,7 +69,7 @@ def window_edge(chars: np.ndarray) -> tuple[int, int] | None:
     row 0 down. A full-screen window puts its --More-- at column 1 and its text at column 0 (the
     map never uses column 0), so its edge is column 0. Row 0 alone is the message line, no window.
     """
-    for r in range(ROWS - 1, 0, -1):
+    for r in range(chars.shape[0] - 1, 0, -1):
         row = chars[r].tobytes()
         m = _WINDOW_END_RE.search(row)
         if not m or row[m.end():].strip():
@@ -81,8 +81,8 @@ def window_edge(chars: np.ndarray) -> tuple[int, int] | None:
     return None
 
 
-def _message(row: np.ndarray, left: int = COLS) -> str:
-    """Row 0 up to column ``left`` without blanks around it and without a trailing --More--."""
+def _message(row: np.ndarray, left: int | None = None) -> str:
+    """Row 0 up to column ``left`` (all of it) without blanks around it and a trailing --More--."""
     text = row[:left].tobytes().decode("latin-1").strip()
     if text.endswith(MORE):
         text = text[: -len(MORE)].rstrip()
@@ -99,12 +99,34 @@ def message_line(chars: np.ndarray) -> str:
     empty under a full-screen window and stops where a menu over a stale message starts.
     """
     edge = window_edge(chars)
-    return _message(chars[MESSAGE_ROW], COLS if edge is None else edge[1])
+    return _message(chars[MESSAGE_ROW], None if edge is None else edge[1])
+
+
+def status_rows(chars: np.ndarray) -> np.ndarray:
+    """The first of the two status rows of each screen [T, H, W]: 22 on a 24x80 screen (where
+    NetHack and NLE draw them); on a larger terminal (a recording's native screen) the row above
+    the lowest row showing 'HP:' (NetHack's bottom status line, wherever it was drawn for that
+    size), else the last two rows."""
+    t, h, w = chars.shape
+    if (h, w) == (ROWS, COLS):
+        return np.full(t, STATUS_ROW, np.int64)
+    hp = ((chars[:, 1:, :-2] == 72) & (chars[:, 1:, 1:-1] == 80) & (chars[:, 1:, 2:] == 58)).any(axis=2)
+    lowest = h - 1 - np.argmax(hp[:, ::-1], axis=1)
+    return np.where(hp.any(axis=1), lowest - 1, h - 2).astype(np.int64)
+
+
+def _status_blocks(chars: np.ndarray) -> np.ndarray:
+    """The two status rows of each screen [T, H, W], as [T, 2, W]."""
+    if chars.shape[1:] == (ROWS, COLS):
+        return chars[:, STATUS_ROW:]
+    rows = status_rows(chars)
+    return chars[np.arange(len(chars))[:, None], rows[:, None] + np.arange(2)]
 
 
 def status_lines(chars: np.ndarray) -> str:
-    """Rows 22 and 23, trailing blanks removed, joined by a newline ('' when both are blank)."""
-    lines = [_row_text(chars[r]) for r in range(STATUS_ROW, ROWS)]
+    """The status rows (``status_rows``: 22 and 23 of a 24x80 screen), trailing blanks removed,
+    joined by a newline ('' when both are blank)."""
+    lines = [_row_text(row) for row in _status_blocks(chars[None])[0]]
     return "\n".join(lines) if any(lines) else ""
 
 
@@ -123,7 +145,9 @@ def overlay_text(chars: np.ndarray) -> str | None:
 
 
 def language_fields(chars: np.ndarray, arrays: bool = False) -> dict[str, Any]:
-    """All per-step language and parsed stats of a batch of screens [T, 24, 80].
+    """All per-step language and parsed stats of a batch of screens [T, 24, 80] (or the native
+    screens [T, H, W] of a larger terminal: the message and windows then keep their whole width,
+    and the status rows are found where they were drawn).
 
     Vectorised: each distinct message row and status block is read once (compiled kernels cut the
     text and parse the usual status line; parse_status takes the rest), and window markers are
@@ -144,8 +168,9 @@ def language_fields(chars: np.ndarray, arrays: bool = False) -> dict[str, Any]:
 
     first, inv = distinct(chars[:, MESSAGE_ROW])
     message = per_step(decode_texts(*message_texts(chars[first, MESSAGE_ROW], SPACE)), inv)
-    first, inv = distinct(chars[:, STATUS_ROW:])
-    blocks = chars[first, STATUS_ROW:]
+    status = _status_blocks(chars)
+    first, inv = distinct(status)
+    blocks = np.ascontiguousarray(status[first])
     buf, off, last = status_texts(blocks, SPACE)
     texts = decode_texts(buf, off)
     out["status"] = per_step(texts, inv)

@@ -824,15 +824,22 @@ def feed(scr, st, data, lo, hi, tb):
 
 
 @njit(cache=True)
-def run(scr, st, data, starts, ends, tb, out_ch, out_fg, out_bg, out_cur, k0, want_bg):
+def run(scr, st, data, starts, ends, tb, out_ch, out_fg, out_bg, out_cur, k0, want_bg, out_nat):
     """Feed records data[starts[j]:ends[j]] and snapshot a frame after each one into the
-    output arrays at k0 + j (24x80 crop; cursor as in Terminal.cursor)."""
+    output arrays at k0 + j (24x80 crop; cursor as in Terminal.cursor). ``out_nat`` [B, H, W]
+    (empty: not wanted) also gets the characters of the whole screen."""
     R = out_ch.shape[1]
     C = out_ch.shape[2]
+    H, W = scr.shape[2], scr.shape[3]
+    want_nat = out_nat.shape[0] > 0
     for j in range(starts.shape[0]):
         feed(scr, st, data, starts[j], ends[j], tb)
         s = st[SCR]
         k = k0 + j
+        if want_nat:
+            for y in range(H):
+                for x in range(W):
+                    out_nat[k, y, x] = scr[s, 0, y, x]
         for y in range(R):
             for x in range(C):
                 out_ch[k, y, x] = scr[s, 0, y, x]

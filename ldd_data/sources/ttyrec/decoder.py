@@ -62,6 +62,7 @@ from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
 
+from ..tty import COLS, ROWS
 from .container import (BLOCK_RECORDS, CH_KEY, CH_OUTPUT, CH_SCORE, MAX_RECORD_BYTES, RecordBlock,
                         TtyrecError, iter_blocks)
 from .engines import NumbaEngine, engine_class
@@ -77,7 +78,8 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
            max_record_bytes: int = MAX_RECORD_BYTES,
            geometry: Geometry | Sequence[Geometry] | None = None, sgr: str = "xterm",
            engine: str = "auto", replay_bytes: int = DEFAULT_REPLAY_BYTES,
-           info_out: list | None = None, geometry_out: list | None = None) -> Iterator[FrameBatch]:
+           info_out: list | None = None, geometry_out: list | None = None,
+           native: bool = False) -> Iterator[FrameBatch]:
     """Decode one game (a file, or its ordered part files) into batches of at most
     ``batch_size`` frames. See the module docstring for what the arrays mean.
 
@@ -94,6 +96,9 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
     is opened, so a caller needs no separate ``detect`` (which would decompress its start again).
     ``geometry_out``: a list that gets each part's Geometry (the terminal it was emulated at) as
     the part is opened.
+    ``native``: batches of a part emulated wider or taller than 24x80 also carry the characters of
+    the whole terminal (``FrameBatch.native``), what the language fields are read from; a batch
+    holds frames of one terminal size (one ends early where a part of another size starts).
     Raises TtyrecError (after yielding every frame decoded before the damage).
     """
     if isinstance(paths, (str, bytes, os.PathLike)):
@@ -124,7 +129,7 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
             else:
                 yield geo, _replay(kept, err)
 
-    return _decode_parts(parts(), batch_size, background, sgr, make)
+    return _decode_parts(parts(), batch_size, background, sgr, make, native)
 
 
 def _replay(blocks: list, err):
@@ -135,9 +140,10 @@ def _replay(blocks: list, err):
 
 def decode_records(parts: Iterable[tuple[Geometry, Iterable[tuple]]], batch_size: int = 1024,
                    background: bool = False, sgr: str = "xterm",
-                   engine: str = "auto") -> Iterator[FrameBatch]:
+                   engine: str = "auto", native: bool = False) -> Iterator[FrameBatch]:
     """Decode record streams that did not come from files: ``parts`` yields
-    ``(Geometry, iterable of (sec, usec, channel, data))``, one per part."""
+    ``(Geometry, iterable of (sec, usec, channel, data))``, one per part (``native``: as in
+    ``decode``)."""
     if sgr not in ("xterm", "nle"):
         raise ValueError(f"sgr {sgr!r}: use 'xterm' or 'nle'")
 
@@ -152,7 +158,7 @@ def decode_records(parts: Iterable[tuple[Geometry, Iterable[tuple]]], batch_size
             yield _block_of(rows, part)
 
     gen = ((geo, blocks(recs, i)) for i, (geo, recs) in enumerate(parts))
-    return _decode_parts(gen, batch_size, background, sgr, engine_class(engine))
+    return _decode_parts(gen, batch_size, background, sgr, engine_class(engine), native)
 
 
 def _block_of(rows: list, part: int) -> RecordBlock:
@@ -163,7 +169,8 @@ def _block_of(rows: list, part: int) -> RecordBlock:
                        b"".join(r[3] for r in rows), 0, 0, part)
 
 
-def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make) -> Iterator[FrameBatch]:
+def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make,
+                  native: bool = False) -> Iterator[FrameBatch]:
     if batch_size < 1:
         raise ValueError("batch_size must be >= 1")
     B = int(batch_size)
@@ -177,6 +184,15 @@ def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make) -> I
                 eng = make(geo, sgr)
             else:
                 eng.resize(geo)
+            shape = tuple(eng.shape) if native and tuple(eng.shape) != (ROWS, COLS) else None
+            if shape != bt.native_shape:  # one terminal size per batch
+                if bt.n:
+                    yield bt.result()
+                    bt = Batch(frames, B, background, shape)
+                else:  # nothing in it yet but events before the first frame: they move over
+                    nxt = Batch(frames, B, background, shape)
+                    nxt.keys, nxt.scores = bt.keys, bt.scores
+                    bt = nxt
             for blk in blocks:
                 n = len(blk)
                 ch = blk.channel
@@ -226,7 +242,7 @@ def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make) -> I
                         sel = recs[pos:pos + take]
                         i0 = bt.n
                         eng.run(blk.buf, blk.start[sel], blk.end[sel], bt.chars, bt.colors, bt.bg,
-                                bt.cursor, i0)
+                                bt.cursor, i0, bt.native)
                         bt.ts[i0:i0 + take] = ts[sel]
                         bt.part[i0:i0 + take] = blk.part
                         if frame_scores is not None:
@@ -255,7 +271,7 @@ def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make) -> I
                             bt.scores.append(sev[m])
                     if pos < nf:  # more frames in this block: the batch is full
                         yield bt.result()
-                        bt = Batch(frames, B, background)
+                        bt = Batch(frames, B, background, bt.native_shape)
                         continue
                     break
     except TtyrecError as e:

@@ -27,12 +27,20 @@ class PythonEngine:
         self.term.resize(geo.cols, geo.rows)
         self.term.utf8 = geo.encoding == "utf-8"
 
-    def run(self, buf: bytes, starts, ends, chars, colors, bg, cursor, k0: int) -> None:
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, cols) of the terminal emulated now."""
+        return self.term.chars.shape
+
+    def run(self, buf: bytes, starts, ends, chars, colors, bg, cursor, k0: int, native=None) -> None:
+        """``native`` [B, H, W] (or None): also the characters of the whole screen."""
         term = self.term
         feed = term.feed
         for j, (a, b) in enumerate(zip(starts.tolist(), ends.tolist())):
             feed(buf[a:b])
             k = k0 + j
+            if native is not None:
+                native[k] = term.chars
             chars[k] = term.chars[:ROWS, :COLS]
             colors[k] = term.colors[:ROWS, :COLS]
             if bg is not None:
@@ -51,6 +59,7 @@ class NumbaEngine:
         self.scr, self.st = _kernel.new_state(geo.cols, geo.rows, geo.encoding == "utf-8",
                                               sgr == "nle")
         self._no_bg = np.empty((0, ROWS, COLS), np.uint8)
+        self._no_native = np.empty((0, 1, 1), np.uint8)
 
     def resize(self, geo: Geometry) -> None:
         k = self.k
@@ -59,12 +68,17 @@ class NumbaEngine:
             self.scr, self.st = k.resized(self.scr, self.st, geo.cols, geo.rows)
         self.st[k.UTF8] = 1 if geo.encoding == "utf-8" else 0
 
-    def run(self, buf: bytes, starts, ends, chars, colors, bg, cursor, k0: int) -> None:
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, cols) of the terminal emulated now."""
+        return self.scr.shape[2], self.scr.shape[3]
+
+    def run(self, buf: bytes, starts, ends, chars, colors, bg, cursor, k0: int, native=None) -> None:
         k = self.k
         want_bg = bg is not None
         k.run(self.scr, self.st, np.frombuffer(buf, np.uint8), starts, ends, k.TABLES, chars,
               colors.view(np.uint8), bg.view(np.uint8) if want_bg else self._no_bg, cursor, k0,
-              want_bg)
+              want_bg, self._no_native if native is None else native)
 
 
 ENGINES = ("auto", "numba", "python")

@@ -24,7 +24,9 @@ class FrameBatch:
     Per-frame arrays (length n): ``tty_chars [n,24,80] uint8``, ``tty_colors [n,24,80] int8``,
     ``tty_cursor [n,2] uint8``, ``timestamp [n] float64``, ``action [n] int16`` (-1: no key),
     ``score [n] int32`` (-1: unknown), ``part [n] int16``, ``tty_background [n,24,80] int8`` or
-    None. Events: ``keys`` (KEY_DTYPE: global frame index, key byte, time, and the last score
+    None, ``native [n,H,W] uint8`` (with ``decode(native=True)``, for a part wider or taller than
+    24x80: the characters of the whole terminal, which the crop cuts; else None).
+    Events: ``keys`` (KEY_DTYPE: global frame index, key byte, time, and the last score
     logged before the key or -1; frame -1 = pressed before the first frame) and ``scores``
     (SCORE_DTYPE), those belonging to frames of this batch (events before the first frame come
     with the first batch).
@@ -41,6 +43,7 @@ class FrameBatch:
     keys: np.ndarray
     scores: np.ndarray
     tty_background: np.ndarray | None = None
+    native: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.timestamp)
@@ -67,14 +70,18 @@ class FrameBatch:
              "frame": k["frame"].copy(), "part": self.part[i]}
         if self.tty_background is not None:
             d["tty_background"] = self.tty_background[i]
+        if self.native is not None:
+            d["native"] = self.native[i]
         return d
 
 
 class Batch:
     """The batch being filled."""
 
-    def __init__(self, start: int, B: int, background: bool):
+    def __init__(self, start: int, B: int, background: bool, native: tuple[int, int] | None = None):
         self.start, self.B = start, B
+        self.native_shape = native
+        self.native = None if native is None else np.empty((B, *native), np.uint8)
         self.chars = np.empty((B, ROWS, COLS), np.uint8)
         self.colors = np.empty((B, ROWS, COLS), np.int8)
         self.bg = np.empty((B, ROWS, COLS), np.int8) if background else None
@@ -96,4 +103,5 @@ class Batch:
         scores = np.concatenate(self.scores) if self.scores else np.zeros(0, SCORE_DTYPE)
         return FrameBatch(self.start, self.chars[:n], self.colors[:n], self.cursor[:n],
                           self.ts[:n], self.action[:n], self.score[:n], self.part[:n], keys, scores,
-                          None if self.bg is None else self.bg[:n])
+                          None if self.bg is None else self.bg[:n],
+                          None if self.native is None else self.native[:n])
