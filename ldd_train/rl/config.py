@@ -53,6 +53,9 @@ class RLConfig:
     ppo_clip: float = _help("PPO: ratio clip", default=0.2)
     ppo_epochs: int = _help("PPO: epochs per rollout", default=4)
     ppo_minibatches: int = _help("PPO: minibatches per epoch (split over environments)", default=4)
+    model: str = _help("encoder from the registry (ldd_train/models: grid_text, emma, nethack, text, ...) "
+                       "when there is no teacher (default: the one for the environment's fields; with a "
+                       "teacher the agent has the teacher's)", default="")
     model_args: dict = _help("encoder settings, KEY=VALUE, when there is no teacher (with a teacher the "
                              "agent uses the teacher's encoder settings)", default_factory=dict)
     text_len: int = _help("tokens kept per step text field (default: the teacher's)", default=0)

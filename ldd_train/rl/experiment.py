@@ -176,13 +176,19 @@ def _attach_agent(setup: Setup, probe) -> None:
     cfg = setup.cfg
     obs, _ = probe.reset(seed=0)
     init = None if cfg.init in ("teacher", "none") else load_init(cfg.init, setup.n_actions)  # --init PATH
+    if cfg.model and (setup.teacher_model is not None or init is not None):
+        given = setup.teacher_model if setup.teacher_model is not None else \
+            (init.agent if init.agent is not None else init.teacher)
+        if getattr(given, "encoder_name", cfg.model) != cfg.model:
+            raise ConfigError(f"--model {cfg.model}: the agent takes the encoder of its teacher or --init "
+                              f"file ({given.encoder_name}); leave --model out")
     shaped = setup.teacher_model if setup.teacher_model is not None or init is None else \
         (init.agent if init.agent is not None else init.teacher)
     conv = observations.for_agent(probe, obs, teacher=shaped,
                                   vocabs=setup.teacher_extra.get("vocabs") if setup.teacher_model is not None
                                   else (init.vocabs if init is not None else None),
                                   text_len=cfg.text_len or 32, episode_text_len=cfg.episode_text_len or 128,
-                                  seed=cfg.seed)
+                                  encoder=cfg.model or None, seed=cfg.seed)
     setup.convert = conv
     teacher, n = setup.teacher_model, setup.n_actions
 
@@ -192,7 +198,7 @@ def _attach_agent(setup: Setup, probe) -> None:
             return init_agent(init, conv.fields, n)
         if teacher is not None:
             return Agent.from_teacher(teacher, n, init=cfg.init == "teacher")
-        return Agent.for_fields(conv.fields, n, settings=cfg.model_args)
+        return Agent.for_fields(conv.fields, n, encoder=cfg.model or None, settings=cfg.model_args)
     setup.agent_factory = factory
 
 

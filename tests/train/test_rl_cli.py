@@ -95,3 +95,20 @@ def test_run_resume_refusal_and_evaluate_policy(tmp_path):
     unknown = one_line_error(run("evaluate-policy", "--policy", str(out / "policy.pt2"), "--env",
                                  "no-such-env"))
     assert "unknown environment 'no-such-env'" in unknown and "two-exits-v0" in unknown
+
+
+def test_model_option_without_and_with_a_teacher(tmp_path):
+    """--model picks the registry encoder of an agent trained from scratch; with a teacher the agent has
+    the teacher's encoder, and another --model is refused in one line."""
+    out = tmp_path / "text"
+    res = run("rl", "--env", "two-exits-v0", "--model", "grid_text", "--out", str(out), *QUICK)
+    assert res.exit_code == 0, res.output
+    assert json.loads((out / "config.json").read_text())["agent"]["encoder"] == "grid_text"
+    env = make_env("two-exits-v0", "train")
+    conv = observations.for_agent(env, vocab_episodes=5)
+    path = tmp_path / "teacher.pt"
+    save_teacher(DynamicsModel("grid_text", conv.fields, "symbols", {"layers": 1, "hidden": 32}), path,
+                 extra={"vocabs": {n: v.to_json() for n, v in conv.vocabs.items()}})
+    msg = one_line_error(run("rl", "--env", "two-exits-v0", "--method", "ldd", "--teacher", str(path),
+                             "--model", "emma", "--out", str(tmp_path / "r"), *QUICK))
+    assert "--model emma: the agent takes the encoder of its teacher" in msg and "grid_text" in msg
