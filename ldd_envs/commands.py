@@ -8,6 +8,8 @@ own has every other command.
 """
 from __future__ import annotations
 
+import json
+
 import click
 
 from ldd_data import cli as data_cli
@@ -40,20 +42,38 @@ main = data_cli.main
               help="Local worker processes, or Ray tasks (RAY_ADDRESS: a cluster; see docs/cluster.md).")
 @click.option("--action-free/--with-actions", default=True, show_default=True,
               help="Leave the policy's actions out (the paper's demonstrations are action-free).")
+@click.option("--env-arg", "env_args", multiple=True, metavar="KEY=VALUE",
+              help="Environment argument (JSON value, else a string), e.g. "
+                   "text_path=../shared/data/messenger; repeatable. Part of each episode's slot key, so "
+                   "other arguments record other episodes.")
 @click.option("--out", required=True, type=data_cli.OUT_DIR, help="Dataset directory (created, or resumed).")
 @data_cli.codec_option
-def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, engine, action_free, out,
-                    codec):
+def ingest_rollouts(env_id, policy, episodes, split, seed, max_steps, workers, engine, env_args, action_free,
+                    out, codec):
     """Play a policy in an environment and write its episodes (resumable: written slots are skipped)."""
     if max_steps is None and env_id.startswith("nethack"):  # NetHack games have no length of their own
         max_steps = data_cli.NETHACK_MAX_STEPS
     try:
         report = rollouts.ingest_rollouts(env_id, out, episodes, policy=policy, split=split, seed=seed,
                                           max_steps=max_steps, action_free=action_free, workers=workers,
-                                          progress=True, codec=codec, engine=engine)
+                                          progress=True, codec=codec, engine=engine,
+                                          env_kwargs=parse_env_args(env_args))
     except (KeyError, ValueError) as e:
         raise click.ClickException(str(e.args[0] if e.args else e)) from None
     data_cli.report_and_exit(report, out)
+
+
+def parse_env_args(items) -> dict:
+    out = {}
+    for it in items:
+        key, eq, value = it.partition("=")
+        if not eq or not key:
+            raise click.BadParameter(f"{it!r} is not KEY=VALUE", param_hint="--env-arg")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
 
 
 data_cli.ingest.add_command(ingest_rollouts)

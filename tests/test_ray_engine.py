@@ -49,3 +49,4 @@ def test_cli_engine_option(tmp_path):
                                     "--workers", "2", "--engine", "ray", "--out", str(tmp_path / "ds")])
     assert res.exit_code == 0, res.output
     assert ldd_data.open(tmp_path / "ds").num_episodes == 4
+
