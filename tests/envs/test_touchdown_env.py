@@ -192,8 +192,8 @@ def test_recorded_episodes_pretrain_and_rl_run(world, tmp_path):
                                   model_args={"layers": 1, "hidden": 16}))
     assert (tmp_path / "pre" / "teacher.pt").exists() and res is not None
     # two steps at most: the synthetic maps cover the panoramas within two links of the routes
-    result = train(RLConfig(env="symtouchdown-v0", env_args={**args, "max_steps": 2}, frames=32, actors=0, envs_per_actor=2,
-                            unroll=4, eval_episodes=2, eval_envs=2, progress=False, export=False,
-                            out=str(tmp_path / "rl"),
+    result = train(RLConfig(env="symtouchdown-v0", env_args={**args, "max_steps": 2}, frames=32, actors=0,
+                            envs_per_actor=2, unroll=4, eval_episodes=2, eval_envs=2, progress=False,
+                            export=False, out=str(tmp_path / "rl"),
                             model_args={"layers": 1, "hidden": 16, "recurrent": False}))
     assert result["frames"] >= 32
