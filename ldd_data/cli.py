@@ -295,10 +295,14 @@ def ingest():
 @click.option("--steps", type=click.Choice(["record", "keypress"]), default="record", show_default=True,
               help="One step per terminal-output record, or per logged key (the screen shown when it "
                    "was pressed, NLE's convention; v2/v3 files).")
+@click.option("--screen", type=click.Choice(["24x80", "native"]), default="24x80", show_default=True,
+              help="Grids of NLE's 24x80 (each terminal's top-left corner), or as large as the largest "
+                   "terminal of the games (each blank-padded). The language is read off the whole "
+                   "terminal either way.")
 @inputs_options
 @codec_option
-def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, steps, allow_empty, follow_symlinks,
-                  codec):
+def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, steps, screen, allow_empty,
+                  follow_symlinks, codec):
     """NetHack recordings (files or directories: public-server, NLE, loose) into a dataset.
 
     Writes OUT/ingest-report.json; exits 1 when any game failed, after ingesting every good one.
@@ -307,7 +311,8 @@ def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, steps, a
     from .sources.nethack import recordings
     report = recordings.ingest_ttyrec(sources, out, workers=workers, engine=engine, split=split, salt=salt,
                                       progress=True, prefetch=prefetch, codec=codec,
-                                      follow_symlinks=follow_symlinks, allow_empty=allow_empty, steps=steps)
+                                      follow_symlinks=follow_symlinks, allow_empty=allow_empty, steps=steps,
+                                      screen=screen)
     report_and_exit(report, out)
 
 

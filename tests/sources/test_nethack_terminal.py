@@ -76,3 +76,67 @@ def test_wide_terminal_language_is_read_before_the_crop(tmp_path):
         assert stats == (12, 16, -1, 4, 1203)
         assert ep["hunger"][t] == "Hungry" and ep["condition"][t] == "Stun"
         assert ep["status"][t].endswith("T:1203 Hungry Stun")
+
+
+def _wide_game(path: Path) -> None:
+    """A 95x30 game written as a v1 ttyrec: a message to column 95, status lines at rows 29-30."""
+    status = [_at(29, 1, "Agent the Candidate St:18 Dx:11 Co:9 In:9 Wi:13 Ch:11 Neutral"),
+              _at(30, 1, "Dlvl:3 $:45 HP:12(16) Pw:5(7) AC:-1 Xp:4/77 T:1203 Hungry Stun")]
+    path.write_bytes(_v1([b"\x1b[2J" + b"".join(status), _at(1, 1, "x" * 95),
+                          _at(1, 60, "Weapons") + _at(2, 60, "a - a dagger") + _at(3, 60, "(end)")]))
+
+
+def test_screen_native_keeps_the_whole_terminal_and_round_trips(tmp_path):
+    import numpy as np
+
+    from ldd_data.validate import validate
+    from ldd_train.data.stream import WindowStream
+    src = tmp_path / "in"
+    src.mkdir()
+    _wide_game(src / "wide.ttyrec")
+    shutil.copy(NLE_TESTS / "nle.2783801.0.ttyrec3.bz2", src / "nle.2783801.0.ttyrec3.bz2")
+    r = CliRunner().invoke(main, ["ingest", "ttyrec", str(src), "--out", str(tmp_path / "nat"),
+                                  "--screen", "native"])
+    assert r.exit_code == 0, r.output
+    ingest_ttyrec([src], tmp_path / "crop", progress=False)
+    nat, crop = ldd_data.open(tmp_path / "nat"), ldd_data.open(tmp_path / "crop")
+    spec = {f.name: f for f in nat.fields}
+    geo = scan_geometry(src / "wide.ttyrec")  # the largest terminal of the two games
+    assert (geo.rows, geo.cols) == (30, 95)
+    assert spec["tty_chars"].shape == spec["tty_colors"].shape == (30, 95)
+    assert validate(tmp_path / "nat").ok
+
+    def by_path(ds):
+        return {ds.episode_info(e)["source_path"]: ds.episode(e) for e in ds.episode_ids()}
+
+    a, b = by_path(nat), by_path(crop)
+    for name in a:
+        x, y = a[name], b[name]
+        np.testing.assert_array_equal(x["tty_chars"][:, :24, :80], y["tty_chars"])  # the crop is its corner
+        np.testing.assert_array_equal(x["tty_colors"][:, :24, :80], y["tty_colors"])
+        for k in ("message", "status", "overlay", "hp", "hunger", "keys"):  # the same language either way
+            assert list(x[k]) == list(y[k]), (name, k)
+    nle_game = a["nle.2783801.0.ttyrec3.bz2"]
+    assert (nle_game["tty_chars"][:, 24:] == 32).all() and (nle_game["tty_chars"][:, :, 80:] == 32).all()
+    assert (nle_game["tty_colors"][:, 24:] == 0).all()  # padding: blank, no colour
+    wide = a["wide.ttyrec"]
+    assert wide["tty_chars"][1, 0, :95].tobytes() == b"x" * 95 and wide["message"][1] == "x" * 95
+    assert bytes(wide["tty_chars"][0, 29, :6]) == b"Dlvl:3"
+    # the reader, the training stream and the Hub export take the larger grids
+    s = WindowStream(nat, batch_size=2, seq_len=2, fields=["tty_chars", "message"])
+    batch = next(iter(s))
+    assert tuple(batch["tty_chars"].shape) == (2, 2, 30, 95)
+    r = CliRunner().invoke(main, ["export-hf", str(tmp_path / "nat"), str(tmp_path / "hf")])
+    assert r.exit_code == 0, r.output
+    hf = by_path(ldd_data.open(tmp_path / "hf"))
+    np.testing.assert_array_equal(hf["wide.ttyrec"]["tty_chars"], wide["tty_chars"])
+    # a run again skips what is in; games needing a larger terminal go to a new dataset
+    again = ingest_ttyrec([src], tmp_path / "nat", progress=False, screen="native")["summary"]
+    assert (again["ok"], again["skipped"]) == (0, 2)
+    more = tmp_path / "more"
+    more.mkdir()
+    shutil.copy(NLE_TESTS / "2017-07-28.18_44_17.ttyrec.bz2", more / "a.ttyrec.bz2")  # 155x52
+    r = CliRunner().invoke(main, ["ingest", "ttyrec", str(more), "--out", str(tmp_path / "nat"),
+                                  "--screen", "native"])
+    assert r.exit_code == 1 and "its screens are 95x30" in r.output and "new dataset" in r.output
+    assert r.output.count("Error:") == 1 and "Traceback" not in r.output

@@ -21,6 +21,7 @@ from ...format.files import sha256_file
 from ...format.schema import Provenance
 from ...format.writer import TrajectoryWriter
 from ..report import is_write_error
+from ..tty import COLS, ROWS
 from ..ttyrec import TtyrecError, decode, detect
 from .layout import GameFiles
 from .screen import language_fields
@@ -66,12 +67,15 @@ def _episode_header(game: GameFiles, key: str, shas: list[str], salt: str, info=
 
 
 def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", salt: str = "ldd",
-                 known: frozenset[str] = frozenset(), steps: str = "record") -> dict[str, Any]:
+                 known: frozenset[str] = frozenset(), steps: str = "record",
+                 screen: tuple[int, int] = (ROWS, COLS)) -> dict[str, Any]:
     """Decode one game into the writer; returns its report entry (never raises for bad input).
     ``known``: source keys already in the target dataset (a worker's writer cannot see them).
     ``steps``: "record", one step per terminal-output record (every screen the player saw), or
     "keypress", one step per logged key with the screen shown when it was pressed (NLE's and
-    NLD's convention; v2/v3 files only)."""
+    NLD's convention; v2/v3 files only). ``screen`` (rows, cols): the size of the stored grids, the
+    terminal's top-left corner (NLE's 24x80) or, as large as every game's terminal, the whole of it
+    blank-padded."""
     if steps not in STEPS:
         raise ValueError(f"steps {steps!r}: use one of {', '.join(STEPS)}")
     rel = game.rel
@@ -90,7 +94,8 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
         infos: list = []
         geometries: list = []
         # native: the language is read off the whole terminal of a wide game, the grids cropped
-        batches = decode(game.parts, batch_size=BATCH, info_out=infos, geometry_out=geometries, native=True)
+        batches = decode(game.parts, batch_size=BATCH, info_out=infos, geometry_out=geometries, native=True,
+                         screen=screen)
         first = next(batches, None)  # opens the first part: its format is known from here on
         head = _episode_header(game, key, shas, salt, infos[0] if infos else None)
         head["meta"]["steps"] = steps
@@ -159,6 +164,18 @@ class _Clock:
 _SOURCES = pa.array(["none", "logged"], pa.string())
 
 
+def _screens(batch, chars: np.ndarray, native: np.ndarray | None = None) -> np.ndarray:
+    """What the language is read off: the whole terminal of each frame (``chars`` are the frames,
+    ``native`` the whole terminal where it is larger; a frame larger than the terminal is cut to
+    it, so padding never moves the status lines)."""
+    if native is None:
+        native = batch.native
+    if native is not None:
+        return native
+    rows, cols = batch.terminal or chars.shape[1:]
+    return chars if (rows, cols) == chars.shape[1:] else chars[:, :rows, :cols]
+
+
 def _key_lists(frame_of: np.ndarray, n: int, keys: np.ndarray, times: np.ndarray) -> tuple:
     """``keys`` and ``key_times`` list columns of n steps: event i (key, time) belongs to step
     frame_of[i] (ascending, 0 <= frame_of < n); a step without one gets an empty list."""
@@ -171,7 +188,7 @@ def _key_lists(frame_of: np.ndarray, n: int, keys: np.ndarray, times: np.ndarray
 
 def _steps(batch, version: int, last_score: int | None) -> dict[str, Any]:
     chars = batch.tty_chars
-    screens = chars if batch.native is None else batch.native
+    screens = _screens(batch, chars)
     steps: dict[str, Any] = {"tty_chars": chars, "tty_colors": batch.tty_colors,
                              "tty_cursor": batch.tty_cursor, "timestamp": batch.timestamp,
                              **language_fields(screens, arrays=True)}
@@ -201,7 +218,7 @@ def _keypress_steps(batch, last_score: int | None) -> tuple[dict[str, Any], int 
     act = k["action"].astype(np.int64)
     steps: dict[str, Any] = {"tty_chars": k["tty_chars"], "tty_colors": k["tty_colors"],
                              "tty_cursor": k["tty_cursor"], "timestamp": k["timestamp"],
-                             **language_fields(k.get("native", k["tty_chars"]), arrays=True),
+                             **language_fields(_screens(batch, k["tty_chars"], k.get("native")), arrays=True),
                              "action": pa.array(act, pa.int64()), "action_source": "logged"}
     steps["keys"], steps["key_times"] = _key_lists(np.arange(n), n, k["action"], k["timestamp"])
     score = k["score"].astype(np.float64)

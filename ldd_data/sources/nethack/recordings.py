@@ -22,18 +22,46 @@ from typing import Any
 from tqdm import tqdm
 
 from ... import parallel
+from ...format.files import WriterError, read_json
 from ...format.writer import TrajectoryWriter
 from ..report import REPORT, IngestReport, stopped
-from ..ttyrec import container
+from ..tty import COLS, ROWS
+from ..ttyrec import TtyrecError, container, scan_geometry
 from .convert import STEPS, convert_game
 from .layout import GameFiles, Inputs, find_inputs
-from .screen import NETHACK_TTY_FIELDS
+from .screen import nethack_tty_fields
 
-__all__ = ["REPORT", "ingest_ttyrec"]
+__all__ = ["REPORT", "SCREENS", "ingest_ttyrec", "native_size"]
+
+SCREENS = ("24x80", "native")
+
+
+def native_size(games: list[GameFiles], out: Path) -> tuple[int, int]:
+    """(rows, cols) of native screens for ``games``: the largest terminal any of their parts needs
+    (a scan of each part), never below 24x80; a dataset at ``out`` with native screens keeps its
+    size, which must hold these games (else one WriterError naming both sizes)."""
+    rows, cols = ROWS, COLS
+    for g in games:
+        for p in g.parts:
+            try:
+                geo = scan_geometry(p)
+            except (TtyrecError, OSError):
+                continue  # the game fails where it is converted, with its reason in the report
+            rows, cols = max(rows, geo.rows), max(cols, geo.cols)
+    if (out / "manifest.json").is_file():
+        fields = read_json(out / "manifest.json")["fields"]
+        have = next((f["shape"] for f in fields if f["name"] == "tty_chars"), None)
+        if have is not None and tuple(have) != (ROWS, COLS):
+            if rows > have[0] or cols > have[1]:
+                raise WriterError(f"{out}: its screens are {have[1]}x{have[0]}, these games need "
+                                 f"{cols}x{rows}: ingest them into a new dataset")
+            return tuple(have)
+    return rows, cols
 
 
 def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known: frozenset[str],
-             following: dict | None = None, codec: str = "blosc", steps: str = "record") -> dict[str, Any]:
+             following: dict | None = None, codec: str = "blosc", steps: str = "record",
+             screen: tuple[int, int] = (ROWS, COLS)) -> dict[str, Any]:
     """``following``: parts of a game -> the parts of the game its worker converts next, whose
     decompression starts in a background thread while this one is converted."""
     w.set_codec(codec)  # the writer is the worker's own (parallel.run makes it)
@@ -41,7 +69,7 @@ def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known:
     if nxt:
         container.prefetch(nxt)
     try:
-        return convert_game(w, game, split, salt, known, steps)
+        return convert_game(w, game, split, salt, known, steps, screen)
     finally:
         container.forget_prefetched(game.parts)  # unused when the game was skipped or failed early
 
@@ -50,12 +78,15 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
                   engine: str = "local", split: str = "train", salt: str = "ldd",
                   progress: bool = True, prefetch: bool = True, codec: str = "blosc",
                   follow_symlinks: bool = False, allow_empty: bool = False,
-                  steps: str = "record", inputs: Inputs | None = None) -> IngestReport:
+                  steps: str = "record", inputs: Inputs | None = None, screen: str = "24x80") -> IngestReport:
     """Ingest every game under ``sources`` into dataset ``out``; returns the report, also written to
     ``out/ingest-report.json``.
     ``codec``: of the dense arrays' chunks, "blosc" or "zstd" (smaller, slower to read).
     ``steps``: "record" (one step per terminal-output record) or "keypress" (one per logged key,
     the screen shown when it was pressed: NLE's convention); see ``convert.convert_game``.
+    ``screen``: "24x80" (NLE's shape: the top-left corner of each game's terminal; the language is
+    read off the whole of it) or "native" (grids as large as the largest terminal of these games,
+    or of the dataset's when it has native screens already, each game's blank-padded).
 
     ``prefetch``: each worker decompresses its next game in a second thread while it converts the
     current one (bz2 releases the GIL); the dataset is the same either way.
@@ -65,6 +96,8 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     reason. A directory with no game in it is a warning, and fails the run unless ``allow_empty``."""
     if steps not in STEPS:
         raise ValueError(f"steps {steps!r}: use one of {', '.join(STEPS)}")
+    if screen not in SCREENS:
+        raise ValueError(f"screen {screen!r}: use one of {', '.join(SCREENS)}")
     out = Path(out)
     t0 = time.perf_counter()
     # ``inputs``: games found elsewhere (``ingest nld`` reads them from an nle.dataset database)
@@ -91,10 +124,12 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
         bar.update(1)
         bar.set_postfix(refresh=False, **totals)
 
+    size = (ROWS, COLS) if screen == "24x80" else native_size(games, out)
     try:
-        job = parallel.open_run(out, NETHACK_TTY_FIELDS)  # holds out's writer lock until the run ends
+        job = parallel.open_run(out, nethack_tty_fields(*size))  # holds out's writer lock until the run ends
         recovered, known = job.recovered, job.known
-        _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take, steps)
+        _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take, steps,
+             size)
     except (OSError, parallel.ParallelError) as e:  # disk full, a worker's failure: the report says so,
         raise stopped(out, make_report(), e) from None  # nothing staged is left behind
     finally:
@@ -103,14 +138,14 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
 
 
 def _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take,
-         steps) -> None:
+         steps, size) -> None:
     sizes = [sum(p.stat().st_size for p in g.parts if p.exists()) for g in games]
     chunks = parallel.split_by_size(games, sizes, max(1, workers))
     # prefetching the next game is a local worker's (a Ray task's games are its own)
     following = ({tuple(a.parts): b.parts for c in chunks for a, b in itertools.pairwise(c)}
                  if prefetch and engine == "local" else None)
     convert = functools.partial(_convert, split=split, salt=salt, known=known, following=following,
-                                codec=codec, steps=steps)
+                                codec=codec, steps=steps, screen=size)
     try:
         for e in job.run(chunks, convert, problems, engine=engine):
             take(e)

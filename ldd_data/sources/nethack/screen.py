@@ -18,40 +18,48 @@ from ..tty import COLS, MESSAGE_ROW, ROWS, STATUS_ROW
 from .kernels import SPACE, decode_texts, distinct, message_texts, status_texts, window_candidates
 from .status import BOTTOM_KEYS, STAT_FIELDS, parse_distinct, parse_status
 
-__all__ = ["NETHACK_TTY_FIELDS", "STAT_FIELDS", "language_fields", "message_line", "overlay_text",
-           "parse_status", "status_lines", "window_candidates", "window_edge"]
+__all__ = ["NETHACK_TTY_FIELDS", "STAT_FIELDS", "language_fields", "message_line", "nethack_tty_fields",
+           "overlay_text", "parse_status", "status_lines", "window_candidates", "window_edge"]
 
 MORE = "--More--"
 
-NETHACK_TTY_FIELDS = [
-    FieldSpec("tty_chars", "uint8", (ROWS, COLS), "grid", "terminal characters, one byte per cell"),
-    FieldSpec("tty_colors", "int8", (ROWS, COLS), "grid", "foreground colour per cell (NLE encoding)"),
-    FieldSpec("tty_cursor", "uint8", (2,), "scalar", "cursor row, column"),
-    FieldSpec("message", "string", (), "text",
-              "message line (row 0) left of any window over it, without a trailing --More--"),
-    FieldSpec("status", "string", (), "text", "bottom status lines (rows 22-23), newline-joined"),
-    FieldSpec("overlay", "string", (), "text",
-              "text of a menu or window covering the map, when one is shown"),
-    FieldSpec("dlvl", "int16", (), "scalar", "dungeon level, parsed from the status line"),
-    FieldSpec("gold", "int32", (), "scalar", "gold ($), parsed"),
-    FieldSpec("hp", "int32", (), "scalar", "hit points, parsed"),
-    FieldSpec("hp_max", "int32", (), "scalar", "maximum hit points, parsed"),
-    FieldSpec("pw", "int32", (), "scalar", "power, parsed"),
-    FieldSpec("pw_max", "int32", (), "scalar", "maximum power, parsed"),
-    FieldSpec("ac", "int16", (), "scalar", "armour class, parsed"),
-    FieldSpec("xp_level", "int16", (), "scalar", "experience level, parsed"),
-    FieldSpec("turn", "int64", (), "scalar", "game turn (T:), parsed when shown"),
-    FieldSpec("hunger", "string", (), "text",
-              "hunger state when shown (Satiated, Hungry, Weak, Fainting, Fainted, Starved)"),
-    FieldSpec("encumbrance", "string", (), "text", "encumbrance when shown (Burdened .. Overloaded)"),
-    FieldSpec("condition", "string", (), "text",
-              "status conditions shown (Stone Slime Strngl FoodPois TermIll Blind Deaf Stun Conf Hallu "
-              "Lev Fly Ride), space-joined in that order"),
-    FieldSpec("action", "int64", (), "action", "keypress byte, when logged"),
-    FieldSpec("keys", "list<uint8>", (), "scalar",
-              "every key pressed while this screen was shown, in order (null when not logged)"),
-    FieldSpec("key_times", "list<float64>", (), "scalar", "the time of each key in keys (seconds)"),
-]
+
+def nethack_tty_fields(rows: int = ROWS, cols: int = COLS) -> list[FieldSpec]:
+    """The fields of a NetHack dataset whose screens are ``rows`` x ``cols`` (NLE's 24x80 unless
+    ``ingest ttyrec --screen native`` keeps the recordings' own terminal)."""
+    return [
+        FieldSpec("tty_chars", "uint8", (rows, cols), "grid", "terminal characters, one byte per cell"),
+        FieldSpec("tty_colors", "int8", (rows, cols), "grid", "foreground colour per cell (NLE encoding)"),
+        FieldSpec("tty_cursor", "uint8", (2,), "scalar", "cursor row, column"),
+        FieldSpec("message", "string", (), "text",
+                  "message line (row 0) left of any window over it, without a trailing --More--"),
+        FieldSpec("status", "string", (), "text",
+                  "the two status lines (rows 22-23 of 24x80), newline-joined"),
+        FieldSpec("overlay", "string", (), "text",
+                  "text of a menu or window covering the map, when one is shown"),
+        FieldSpec("dlvl", "int16", (), "scalar", "dungeon level, parsed from the status line"),
+        FieldSpec("gold", "int32", (), "scalar", "gold ($), parsed"),
+        FieldSpec("hp", "int32", (), "scalar", "hit points, parsed"),
+        FieldSpec("hp_max", "int32", (), "scalar", "maximum hit points, parsed"),
+        FieldSpec("pw", "int32", (), "scalar", "power, parsed"),
+        FieldSpec("pw_max", "int32", (), "scalar", "maximum power, parsed"),
+        FieldSpec("ac", "int16", (), "scalar", "armour class, parsed"),
+        FieldSpec("xp_level", "int16", (), "scalar", "experience level, parsed"),
+        FieldSpec("turn", "int64", (), "scalar", "game turn (T:), parsed when shown"),
+        FieldSpec("hunger", "string", (), "text",
+                  "hunger state when shown (Satiated, Hungry, Weak, Fainting, Fainted, Starved)"),
+        FieldSpec("encumbrance", "string", (), "text", "encumbrance when shown (Burdened .. Overloaded)"),
+        FieldSpec("condition", "string", (), "text",
+                  "status conditions shown (Stone Slime Strngl FoodPois TermIll Blind Deaf Stun Conf Hallu "
+                  "Lev Fly Ride), space-joined in that order"),
+        FieldSpec("action", "int64", (), "action", "keypress byte, when logged"),
+        FieldSpec("keys", "list<uint8>", (), "scalar",
+                  "every key pressed while this screen was shown, in order (null when not logged)"),
+        FieldSpec("key_times", "list<float64>", (), "scalar", "the time of each key in keys (seconds)"),
+    ]
+
+
+NETHACK_TTY_FIELDS = nethack_tty_fields()
 
 # The last line of a NetHack tty menu or text window.
 _WINDOW_END_RE = re.compile(rb"\((?:end|\d+ of \d+)\)|--More--")

@@ -826,11 +826,13 @@ def feed(scr, st, data, lo, hi, tb):
 @njit(cache=True)
 def run(scr, st, data, starts, ends, tb, out_ch, out_fg, out_bg, out_cur, k0, want_bg, out_nat):
     """Feed records data[starts[j]:ends[j]] and snapshot a frame after each one into the
-    output arrays at k0 + j (24x80 crop; cursor as in Terminal.cursor). ``out_nat`` [B, H, W]
+    output arrays at k0 + j (their top-left crop, blank-padded where the screen is smaller; cursor
+    as in Terminal.cursor). ``out_nat`` [B, H, W]
     (empty: not wanted) also gets the characters of the whole screen."""
     R = out_ch.shape[1]
     C = out_ch.shape[2]
     H, W = scr.shape[2], scr.shape[3]
+    RY, CX = min(R, H), min(C, W)  # what of the frame this screen fills
     want_nat = out_nat.shape[0] > 0
     for j in range(starts.shape[0]):
         feed(scr, st, data, starts[j], ends[j], tb)
@@ -840,14 +842,21 @@ def run(scr, st, data, starts, ends, tb, out_ch, out_fg, out_bg, out_cur, k0, wa
             for y in range(H):
                 for x in range(W):
                     out_nat[k, y, x] = scr[s, 0, y, x]
-        for y in range(R):
-            for x in range(C):
+        for y in range(RY):
+            for x in range(CX):
                 out_ch[k, y, x] = scr[s, 0, y, x]
                 out_fg[k, y, x] = scr[s, 1, y, x]
         if want_bg:
-            for y in range(R):
-                for x in range(C):
+            for y in range(RY):
+                for x in range(CX):
                     out_bg[k, y, x] = scr[s, 2, y, x]
+        if RY < R or CX < C:  # a frame larger than this screen: blank padding, default colours
+            for y in range(R):
+                for x in range(CX if y < RY else 0, C):
+                    out_ch[k, y, x] = 32
+                    out_fg[k, y, x] = 0
+                    if want_bg:
+                        out_bg[k, y, x] = 255  # -1: the terminal's default background
         x = st[X] + (1 if st[WP] else 0)
         out_cur[k, 0] = min(st[Y], R)
         out_cur[k, 1] = min(x, C)

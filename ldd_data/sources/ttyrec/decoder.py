@@ -79,7 +79,7 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
            geometry: Geometry | Sequence[Geometry] | None = None, sgr: str = "xterm",
            engine: str = "auto", replay_bytes: int = DEFAULT_REPLAY_BYTES,
            info_out: list | None = None, geometry_out: list | None = None,
-           native: bool = False) -> Iterator[FrameBatch]:
+           native: bool = False, screen: tuple[int, int] = (ROWS, COLS)) -> Iterator[FrameBatch]:
     """Decode one game (a file, or its ordered part files) into batches of at most
     ``batch_size`` frames. See the module docstring for what the arrays mean.
 
@@ -98,7 +98,10 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
     the part is opened.
     ``native``: batches of a part emulated wider or taller than 24x80 also carry the characters of
     the whole terminal (``FrameBatch.native``), what the language fields are read from; a batch
-    holds frames of one terminal size (one ends early where a part of another size starts).
+    holds frames of one terminal size (``FrameBatch.terminal``; one ends early where a part of
+    another size starts).
+    ``screen`` (rows, cols): the size of the frames handed back (default NLE's 24x80): the
+    terminal's top-left corner, blank-padded (colour 0, default background) where it is smaller.
     Raises TtyrecError (after yielding every frame decoded before the damage).
     """
     if isinstance(paths, (str, bytes, os.PathLike)):
@@ -129,7 +132,7 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
             else:
                 yield geo, _replay(kept, err)
 
-    return _decode_parts(parts(), batch_size, background, sgr, make, native)
+    return _decode_parts(parts(), batch_size, background, sgr, make, native, tuple(screen))
 
 
 def _replay(blocks: list, err):
@@ -170,11 +173,11 @@ def _block_of(rows: list, part: int) -> RecordBlock:
 
 
 def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make,
-                  native: bool = False) -> Iterator[FrameBatch]:
+                  native: bool = False, screen: tuple[int, int] = (ROWS, COLS)) -> Iterator[FrameBatch]:
     if batch_size < 1:
         raise ValueError("batch_size must be >= 1")
     B = int(batch_size)
-    bt = Batch(0, B, background)
+    bt = Batch(0, B, background, None, native, screen)
     eng = None
     frames = 0          # frames decoded so far (global index of the next one)
     last_score = -1
@@ -184,13 +187,13 @@ def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make,
                 eng = make(geo, sgr)
             else:
                 eng.resize(geo)
-            shape = tuple(eng.shape) if native and tuple(eng.shape) != (ROWS, COLS) else None
-            if shape != bt.native_shape:  # one terminal size per batch
+            term = tuple(eng.shape)
+            if term != bt.terminal:  # one terminal size per batch
                 if bt.n:
                     yield bt.result()
-                    bt = Batch(frames, B, background, shape)
+                    bt = Batch(frames, B, background, term, native, screen)
                 else:  # nothing in it yet but events before the first frame: they move over
-                    nxt = Batch(frames, B, background, shape)
+                    nxt = Batch(frames, B, background, term, native, screen)
                     nxt.keys, nxt.scores = bt.keys, bt.scores
                     bt = nxt
             for blk in blocks:
@@ -271,7 +274,7 @@ def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make,
                             bt.scores.append(sev[m])
                     if pos < nf:  # more frames in this block: the batch is full
                         yield bt.result()
-                        bt = Batch(frames, B, background, bt.native_shape)
+                        bt = Batch(frames, B, background, bt.terminal, native, screen)
                         continue
                     break
     except TtyrecError as e:

@@ -9,7 +9,6 @@ from __future__ import annotations
 import numpy as np
 
 from ...jit import HAVE_NUMBA
-from ..tty import COLS, ROWS
 from .geometry import Geometry
 from .terminal import Terminal
 
@@ -41,11 +40,18 @@ class PythonEngine:
             k = k0 + j
             if native is not None:
                 native[k] = term.chars
-            chars[k] = term.chars[:ROWS, :COLS]
-            colors[k] = term.colors[:ROWS, :COLS]
+            r, c = chars.shape[1:]
+            h, w = min(r, term.chars.shape[0]), min(c, term.chars.shape[1])
+            if (h, w) != (r, c):  # a frame larger than this screen: blank padding, default colours
+                chars[k], colors[k] = 32, 0
+                if bg is not None:
+                    bg[k] = -1
+            chars[k, :h, :w] = term.chars[:h, :w]
+            colors[k, :h, :w] = term.colors[:h, :w]
             if bg is not None:
-                bg[k] = term.background[:ROWS, :COLS]
-            cursor[k] = term.cursor()
+                bg[k, :h, :w] = term.background[:h, :w]
+            x = term.x + 1 if term.wrap_pending else term.x  # Terminal.cursor, on this frame's size
+            cursor[k] = min(term.y, r), min(x, c)
 
 
 class NumbaEngine:
@@ -58,7 +64,7 @@ class NumbaEngine:
         self.k = _kernel
         self.scr, self.st = _kernel.new_state(geo.cols, geo.rows, geo.encoding == "utf-8",
                                               sgr == "nle")
-        self._no_bg = np.empty((0, ROWS, COLS), np.uint8)
+        self._no_bg = np.empty((0, 1, 1), np.uint8)
         self._no_native = np.empty((0, 1, 1), np.uint8)
 
     def resize(self, geo: Geometry) -> None:

@@ -44,6 +44,8 @@ class FrameBatch:
     scores: np.ndarray
     tty_background: np.ndarray | None = None
     native: np.ndarray | None = None
+    terminal: tuple[int, int] | None = None
+    """(rows, cols) of the terminal these frames were emulated at (one size per batch)."""
 
     def __len__(self) -> int:
         return len(self.timestamp)
@@ -78,13 +80,17 @@ class FrameBatch:
 class Batch:
     """The batch being filled."""
 
-    def __init__(self, start: int, B: int, background: bool, native: tuple[int, int] | None = None):
+    def __init__(self, start: int, B: int, background: bool, terminal: tuple[int, int] | None = None,
+                 native: bool = False, screen: tuple[int, int] = (ROWS, COLS)):
+        """``terminal``: the size emulated; with ``native``, the whole terminal's characters are
+        kept too where it is larger than ``screen``, the size of the frames."""
         self.start, self.B = start, B
-        self.native_shape = native
-        self.native = None if native is None else np.empty((B, *native), np.uint8)
-        self.chars = np.empty((B, ROWS, COLS), np.uint8)
-        self.colors = np.empty((B, ROWS, COLS), np.int8)
-        self.bg = np.empty((B, ROWS, COLS), np.int8) if background else None
+        self.terminal = terminal
+        big = terminal is not None and (terminal[0] > screen[0] or terminal[1] > screen[1])
+        self.native = np.empty((B, *terminal), np.uint8) if native and big else None
+        self.chars = np.empty((B, *screen), np.uint8)
+        self.colors = np.empty((B, *screen), np.int8)
+        self.bg = np.empty((B, *screen), np.int8) if background else None
         self.cursor = np.empty((B, 2), np.uint8)
         self.ts = np.empty(B, np.float64)
         self.action = np.full(B, -1, np.int16)
@@ -104,4 +110,4 @@ class Batch:
         return FrameBatch(self.start, self.chars[:n], self.colors[:n], self.cursor[:n],
                           self.ts[:n], self.action[:n], self.score[:n], self.part[:n], keys, scores,
                           None if self.bg is None else self.bg[:n],
-                          None if self.native is None else self.native[:n])
+                          None if self.native is None else self.native[:n], self.terminal)

@@ -56,13 +56,14 @@ def test_multi_part_game_is_one_stream(tmp_path):
     assert [r.part for r in recs] == [0, 0, 1, 1]
     assert [r.sec for r in recs] == [1_600_000_000, 1_600_000_001, 1_700_000_000, 1_700_000_001]
     batches = list(decode([p1, p2], batch_size=3))
-    assert [(b.start, len(b)) for b in batches] == [(0, 3), (3, 1)]
+    # one terminal size per batch: part 1 is 100 columns wide, part 2 80
+    assert [(b.start, len(b), b.terminal) for b in batches] == [(0, 2, (24, 100)), (2, 2, (24, 80))]
     part = np.concatenate([b.part for b in batches])
     assert part.tolist() == [0, 0, 1, 1]
-    last = batches[-1].tty_chars[0]
+    last = batches[-1].tty_chars[-1]
     assert screen_text(last)[:2] == ["ABC", "D"]  # the terminal carries over between parts
     assert batches[0].tty_cursor[1].tolist() == [0, 80]  # part 1 is 100 columns wide
-    assert batches[0].tty_cursor[2].tolist() == [0, 3]
+    assert batches[1].tty_cursor[0].tolist() == [0, 3]
 
 
 def test_decode_records_from_a_caller_stream():
