@@ -91,6 +91,7 @@ register("nethack", "ldd_envs.nethack:NetHackEnv", policies={"walk": "ldd_envs.n
 register("two-exits-v0", "ldd_envs.exits:TwoExitsEnv", expert="ldd_envs.exits:ExitsExpert")
 register("symtouchdown-v0", "ldd_envs.touchdown:SymTouchdownEnv",
          expert="ldd_envs.touchdown:ShortestPathExpert")
+register("alfworld-v0", "ldd_envs.alfworld:AlfworldEnv", expert="ldd_envs.alfworld:HandcodedExpert")
 
 
 __all__ = ["LddEnv", "Policy", "RandomPolicy", "REGISTRY", "EXPERTS", "POLICIES", "register", "make",

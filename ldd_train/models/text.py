@@ -1,8 +1,18 @@
 """Text-only encoder (ALFWorld / TextWorld): the observation, the goal and the commands on offer
 are encoded by their own bi-GRUs; the summaries are fused and fed to an optional recurrent core.
 The observation's per-token features are the "cells" a dynamics decoder turns into the next
-observation's tokens, one position per cell."""
+observation's tokens, one position per cell.
+
+Command scoring (``command_scorer=True``): the admissible commands may arrive one per row,
+``[B, T, K, Lc]`` token ids (row ``k`` the command of action slot ``k``, all-zero rows for empty slots).
+Each command is then encoded on its own by the commands' bi-GRU and :meth:`TextOnlyEncoder.score_commands`
+gives action logits ``[B, T, K]``: the dot product of a query made from ``rep`` with each command's
+summary, scaled by ``1 / sqrt(F)``. A command scores the same in every slot, so the policy follows
+the words of a command, not its position in the list. With the commands as one flat text ``[B, T, L]``
+(how a dataset's JSON ``admissible`` is tokenised today) the encoder reads them as context only."""
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import nn
@@ -17,7 +27,8 @@ class TextOnlyEncoder(Encoder):
     name = "text"
 
     def __init__(self, fields: dict[str, FieldInfo], observation: str = "observation", emb: int = 32,
-                 text_hidden: int = 64, hidden: int = 128, recurrent: bool = True):
+                 text_hidden: int = 64, hidden: int = 128, recurrent: bool = True,
+                 command_scorer: bool = False):
         super().__init__()
         texts = [n for n, f in fields.items() if f.kind in ("text", "episode_text") and f.vocab_size]
         if observation not in texts:
@@ -32,6 +43,10 @@ class TextOnlyEncoder(Encoder):
         self.fuse = nn.Sequential(nn.Linear(2 * text_hidden * len(self.inputs), hidden), nn.ReLU())
         self.core = Core(hidden, hidden) if recurrent else None
         self.rep_dim, self.cell_dim = hidden, 2 * text_hidden
+        if command_scorer and not self.commands:
+            raise ValueError(f"command_scorer needs a commands field {COMMAND_FIELDS}; text fields: {texts}")
+        # opt-in, so encoders saved before it load unchanged (their state dicts lack the query)
+        self.command_query = nn.Linear(hidden, 2 * text_hidden) if command_scorer else None
 
     @staticmethod
     def wants(available: dict[str, str]) -> list[str]:
@@ -43,6 +58,9 @@ class TextOnlyEncoder(Encoder):
         B, T = obs[self.observation].shape[:2]
         summaries, cells = [], None
         for n in self.inputs:
+            if n in self.commands and obs[n].dim() == 4:   # one command a row: their mean is the context
+                summaries.append(self._command_summaries(n, obs[n]).mean(2).flatten(0, 1))
+                continue
             feats, summary, _ = encode_distinct(self.text[n], obs[n].flatten(0, 1))
             summaries.append(summary)
             if n == self.observation:
@@ -50,3 +68,19 @@ class TextOnlyEncoder(Encoder):
         h = self.fuse(torch.cat(summaries, -1)).view(B, T, -1)
         h, state = self.recur(h, state, done)
         return EncoderOutput(h, state, cells.reshape(B, T, *cells.shape[1:]))
+
+    def _command_summaries(self, name: str, ids: torch.Tensor) -> torch.Tensor:
+        """[B, T, K, Lc] command ids -> [B, T, K, F] summaries (zeros for empty slots)."""
+        return encode_distinct(self.text[name], ids)[1]
+
+    def score_commands(self, rep: torch.Tensor, commands: torch.Tensor) -> torch.Tensor:
+        """Action logits ``[B, T, K]`` from ``rep [B, T, D]`` and the commands ``[B, T, K, Lc]`` (needs
+        ``command_scorer=True``); masking the empty slots is the caller's (the environment's action_mask)."""
+        if self.command_query is None:
+            raise ValueError("this text encoder was built without command_scorer=True")
+        if commands.dim() != 4:
+            raise ValueError(f"commands must be [B, T, K, Lc] token ids, one command a row; got "
+                             f"{tuple(commands.shape)}")
+        keys = self._command_summaries(self.commands[0], commands)              # [B, T, K, F]
+        query = self.command_query(rep)                                        # [B, T, F]
+        return torch.einsum("btf,btkf->btk", query, keys) / math.sqrt(keys.shape[-1])

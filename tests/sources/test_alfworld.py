@@ -350,12 +350,8 @@ loc_bar_0_bar_0_bar_0_bar_0 - location
 """  # noqa: E501 (a PDDL file's text, kept as ALFWorld writes it: one fact a line)
 
 
-def test_record_plays_a_real_alfworld_game_and_ingests(tmp_path, monkeypatch):
-    """The real TextWorld environment and handcoded expert, on a game built like ALFWorld's."""
-    pytest.importorskip("textworld.gym", reason="optional extra: pip install 'ldd[alfworld]'")
-    pytest.importorskip("alfworld.agents.environment.alfred_tw_env", reason="optional extra")
-    data = tmp_path / "alfworld_data"
-    monkeypatch.setenv(ENV_VAR, str(data))
+def write_mini_game(data: Path) -> Path:
+    """The one-room game as ALFWorld lays a game out under ``data`` (needs the extra); its game file."""
     from alfworld.agents.utils.misc import add_task_to_grammar
     from alfworld.info import ALFRED_PDDL_PATH, ALFRED_TWL2_PATH
     d = data / "json_2.1.1" / "train" / "pick_and_place_simple-Apple-None-Fridge-1" / "trial_T1"
@@ -367,6 +363,16 @@ def test_record_plays_a_real_alfworld_game_and_ingests(tmp_path, monkeypatch):
             "grammar": add_task_to_grammar(Path(ALFRED_TWL2_PATH).read_text(), t),
             "pddl_problem": MINI_PROBLEM, "solvable": True}
     (d / "game.tw-pddl").write_text(json.dumps(game))
+    return d / "game.tw-pddl"
+
+
+def test_record_plays_a_real_alfworld_game_and_ingests(tmp_path, monkeypatch):
+    """The real TextWorld environment and handcoded expert, on a game built like ALFWorld's."""
+    pytest.importorskip("textworld.gym", reason="optional extra: pip install 'ldd[alfworld]'")
+    pytest.importorskip("alfworld.agents.environment.alfred_tw_env", reason="optional extra")
+    data = tmp_path / "alfworld_data"
+    monkeypatch.setenv(ENV_VAR, str(data))
+    write_mini_game(data)
     rec = tmp_path / "rec.jsonl"
     summaries = record_alfworld(1, rec, seed=0, max_steps=30, progress=False)
     # TextWorld's grammar words the goal at random ("put a apple in fridge.", "put some apple on fridge.")

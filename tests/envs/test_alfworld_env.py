@@ -1,0 +1,194 @@
+"""alfworld-v0: the real TextWorld ALFWorld game as an RL environment, on the one-room game the
+recorder test builds; recorded traces are its demonstrations; without the extra or the data it says
+what is missing."""
+import sys
+
+import numpy as np
+import pytest
+
+import ldd_data
+import ldd_envs
+from ldd_data.sources.alfworld import AlfworldUnavailable, ingest_alfworld, record_alfworld
+from ldd_data.sources.alfworld.record import ENV_VAR, PINS
+from ldd_envs.alfworld import AlfworldEnv, HandcodedExpert, commands
+from tests.sources.test_alfworld import write_mini_game
+
+EXTRA = "optional extra ldd[alfworld] (alfworld==0.4.2, textworld[pddl]==1.7.0) not installed"
+
+
+def _have_extra() -> bool:
+    try:
+        import alfworld.agents.environment.alfred_tw_env  # noqa: F401
+        import textworld.gym  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+needs_extra = pytest.mark.skipif(not _have_extra(), reason=EXTRA)
+
+
+@pytest.fixture()
+def game(tmp_path, monkeypatch):
+    data = tmp_path / "alfworld_data"
+    monkeypatch.setenv(ENV_VAR, str(data))
+    write_mini_game(data)
+    return data
+
+
+def test_registered_and_says_what_is_missing(tmp_path, monkeypatch):
+    assert "alfworld-v0" in ldd_envs.env_ids() and ldd_envs.EXPERTS["alfworld-v0"].endswith("HandcodedExpert")
+    for mod in [m for m in sys.modules if m == "textworld" or m.startswith(("textworld.", "alfworld"))]:
+        monkeypatch.delitem(sys.modules, mod)
+    monkeypatch.setitem(sys.modules, "textworld", None)   # as if the extra were not installed
+    monkeypatch.setitem(sys.modules, "alfworld", None)
+    monkeypatch.delenv(ENV_VAR, raising=False)
+    with pytest.raises(AlfworldUnavailable) as e:
+        ldd_envs.make("alfworld-v0")
+    msg = str(e.value)
+    assert msg.startswith("alfworld-v0 cannot start") and f"{ENV_VAR} is not set" in msg
+    assert "game.tw-pddl" in msg and "'textworld'" in msg and PINS[1] in msg and PINS[0] in msg
+    assert "alfworld-download" in msg and "ldd[alfworld]" in msg
+    monkeypatch.setenv(ENV_VAR, str(tmp_path / "nowhere"))
+    with pytest.raises(AlfworldUnavailable, match=r"nowhere: no such directory"):
+        AlfworldEnv()
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(AlfworldUnavailable, match=r"no playable games in .*empty/json_2.1.1/valid_unseen"):
+        AlfworldEnv(split="test", data=str(tmp_path / "empty"))   # test stands for valid_unseen
+    with pytest.raises(AlfworldUnavailable, match=r"game file .*missing.tw-pddl: no such file"):
+        AlfworldEnv(games=[str(tmp_path / "missing.tw-pddl")])
+    with pytest.raises(ValueError, match="split must be one of"):
+        AlfworldEnv(split="valid")
+
+
+@needs_extra
+def test_plays_the_game_with_admissible_commands_as_actions(game):
+    env = ldd_envs.make("alfworld-v0", max_commands=16)
+    obs, info = env.reset(seed=3)
+    assert env.goal.startswith("put ") and obs["goal"] == env.goal and obs["task"] == "pick_and_place_simple"
+    offered = commands(obs)
+    assert "go to countertop 1" in offered and "look" in offered
+    assert obs["action_mask"].shape == (16,) and obs["action_mask"].sum() == len(offered)
+    assert not obs["action_mask"][len(offered):].any()
+    assert set(env.step_values(obs)) == {f.name for f in env.fields if f.name != "action"}
+    assert obs["description"] is None and obs["observation"].startswith("-= Welcome to TextWorld")
+    # action i is the i-th admissible command
+    i = offered.index("go to countertop 1")
+    obs, r, term, trunc, info = env.step(i)
+    assert env.action_value(i) == "go to countertop 1" and (r, term, trunc) == (0.0, False, False)
+    assert "countertop 1" in obs["observation"] and any("apple" in c for c in commands(obs))
+    with pytest.raises(ValueError, match="not an admissible command"):
+        env.step(15)
+    # the expert wins: +1 on the last step, terminated
+    expert, ret = HandcodedExpert(), r
+    while not (term or trunc):
+        a = expert.act(obs, env)
+        obs, r, term, trunc, info = env.step(a)
+        ret += r
+    assert (term, trunc, info["won"], info["reason"], ret) == (True, False, True, "won", 1.0)
+    assert env.action_value(a) == "move apple 1 to fridge 1"   # the command of the list it was chosen from
+    # the time limit truncates: 'look' forever is never a win
+    env = ldd_envs.make("alfworld-v0", max_steps=3)
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):
+        obs, r, term, trunc, info = env.step(commands(obs).index("look"))
+    assert (term, trunc, info["reason"], info["won"]) == (False, True, "timeout", False)
+    with pytest.raises(RuntimeError, match="finished episode"):
+        env.step(0)
+    env.close()
+
+
+@needs_extra
+def test_recorded_traces_are_its_demonstrations(game, tmp_path):
+    """A trace of `record alfworld` replayed from the same reset gives the dataset's steps; the expert
+    here plays the recorder's commands, and rollouts of it log the same commands."""
+    rec = tmp_path / "rec.jsonl"
+    record_alfworld(1, rec, seed=5, max_steps=30, progress=False)
+    ingest_alfworld(rec, tmp_path / "ds", progress=False)
+    ds = ldd_data.open(tmp_path / "ds")
+    ep = ds.episode(ds.episode_ids()[0])
+    info = ds.episode_info(ds.episode_ids()[0])
+    env = AlfworldEnv(max_steps=30)
+    obs, _ = env.reset(seed=5, options={"game": 0})
+    assert env.episode_values() == {"goal": info["goal"], "task": info["task"]}
+    n = len(ep["action"])
+    for t in range(n):
+        values = env.step_values(obs)
+        assert values["observation"] == ep["observation"][t] and values["admissible"] == ep["admissible"][t]
+        if t == n - 1:
+            break
+        a = HandcodedExpert().act(obs, env)
+        assert commands(obs)[a] == ep["action"][t]   # the expert chooses what the recorder logged
+        obs, r, term, trunc, _ = env.step(a)
+        assert env.action_value(a) == ep["action"][t] and r == ep["reward"][t]
+    assert term and ep["action"][-1] is None
+
+    from ldd_envs.rollouts import ingest_rollouts
+    ingest_rollouts("alfworld-v0", tmp_path / "roll", 1, policy="expert", seed=0, action_free=False,
+                    env_kwargs={"max_steps": 30}, progress=False)
+    roll = ldd_data.open(tmp_path / "roll")
+    rep = roll.episode(roll.episode_ids()[0])
+    assert rep["action"][-2] == ep["action"][-2] and roll.episode_info(roll.episode_ids()[0])["won"] is True
+    assert {f.name for f in roll.fields} >= {"observation", "admissible"}
+    assert np.isnan(rep["reward"][-1]) and rep["reward"][-2] == 1.0
+
+
+@needs_extra
+def test_rl_runs_a_few_frames_on_the_constructed_game(game, tmp_path):
+    from ldd_train.rl.config import RLConfig
+    from ldd_train.rl.learners import train
+    result = train(RLConfig(env="alfworld-v0", env_args={"max_steps": 4, "max_commands": 16}, frames=16,
+                            actors=0, envs_per_actor=2, unroll=4, eval_episodes=2, eval_envs=2,
+                            progress=False, export=False, out=str(tmp_path / "rl"),
+                            model_args={"emb": 8, "text_hidden": 8, "hidden": 16, "recurrent": False}))
+    assert result["frames"] >= 16
+
+
+def test_text_encoder_scores_commands_by_their_words_not_their_slots():
+    """The text encoder's command scorer: permuting the commands permutes their logits, and a few
+    steps teach it to pick the command the goal names wherever the list puts it (a slot head can
+    not: each place is in each slot equally often)."""
+    import torch
+
+    from ldd_train.models import FieldInfo
+    from ldd_train.models.text import TextOnlyEncoder
+    torch.manual_seed(0)
+    places = [5, 6, 7, 8]                       # word ids of four receptacles; 2 go, 3 to, 4 "1"
+    fields = {"observation": FieldInfo("text", "int64", (4,), vocab_size=10),
+              "goal": FieldInfo("episode_text", "int64", (4,), vocab_size=10),
+              "admissible": FieldInfo("text", "int64", (4,), vocab_size=10)}
+    enc = TextOnlyEncoder(fields, emb=8, text_hidden=8, hidden=16, recurrent=False, command_scorer=True)
+    with pytest.raises(ValueError, match="command_scorer needs a commands field"):
+        TextOnlyEncoder({k: v for k, v in fields.items() if k != "admissible"}, command_scorer=True)
+
+    def batch(n, gen):
+        order = torch.stack([torch.randperm(4, generator=gen) for _ in range(n)])     # [n, K]
+        cmds = torch.zeros(n, 1, 4, 4, dtype=torch.long)
+        cmds[:, 0, :, :3] = torch.tensor([2, 3, 0])
+        cmds[:, 0, :, 2] = torch.tensor(places)[order]
+        cmds[:, 0, :, 3] = 4
+        target = torch.randint(0, 4, (n,), generator=gen)
+        goal = torch.zeros(n, 1, 4, dtype=torch.long)
+        goal[:, 0, 0], goal[:, 0, 1] = 9, torch.tensor(places)[target]               # "put <place>"
+        obs = {"observation": torch.full((n, 1, 4), 2), "goal": goal, "admissible": cmds}
+        return obs, (order == target[:, None]).long().argmax(1)                        # the target's slot
+
+    def logits(obs):
+        return enc.score_commands(enc(obs).rep, obs["admissible"])[:, 0]
+
+    gen = torch.Generator().manual_seed(1)
+    obs, _ = batch(3, gen)
+    perm = torch.tensor([2, 0, 3, 1])
+    shuffled = {**obs, "admissible": obs["admissible"][:, :, perm]}
+    torch.testing.assert_close(logits(shuffled), logits(obs)[:, perm], rtol=1e-5, atol=1e-5)
+    opt = torch.optim.Adam(enc.parameters(), lr=0.05)
+    for _ in range(40):
+        obs, slot = batch(32, gen)
+        loss = torch.nn.functional.cross_entropy(logits(obs), slot)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    obs, slot = batch(200, torch.Generator().manual_seed(7))
+    with torch.no_grad():
+        accuracy = (logits(obs).argmax(1) == slot).float().mean().item()
+    assert accuracy > 0.95, accuracy
