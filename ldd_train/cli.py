@@ -57,7 +57,13 @@ def main():
                    "(pipelines/datasets.toml)")
 def pretrain(resume, make_dataset, **options):
     """Train a dynamics model (next-observation prediction) on a dataset; the result is the teacher
-    (RUN_DIR/teacher.pt) of the RL phase. Works under torchrun (DDP)."""
+    (RUN_DIR/teacher.pt) of the RL phase. Works under torchrun (DDP).
+
+    The progress bar: acc is next-observation cell accuracy, copy what copying the last frame scores
+    on the same cells (acc starts at the decoder's prior by design: "no change", and for NetHack a
+    cleared message row), chg the accuracy on the cells that change (copying gets 0 there), map the
+    map rows' acc/copy, eval the last held-out acc/copy (step 0: the untrained model). metrics.csv
+    adds the message and status rows (docs/training.md)."""
     from .loops.pretrain import pretrain as run
 
     cfg, changes = from_options(PretrainConfig, options)

@@ -61,7 +61,7 @@ class PretrainConfig:
                             "still reads the whole window", default=0, low=0)
     mode: str = _help("window sampling: random (uniform windows) | lanes (episodes back to back)",
                       default="random", choices=("random", "lanes"))
-    lr: float = _help("peak AdamW learning rate (reached after --warmup steps)", default=3e-4, low=0,
+    lr: float = _help("peak AdamW learning rate (reached after --warmup)", default=2e-3, low=0,
                       low_open=True)
     schedule: str = _help("learning-rate decay after the warm-up: cosine | linear (to --lr-final x --lr at "
                           "the last step) | constant", default="cosine",
@@ -84,7 +84,8 @@ class PretrainConfig:
                             default="")
     holdout: float = _help("fraction of the training episodes held out for evaluation when the dataset has "
                            "no held-out split", default=0.1, low=0, high=1, high_open=True)
-    eval_every: int = _help("steps between held-out evaluations (0 = only at the end)", default=200, low=0)
+    eval_every: int = _help("steps between held-out evaluations, plus one of the untrained model at step 0 "
+                            "(0 = only at the end)", default=200, low=0)
     eval_batches: int = _help("batches per held-out evaluation", default=8, low=0)
     select: str = _help("weights written to teacher.pt: best (the evaluation with the highest held-out cell "
                         "accuracy; its step is in config.json and result.json) | last", default="best",

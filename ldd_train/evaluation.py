@@ -94,7 +94,8 @@ def evaluate(model: DynamicsModel, stream: WindowStream | None, target: str, inp
 
 def progress_fields(summary: dict, held_out: dict) -> dict[str, str]:
     """The progress bar's figures: training loss, cell accuracy (``acc``) beside copying the last
-    frame (``copy``, what an untrained model scores by design), accuracy on the cells that change
+    frame (``copy``; an untrained model scores its prior: copying, for NetHack with a cleared
+    message row), accuracy on the cells that change
     (``chg``; copying gets 0 there), map-row accuracy / copying on screens, and the same of the last
     held-out evaluation."""
     out = {"loss": f"{summary['loss']:.3f}", "acc": f"{summary['cell_acc']:.4f}",

@@ -18,7 +18,8 @@ DS="$ROOT/nethack-ablation-$GAMES"
 data_only_done
 for seed in $SEEDS; do
   for drop in "" message message,status; do
-    run="$RUNS/${drop:+no-${drop//,/-}}${drop:-full}-seed$seed"
+    name=full; [ -n "$drop" ] && name="no-${drop//,/-}"
+    run="$RUNS/$name-seed$seed"
     [ -f "$run/result.json" ] && continue
     ldd-train pretrain --dataset "$DS" --out "$run" --seed "$seed" ${STEPS:+--steps "$STEPS"} --no-progress \
       ${drop:+--drop "$drop"} "$@" $(resume_if_started "$run") > /dev/null

@@ -341,6 +341,12 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
         from tqdm import tqdm
         bar = tqdm(total=cfg.steps, initial=step, desc="pretrain", unit="step", dynamic_ncols=True)
     last_eval: dict[str, float] = {}
+    if rank == 0 and step == 0 and cfg.eval_every:
+        # the untrained model: what the decoder's prior alone scores (copying the last frame, and for
+        # NetHack a cleared message row); never a teacher candidate
+        prior = evaluate(model, eval_stream(), target, inputs, cfg.loss_steps, ignore, device)
+        if prior:
+            metrics.log(0, "eval", prior)
     it = iter(train)
     t_start, timed = time.perf_counter(), {"frames": 0.0, "s": 0.0}   # this session's training speed
     while step < cfg.steps:

@@ -25,7 +25,7 @@ class NetHackEncoder(Encoder):
 
     def __init__(self, fields: dict[str, FieldInfo], emb: int = 32, hidden: int = 256, crop: int = 9,
                  channels: int = 32, text_emb: int = 32, text_hidden: int = 64, recurrent: bool = True,
-                 text_cells: bool = True):
+                 text_cells: bool = True, message_prior: str = "blank"):
         super().__init__()
         if "tty_chars" not in fields:
             raise ValueError("the nethack encoder needs a tty_chars field")
@@ -35,6 +35,9 @@ class NetHackEncoder(Encoder):
         self.inputs = tuple(["tty_chars"] + (["tty_colors"] if self.use_colors else [])
                             + (["tty_cursor"] if self.use_cursor else []) + self.text_fields)
         self.crop = crop
+        if message_prior not in ("blank", "copy"):
+            raise ValueError(f"message_prior {message_prior!r}: blank | copy")
+        self.message_prior = message_prior
         cemb = emb // 2 if self.use_colors else emb
         self.char_emb = nn.Embedding(256, emb - (emb // 2) if self.use_colors else emb)
         self.color_emb = nn.Embedding(COLOR_CLASSES, cemb) if self.use_colors else None
@@ -78,14 +81,25 @@ class NetHackEncoder(Encoder):
         rows = torch.arange(ROWS)[:, None].expand(ROWS, COLS)
         return {"map": (rows > 0) & (rows < STATUS_ROW), "message": rows == 0, "status": rows >= STATUS_ROW}
 
-    def copy_source(self, obs: dict, target: str):
-        if target != "tty_chars":
-            return super().copy_source(obs, target)
+    def visible(self, obs: dict) -> torch.Tensor:
+        """The screen's ids as the model may read them: -1 on the rows of a dropped text field."""
         ids = obs["tty_chars"].long().clone()
         if "message" not in self.text_fields:   # what the model may not read, it may not copy either
             ids[..., 0, :] = -1
         if "status" not in self.text_fields:
             ids[..., STATUS_ROW:, :] = -1
+        return ids
+
+    def copy_source(self, obs: dict, target: str):
+        """The decoder's prior guess of the next screen: the current one, except (``message_prior=
+        "blank"``) the message row, which NetHack clears at the next keypress nearly always (measured:
+        4,990 of 5,003 shown messages in 12 walking games), so its prior is a blank row, with or without
+        the message field (the guess says nothing of the message)."""
+        if target != "tty_chars":
+            return super().copy_source(obs, target)
+        ids = self.visible(obs)
+        if self.message_prior == "blank":
+            ids[..., 0, :] = SPACE
         return ids
 
     def embed(self, obs: dict) -> torch.Tensor:
@@ -114,7 +128,7 @@ class NetHackEncoder(Encoder):
         h = self.fuse(torch.cat(feats, -1)).view(B, T, -1)
         h, state = self.recur(h, state, done)
         if self.text_cells is not None:
-            shown = self.copy_source(obs, "tty_chars").flatten(0, 1) + 1
+            shown = self.visible(obs).flatten(0, 1) + 1
             shown[:, 1:STATUS_ROW] = 0
             cells = cells + self.text_cells(shown).permute(0, 3, 1, 2)
         return EncoderOutput(h, state, cells.view(B, T, *cells.shape[1:]))

@@ -58,8 +58,10 @@ def test_encoder_interface_and_dynamics_shapes(name):
     assert out.cells.shape[:3] == (B, T, model.encoder.cell_dim)
     logits, _ = model(obs, last=2)
     assert logits.shape == (B, 2, *tshape, model.classes)
-    # an untrained decoder starts at the copy-last-frame prediction
+    # an untrained decoder starts at the copy-last-frame prediction (NetHack: with a blank message row)
     ids = obs[target][:, -2:].long()
+    if name == "nethack":
+        ids[:, :, 0] = 32
     assert (logits.argmax(-1) == ids).float().mean() > 0.99
 
 

@@ -31,8 +31,11 @@ def tiny(tmp_path_factory):
 
 
 def small(**kw) -> PretrainConfig:
+    # a fixed rate: these tests check what the loop learns and writes; the schedule has its own tests
+    # (test_pretrain_selection.py)
     base = dict(batch_size=8, seq_len=4, lr=3e-3, log_every=10, eval_every=0, holdout=0.0, progress=False,
-                threads=1, model_args={"hidden": 32, "channels": 16, "text_hidden": 16},
+                schedule="constant", warmup=0, threads=1,
+                model_args={"hidden": 32, "channels": 16, "text_hidden": 16},
                 head_args={"hidden": 32, "coarse": 4})
     base.update(kw)
     return PretrainConfig(**base)
@@ -192,10 +195,11 @@ def test_nethack_beats_copying_on_held_out_games(tmp_path):
     from ldd_data.sources.nethack.recordings import ingest_ttyrec
     record(tmp_path / "rec", 10, "walk", 0, 300, progress=False)
     ingest_ttyrec([tmp_path / "rec"], tmp_path / "ds", progress=False)
+    # the default optimisation (lr, warm-up, cosine decay, --select best); a smaller model and batches
     res = pretrain(PretrainConfig(dataset=str(tmp_path / "ds"), out=str(tmp_path / "run"), steps=120,
-                                  batch_size=8,
-                                  seq_len=4, lr=2e-3, log_every=20, eval_every=0, eval_batches=6, holdout=0.2,
-                                  progress=False, threads=1, model_args={"hidden": 64, "channels": 16}))
+                                  batch_size=8, seq_len=4, log_every=20, eval_every=60, eval_batches=6,
+                                  holdout=0.2, progress=False, threads=1,
+                                  model_args={"hidden": 64, "channels": 16}))
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())
     assert cfg["dataset"]["eval"] == {"holdout": 0.2, "of": "train", "episodes": 2}
     assert cfg["model"]["encoder"] == "nethack"
@@ -203,6 +207,12 @@ def test_nethack_beats_copying_on_held_out_games(tmp_path):
     assert ev["cells"] == 6 * 8 * 4 * 24 * 80
     assert ev["cell_acc"] > ev["copy_acc"], ev
     assert ev["changed_acc"] > 0.1, ev
+    # it learned beyond its prior (copying, and a cleared message row): the untrained model's scores
+    prior = next(r for r in read_metrics(tmp_path / "run") if r["split"] == "eval" and r["step"] == 0)
+    assert prior["map_acc"] == pytest.approx(prior["map_copy_acc"]), prior
+    assert ev["cell_acc"] > prior["cell_acc"] and ev["changed_acc"] > prior["changed_acc"], (ev, prior)
+    for region in ("map", "message", "status"):
+        assert 0 < ev[f"{region}_copy_acc"] <= 1 and f"{region}_changed_acc" in ev
 
 
 def test_text_only_dataset_trains_the_text_model(tmp_path):

@@ -92,7 +92,9 @@ def test_select_best_writes_the_best_held_out_checkpoint_as_teacher(tiny, tmp_pa
     run = tmp_path / "run"
     res = pretrain(small(dataset=tiny, out=str(run), steps=20))
     rows = [r for r in read_metrics(run) if r["split"] == "eval"]
-    assert [r["step"] for r in rows] == [5, 10, 15, 20]
+    assert [r["step"] for r in rows] == [0, 5, 10, 15, 20]   # step 0: the untrained model (the prior)
+    assert rows[0]["cell_acc"] == pytest.approx(rows[0]["copy_acc"])   # whose prior is copying
+    rows = rows[1:]   # never a teacher candidate
     top = max(r["cell_acc"] for r in rows)
     best = [r for r in rows if r["cell_acc"] == top][-1]   # ties: the later step
     chosen = res["teacher"]
@@ -116,7 +118,8 @@ def test_select_best_writes_the_best_held_out_checkpoint_as_teacher(tiny, tmp_pa
 
 
 def test_select_best_takes_an_earlier_step_when_held_out_scores_fall(tiny, tmp_path, monkeypatch):
-    """Held-out scores made to fall after the first evaluation: teacher.pt holds step 5's weights."""
+    """Held-out scores made to fall after each evaluation: teacher.pt holds step 5's weights (step 0,
+    the untrained model, scores best but is never chosen)."""
     import ldd_train.loops.pretrain as loop
     real, calls = loop.evaluate, []
 
@@ -127,8 +130,8 @@ def test_select_best_takes_an_earlier_step_when_held_out_scores_fall(tiny, tmp_p
     monkeypatch.setattr(loop, "evaluate", falling)
     run = tmp_path / "run"
     res = pretrain(small(dataset=tiny, out=str(run), steps=15))
-    assert res["teacher"]["step"] == 5 and res["steps"] == 15 and len(calls) == 3
-    assert res["teacher"]["eval"]["cell_acc"] == pytest.approx(calls[0] - 0.01)
+    assert res["teacher"]["step"] == 5 and res["steps"] == 15 and len(calls) == 4   # steps 0, 5, 10, 15
+    assert res["teacher"]["eval"]["cell_acc"] == pytest.approx(calls[1] - 0.02)
     ck5 = torch.load(run / "checkpoints" / "5" / "state.pt", weights_only=True)["model"]
     ck15 = torch.load(run / "checkpoints" / "15" / "state.pt", weights_only=True)["model"]
     teacher = load_model(run / "teacher.pt").state_dict()
@@ -203,3 +206,29 @@ def test_message_row_cells_see_their_characters_but_rep_does_not():
         assert torch.equal(out_a.rep, out_b.rep)
         assert (not torch.allclose(a[:, :, 0], b[:, :, 0])) == differs
         assert torch.allclose(a[:, :, 1:], b[:, :, 1:])
+
+
+def test_ablation_table_means_over_seeds(tmp_path):
+    """pipelines/nethack-ablation.py: one row per condition, mean and sd over its seeds' last held-out
+    evaluation; last line JSON."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    keys = ("cell_acc", "copy_acc", "map_acc", "map_copy_acc", "map_changed_acc", "changed_acc",
+            "message_acc", "status_acc")
+    for name, accs in (("full", (0.990, 0.994)), ("no-message", (0.980, 0.982))):
+        for seed, a in enumerate(accs):
+            run = tmp_path / f"{name}-seed{seed}"
+            run.mkdir()
+            result = {"eval": dict.fromkeys(keys, a), "frames_per_s": 10.0}
+            (run / "result.json").write_text(json.dumps(result))
+            (run / "config.json").write_text(json.dumps({"config": {"steps": 80}}))
+    script = Path(__file__).resolve().parents[2] / "pipelines" / "nethack-ablation.py"
+    out = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert out[0].startswith("| model | seeds | cells | copy | map rows")
+    assert out[2].startswith("| full | 2 | 0.9920 ± 0.0028 |")
+    assert out[3].startswith("| no-msg | 2 | 0.9810 ±")
+    rows = json.loads(out[-1])["rows"]
+    assert set(rows) == {"full", "no-msg"} and rows["full"]["map_acc"]["mean"] == pytest.approx(0.992)
+    assert rows["full"]["steps"] == 80 and rows["full"]["frames_per_s"] == 10.0
