@@ -43,8 +43,8 @@ class Group(click.Group):
 @click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="ldd-train")
 def main():
-    """Dynamics pretraining and its evaluation, RL with or without the pretrained teacher, and the
-    comparison of runs, on ldd datasets and environments."""
+    """Dynamics pretraining and its evaluation, inverse dynamics and behavioural cloning, RL with or
+    without the pretrained teacher, and the comparison of runs, on ldd datasets and environments."""
     # diagnostics (each module's logging.getLogger(__name__)) to stderr; results go to stdout
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
 
