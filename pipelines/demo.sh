@@ -54,7 +54,7 @@ ldd-train rl --env rtfm-s1-v0 --method ldd --teacher "$OUT/pretrain-rtfm" --algo
 echo "   held-out scores: $OUT/rl-rtfm/eval.csv; the trained policy, scored again from its export:"
 ldd-train evaluate-policy --policy "$OUT/rl-rtfm/policy.pt2" --env rtfm-s1-v0 --episodes 20
 if [ "$OUT" = "$LDD_REPO/demo-out" ]; then
-  echo "== done. The registry names now open these datasets (a larger one under data/ wins, --make builds it):"
+  echo "== done. The registry names now open these datasets (one of the name under data/ wins; --make builds it):"
   echo "   ldd-train pretrain --dataset nethack --out runs/nethack    # $DS"
   echo "   ldd-train pretrain --dataset rtfm --out runs/rtfm          # $OUT/rtfm-expert"
 fi
