@@ -56,6 +56,8 @@ class RLConfig:
     model: str = _help("encoder from the registry (ldd_train/models: grid_text, emma, nethack, text, ...) "
                        "when there is no teacher (default: the one for the environment's fields; with a "
                        "teacher the agent has the teacher's)", default="")
+    model_size: str = _help("the encoder's named size where it has them (grid_text: small | paper, the "
+                            "paper's SIR sizes); the same as --model-args size=NAME", default="")
     model_args: dict = _help("encoder settings, KEY=VALUE, when there is no teacher (with a teacher the "
                              "agent uses the teacher's encoder settings)", default_factory=dict)
     text_len: int = _help("tokens kept per step text field (default: the teacher's)", default=0)

@@ -176,6 +176,9 @@ def _attach_agent(setup: Setup, probe) -> None:
     cfg = setup.cfg
     obs, _ = probe.reset(seed=0)
     init = None if cfg.init in ("teacher", "none") else load_init(cfg.init, setup.n_actions)  # --init PATH
+    if cfg.model_size and (setup.teacher_model is not None or init is not None):
+        raise ConfigError(f"--model-size {cfg.model_size}: the agent takes the size of its teacher or --init "
+                          f"file; leave --model-size out")
     if cfg.model and (setup.teacher_model is not None or init is not None):
         given = setup.teacher_model if setup.teacher_model is not None else \
             (init.agent if init.agent is not None else init.teacher)
@@ -198,7 +201,8 @@ def _attach_agent(setup: Setup, probe) -> None:
             return init_agent(init, conv.fields, n)
         if teacher is not None:
             return Agent.from_teacher(teacher, n, init=cfg.init == "teacher")
-        return Agent.for_fields(conv.fields, n, encoder=cfg.model or None, settings=cfg.model_args)
+        settings = {**({"size": cfg.model_size} if cfg.model_size else {}), **cfg.model_args}
+        return Agent.for_fields(conv.fields, n, encoder=cfg.model or None, settings=settings)
     setup.agent_factory = factory
 
 

@@ -101,9 +101,11 @@ def test_model_option_without_and_with_a_teacher(tmp_path):
     """--model picks the registry encoder of an agent trained from scratch; with a teacher the agent has
     the teacher's encoder, and another --model is refused in one line."""
     out = tmp_path / "text"
-    res = run("rl", "--env", "two-exits-v0", "--model", "grid_text", "--out", str(out), *QUICK)
+    res = run("rl", "--env", "two-exits-v0", "--model", "grid_text", "--model-size", "paper",
+              "--out", str(out), *QUICK)
     assert res.exit_code == 0, res.output
-    assert json.loads((out / "config.json").read_text())["agent"]["encoder"] == "grid_text"
+    agent = json.loads((out / "config.json").read_text())["agent"]
+    assert agent["encoder"] == "grid_text" and agent["settings"]["size"] == "paper"
     env = make_env("two-exits-v0", "train")
     conv = observations.for_agent(env, vocab_episodes=5)
     path = tmp_path / "teacher.pt"
