@@ -41,6 +41,8 @@ def play(chooser: Chooser, env_id: str, split: str | None, episodes: int, sample
     """Play held-out episodes ``0..episodes-1`` (``n_envs`` at a time) and score them."""
     n = max(1, min(n_envs, episodes))
     envs = [make_env(env_id, split, env_args) for _ in range(n)]
+    if hasattr(chooser, "bind"):   # policies that read the game's state (experts) get the slots' games
+        chooser.bind(envs)
     nxt = 0
     slot_ep = [-1] * n
     obs: list = [None] * n
@@ -99,16 +101,23 @@ class PolicyChooser:
     def __init__(self, make_policy, env_id: str, split: str | None, env_args: dict | None = None,
                  seed: int = 0):
         self.make_policy, self.seed = make_policy, seed
-        self.env = make_env(env_id, split, env_args)  # what Policy.reset/act are handed
+        self.env = make_env(env_id, split, env_args)  # what Policy.reset/act are handed, until bound
+        self.envs: list | None = None
         self.policies: list = []
+
+    def bind(self, envs: list) -> None:
+        """The environments of the slots: policy ``i`` is handed ``envs[i]`` (a scripted expert reads
+        the state of the game it plays, not of a probe)."""
+        self.envs = envs
 
     def choose(self, obs, starts, sample):
         while len(self.policies) < len(obs):
             self.policies.append(self.make_policy(len(self.policies)))
         out = np.zeros(len(obs), np.int64)
         for i, (o, p) in enumerate(zip(obs, self.policies)):
+            env = self.envs[i] if self.envs is not None else self.env
             if starts[i]:
                 p.sample = sample
-                p.reset(self.env, seed=episode_seed(self.seed, EVAL_STREAM, 7, i))
-            out[i] = p.act(o, self.env)
+                p.reset(env, seed=episode_seed(self.seed, EVAL_STREAM, 7, i))
+            out[i] = p.act(o, env)
         return out

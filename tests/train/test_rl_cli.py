@@ -114,3 +114,12 @@ def test_model_option_without_and_with_a_teacher(tmp_path):
     msg = one_line_error(run("rl", "--env", "two-exits-v0", "--method", "ldd", "--teacher", str(path),
                              "--model", "emma", "--out", str(tmp_path / "r"), *QUICK))
     assert "--model emma: the agent takes the encoder of its teacher" in msg and "grid_text" in msg
+
+
+def test_evaluate_policy_plays_the_scripted_expert():
+    """A policy that reads the game's state (the expert) is handed the game it plays: it wins them all."""
+    res = run("evaluate-policy", "--policy", "expert", "--env", "two-exits-v0", "--episodes", "20",
+              "--envs", "4")
+    assert res.exit_code == 0, res.output
+    scored = json.loads(res.output.strip().splitlines()[-1])
+    assert scored["greedy"]["win_rate"] == scored["sampled"]["win_rate"] == 1.0
