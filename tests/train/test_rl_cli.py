@@ -50,12 +50,16 @@ def test_unknown_method_names_the_paper_names(tmp_path):
     assert "unknown --method 'ldd-init'" in msg and "ldd-no-init (LDD-init (no initialisation))" in msg
 
 
-def test_teacher_of_another_game_names_the_fields(tmp_path):
-    env = make_env("messenger-stage1", "train")
-    conv = observations.for_agent(env, vocab_episodes=5)
-    path = tmp_path / "messenger-teacher.pt"
+def untrained_teacher(env_id: str, path):
+    """A teacher file with the fields and vocabularies of ``env_id`` (untrained: its shape is what counts)."""
+    conv = observations.for_agent(make_env(env_id, "train"), vocab_episodes=5)
     save_teacher(DynamicsModel("grid_text", conv.fields, "symbols", {"layers": 1, "hidden": 32}), path,
                  extra={"vocabs": {n: v.to_json() for n, v in conv.vocabs.items()}})
+    return path
+
+
+def test_teacher_of_another_game_names_the_fields(tmp_path):
+    path = untrained_teacher("messenger-stage1", tmp_path / "messenger-teacher.pt")
     msg = one_line_error(run("rl", "--env", "two-exits-v0", "--method", "ldd", "--teacher", str(path),
                              "--out", str(tmp_path / "r"), *QUICK), code=1)
     assert "teacher does not match environment two-exits-v0" in msg and "manual" in msg and "symbols" in msg
@@ -106,11 +110,7 @@ def test_model_option_without_and_with_a_teacher(tmp_path):
     assert res.exit_code == 0, res.output
     agent = json.loads((out / "config.json").read_text())["agent"]
     assert agent["encoder"] == "grid_text" and agent["settings"]["size"] == "paper"
-    env = make_env("two-exits-v0", "train")
-    conv = observations.for_agent(env, vocab_episodes=5)
-    path = tmp_path / "teacher.pt"
-    save_teacher(DynamicsModel("grid_text", conv.fields, "symbols", {"layers": 1, "hidden": 32}), path,
-                 extra={"vocabs": {n: v.to_json() for n, v in conv.vocabs.items()}})
+    path = untrained_teacher("two-exits-v0", tmp_path / "teacher.pt")
     msg = one_line_error(run("rl", "--env", "two-exits-v0", "--method", "ldd", "--teacher", str(path),
                              "--model", "emma", "--out", str(tmp_path / "r"), *QUICK))
     assert "--model emma: the agent takes the encoder of its teacher" in msg and "grid_text" in msg
