@@ -32,7 +32,7 @@ import pyarrow.parquet as pq
 
 from .dataset import Dataset
 from .files import DatasetError, read_json
-from .manifest import SHARDS, shard_dir_name
+from .manifest import SHARDS, object_problems, shard_dir_name
 from .schema import LABELS_SINCE, FieldSpec, SchemaError, version_tuple
 
 LABELS = "labels"
@@ -86,9 +86,7 @@ def steps_sha256(dataset_manifest: dict[str, Any], shard_id: int) -> str | None:
 
 def check_label_manifest(m: Any) -> list[str]:
     """Structural problems of a label manifest (empty when it can be read)."""
-    if not isinstance(m, dict):
-        return ["not a JSON object"]
-    problems = [f"missing key {k!r}" for k in REQUIRED if k not in m]
+    problems = object_problems(m, REQUIRED, "not a JSON object")
     if problems:
         return problems
     if m["format"] != LABEL_FORMAT:

@@ -15,11 +15,16 @@ def shard_dir_name(shard_id: int) -> str:
     return f"{int(shard_id):06d}"
 
 
+def object_problems(m: Any, required, not_object: str) -> list[str]:
+    """The first problems of a JSON file's object: not an object (``not_object``), or keys missing."""
+    if not isinstance(m, dict):
+        return [not_object]
+    return [f"missing key {k!r}" for k in required if k not in m]
+
+
 def check_manifest(m: Any) -> list[str]:
     """Structural problems of a manifest (empty when it can be read)."""
-    if not isinstance(m, dict):
-        return ["manifest is not a JSON object"]
-    problems = [f"missing key {k!r}" for k in REQUIRED if k not in m]
+    problems = object_problems(m, REQUIRED, "manifest is not a JSON object")
     if problems:
         return problems
     if m["format"] != "ldd-trajectories":

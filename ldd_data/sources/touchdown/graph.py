@@ -121,7 +121,8 @@ class TouchdownGraph:
         return panoid in self.index
 
     def __repr__(self) -> str:
-        return f"TouchdownGraph({len(self)} panoramas, {self.num_links} links, path={self.path!r})"
+        return (f"TouchdownGraph({len(self)} panoramas, {self.num_links} links, "
+                f"path={self.path!r})")
 
     def _i(self, panoid: str) -> int:
         try:
