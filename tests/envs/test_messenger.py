@@ -255,9 +255,8 @@ def test_crowd_sentences_come_from_the_text_files():
         assert 0.08 < unknown / total < 0.22
 
 
-def _win_rate(stage, policy, n, split="test"):
-    env = MessengerEnv(stage=stage, split=split)
-    pol = MessengerExpert(seed=0) if policy == "expert" else RandomPolicy(0)
+def win_rate(env, pol, n: int) -> float:
+    """``pol``'s win rate over the episodes seeded 0..n-1 of ``env``."""
     wins = 0
     for seed in range(n):
         obs, info = env.reset(seed=seed)
@@ -267,6 +266,11 @@ def _win_rate(stage, policy, n, split="test"):
             done = term or trunc
         wins += info["won"]
     return wins / n
+
+
+def _win_rate(stage, policy, n, split="test"):
+    pol = MessengerExpert(seed=0) if policy == "expert" else RandomPolicy(0)
+    return win_rate(MessengerEnv(stage=stage, split=split), pol, n)
 
 
 @pytest.mark.parametrize("stage", [1, 2])

@@ -11,6 +11,7 @@ import ldd_envs
 import ldd_envs.messenger  # noqa: F401  (registers the ids)
 from ldd_envs.messenger import ENTITY_ID, MessengerEnv, load_levels
 from ldd_envs.messenger.levels import read_start_state, read_variant
+from tests.envs.test_messenger import win_rate
 
 DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "messenger"
 VGDL = DATA / "vgdl"
@@ -221,13 +222,4 @@ def test_bad_level_files_name_the_file(tmp_path):
 @needs_data
 def test_expert_still_wins_upstream_stage2_test():
     env = ldd_envs.make("messenger-stage2-upstream", split="test", text_path=str(DATA))
-    pol = ldd_envs.make_policy("expert", env, seed=0)
-    wins = 0
-    for seed in range(200):
-        obs, _ = env.reset(seed=seed)
-        done = False
-        while not done:
-            obs, _, term, trunc, info = env.step(pol.act(obs, env))
-            done = term or trunc
-        wins += info["won"]
-    assert wins / 200 >= 0.95
+    assert win_rate(env, ldd_envs.make_policy("expert", env, seed=0), 200) >= 0.95

@@ -6,16 +6,9 @@ import pytest
 
 from ldd_data.sources.nethack.screen import language_fields, message_line, overlay_text, status_lines
 from ldd_data.sources.nethack.status import CONDITIONS, ENCUMBRANCE, HUNGER, parse_status
+from tests.sources.test_nethack_screen import screen
 
 TOP = (0, "Agent the Candidate            St:18/04 Dx:11 Co:9 In:9 Wi:13 Ch:11 Neutral S:0")
-
-
-def screen(rows: dict[int, tuple[int, str]]) -> np.ndarray:
-    c = np.full((24, 80), 32, np.uint8)
-    for r, (col, text) in rows.items():
-        b = text.encode("latin-1")
-        c[r, col:col + len(b)] = np.frombuffer(b, np.uint8)
-    return c
 
 
 def both(frames: list[np.ndarray]) -> dict:
