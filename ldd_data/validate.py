@@ -53,17 +53,8 @@ def validate(path: str | Path, checksums: bool = True, progress: bool = False) -
 
     # 1. files: present, right size, right hash; nothing unlisted inside shards.
     files = m["files"]
-    for rel, info in tqdm(sorted(files.items()), desc="checksums", unit="file", disable=not progress):
-        p = root / rel
-        if not p.is_file():
-            P(f"{p}: missing (listed in the manifest)")
-            continue
-        size = p.stat().st_size
-        if size != info["bytes"]:
-            P(f"{p}: {size} bytes, manifest says {info['bytes']} (truncated or rewritten)")
-        elif checksums and sha256_file(p) != info["sha256"]:
-            P(f"{p}: sha256 mismatch (file changed since it was written)")
-        rep.checked_files += 1
+    listed = tqdm(sorted(files.items()), desc="checksums", unit="file", disable=not progress)
+    check_files(root, listed, "the manifest", "manifest", checksums, rep)
     listed_dirs = {f"{SHARDS}/{shard_dir_name(s['id'])}" for s in m["shards"]}
     if (root / SHARDS).is_dir():
         for p in sorted((root / SHARDS).rglob("*")):
@@ -179,6 +170,22 @@ def validate(path: str | Path, checksums: bool = True, progress: bool = False) -
     return rep
 
 
+def check_files(root: Path, listed, listed_in: str, says: str, checksums: bool, rep: Report) -> None:
+    """Each listed file (``(relative path, {"bytes", "sha256"})``) is there, of its size and (with
+    ``checksums``) its hash; problems name the list (``listed_in``, ``says``: as the message puts it)."""
+    for rel, info in listed:
+        p = root / rel
+        if not p.is_file():
+            rep.problems.append(f"{p}: missing (listed in {listed_in})")
+            continue
+        size = p.stat().st_size
+        if size != info["bytes"]:
+            rep.problems.append(f"{p}: {size} bytes, {says} says {info['bytes']} (truncated or rewritten)")
+        elif checksums and sha256_file(p) != info["sha256"]:
+            rep.problems.append(f"{p}: sha256 mismatch (file changed since it was written)")
+        rep.checked_files += 1
+
+
 def validate_label_sets(root: Path, m: dict, rep: Report, checksums: bool = True) -> None:
     """Every label set (``labels/NAME/``): its manifest, its files' sizes and hashes, that it labels
     the dataset's current steps, and each file's rows (one per step, in order, actions in range)."""
@@ -203,17 +210,7 @@ def validate_label_sets(root: Path, m: dict, rep: Report, checksums: bool = True
             continue
         if lm["name"] != d.name:
             P(f"{mpath}: names label set {lm['name']!r}, its folder is {d.name!r}")
-        for rel, info in sorted(lm["files"].items()):
-            p = root / rel
-            if not p.is_file():
-                P(f"{p}: missing (listed in {mpath})")
-                continue
-            size = p.stat().st_size
-            if size != info["bytes"]:
-                P(f"{p}: {size} bytes, {mpath.name} says {info['bytes']} (truncated or rewritten)")
-            elif checksums and sha256_file(p) != info["sha256"]:
-                P(f"{p}: sha256 mismatch (file changed since it was written)")
-            rep.checked_files += 1
+        check_files(root, sorted(lm["files"].items()), str(mpath), mpath.name, checksums, rep)
         for p in sorted(d.iterdir()):
             rel = p.relative_to(root).as_posix()
             if p.is_file() and p.name not in (".writer.lock", LABEL_MANIFEST) and rel not in lm["files"]:
