@@ -79,7 +79,7 @@ def test_checkpoints_and_teachers_are_plain_data(run):
         blob = torch.load(f, weights_only=True)  # raises on anything but plain data
         assert "spec" in blob
     ck = RunDir(path).load()
-    assert ck["version"] == 2 and ck["step"] == 4 and set(ck["vocabs"]) == {"note", "task"}
+    assert ck["version"] == 3 and ck["step"] == 4 and set(ck["vocabs"]) == {"note", "task"}
 
 
 @pytest.mark.parametrize("make", [evil_zip, evil_raw])
