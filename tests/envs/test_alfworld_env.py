@@ -32,8 +32,7 @@ needs_extra = pytest.mark.skipif(not _have_extra(), reason=EXTRA)
 def game(tmp_path, monkeypatch):
     data = tmp_path / "alfworld_data"
     monkeypatch.setenv(ENV_VAR, str(data))
-    write_mini_game(data)
-    return data
+    return write_mini_game(data)   # the game file
 
 
 def test_registered_and_says_what_is_missing(tmp_path, monkeypatch):
@@ -134,10 +133,18 @@ def test_recorded_traces_are_its_demonstrations(game, tmp_path):
 
 
 @needs_extra
-def test_rl_runs_a_few_frames_on_the_constructed_game(game, tmp_path):
+def test_rl_runs_a_few_frames_on_the_constructed_game(game, tmp_path, monkeypatch):
+    from ldd_train.rl import observations
     from ldd_train.rl.config import RLConfig
     from ldd_train.rl.learners import train
-    result = train(RLConfig(env="alfworld-v0", env_args={"max_steps": 4, "max_commands": 16}, frames=16,
+    # a TextWorld reset costs ~0.2-0.7 s and RL builds its vocabularies from 200 expert episodes (not an
+    # RLConfig option yet): 3 are enough for one game
+    build = observations.env_vocabs
+    monkeypatch.setattr(observations, "env_vocabs", lambda env, names, episodes=200, **kw:
+                        build(env, names, episodes=3, **kw))
+    # games= the one game for every split (evaluation plays "test")
+    args = {"games": [str(game)], "max_steps": 4, "max_commands": 16}
+    result = train(RLConfig(env="alfworld-v0", env_args=args, frames=16,
                             actors=0, envs_per_actor=2, unroll=4, eval_episodes=2, eval_envs=2,
                             progress=False, export=False, out=str(tmp_path / "rl"),
                             model_args={"emb": 8, "text_hidden": 8, "hidden": 16, "recurrent": False}))
