@@ -12,7 +12,6 @@ action accuracy, checkpoints (resume exactly with ``--resume``), and at the end 
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from typing import Any
 
@@ -20,17 +19,18 @@ import torch
 
 import ldd_data
 
-from .. import __version__
 from ..config import InputError, to_dict
 from ..data import WindowStream
 from ..models.agent import Agent
 from ..models.agent_file import save_agent
 from ..objectives.inverse import action_terms, step_targets
 from ..registry import resolve
-from ..runs import Metrics, rng_state, set_rng_state
 from .configs import BcConfig
-from .idm import dataset_actions, device_of, input_fields, resolve_run
-from .pretrain import episode_sets, field_infos, selection_summary, stream_selection
+from .harness import (action_row, action_sums, add_action_terms, due, open_metrics, optimise,
+                      progress_bar, resolve_run, resume_from, save_checkpoint, selection_summary,
+                      training_device, write_run_files)
+from .idm import dataset_actions, input_fields
+from .pretrain import episode_sets, field_infos, stream_selection
 
 log = logging.getLogger(__name__)
 
@@ -75,9 +75,7 @@ def env_actions(cfg: BcConfig) -> int:
 # --------------------------------------------------------------------------- the loop
 def train_bc(cfg: BcConfig, resume: bool = False, changed: set[str] | None = None) -> dict[str, Any]:
     cfg, run, start = resolve_run(BcConfig, cfg, set(changed or ()), resume, "bc", RESUMABLE_CHANGES)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    device = device_of(cfg.device)
+    device = training_device(cfg)
     source = resolve(cfg.dataset)
     ds = ldd_data.open(source, labels=cfg.labels or None)
     n_actions = cfg.n_actions or (env_actions(cfg) if cfg.env else 0) or \
@@ -102,69 +100,34 @@ def train_bc(cfg: BcConfig, resume: bool = False, changed: set[str] | None = Non
     torch.manual_seed(cfg.seed)
     agent = Agent.for_fields(infos, n_actions, encoder, cfg.model_args).to(device)
     opt = torch.optim.AdamW(agent.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    step, acc = 0, {"loss": 0.0, "right": 0.0, "count": 0.0, "n": 0, "frames": 0.0}
+    step, acc = 0, action_sums()
     if start is not None:
-        ck = run.load(start)
-        if ck.get("version") != CHECKPOINT_VERSION or ck.get("kind") != "bc":
-            raise InputError(f"{run.path}: checkpoint {start} is not a bc checkpoint of version "
-                             f"{CHECKPOINT_VERSION}")
-        agent.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        try:
-            train.load_state_dict(ck["stream"])
-        except ValueError as e:
-            raise InputError(f"{run.path}: checkpoint {start} was read from other data ({e})") from None
-        set_rng_state(ck["rng"])
-        step, acc = ck["step"], dict(ck["acc"])
+        step, acc, _ = resume_from(run, start, "bc", "a bc", CHECKPOINT_VERSION, agent, opt, train)
     labels_info = {"name": cfg.labels, "model": ds.labels.manifest["model"]} if cfg.labels else None
-    run.write_json("config.json", {
+    write_run_files(run, {
         "config": to_dict(cfg), "agent": agent.spec(),
         "parameters": sum(p.numel() for p in agent.parameters()),
         "dataset": {"source": source, "name": ds.name, "fields": step_fields, "episode_text": episode_text,
                     "labels": labels_info, "train": selection_summary(train_sel),
-                    "eval": selection_summary(eval_sel)},
-        "ldd_version": __version__, "torch": torch.__version__, "command": " ".join(sys.argv)})
-    run.write_json("episodes.json", {
-        "train": {**selection_summary(train_sel), "episode_ids": train_sel["episodes"]},
-        "eval": {**selection_summary(eval_sel), "episode_ids": eval_sel["episodes"]}})
-    metrics = Metrics(run, METRIC_COLUMNS,
-                      resume_step=start if start is not None else (-1 if resume else None))
-    bar = None
-    if cfg.progress:
-        from tqdm import tqdm
-        bar = tqdm(total=cfg.steps, initial=step, desc="bc", unit="step", dynamic_ncols=True)
+                    "eval": selection_summary(eval_sel)}}, train_sel, eval_sel)
+    metrics = open_metrics(run, METRIC_COLUMNS, start, resume)
+    bar = progress_bar(cfg, step, "bc")
     it, t0 = iter(train), time.perf_counter()
     while step < cfg.steps:
         batch = {k: v.to(device) for k, v in next(it).items()}
         terms = clone_terms(agent, batch, cfg.min_confidence)
-        opt.zero_grad(set_to_none=True)
-        terms["loss"].backward()
-        if cfg.grad_clip:
-            torch.nn.utils.clip_grad_norm_(agent.parameters(), cfg.grad_clip)
-        opt.step()
+        optimise(opt, terms["loss"], agent.parameters(), cfg.grad_clip)
         step += 1
-        acc["loss"] += float(terms["loss"].detach())
-        acc["right"] += float(terms["right"])
-        acc["count"] += float(terms["count"])
-        acc["n"] += 1
-        acc["frames"] += float(batch["mask"].sum())
-        if step % cfg.log_every == 0 or step == cfg.steps:
-            dt = time.perf_counter() - t0
-            row = {"loss": acc["loss"] / max(acc["n"], 1), "acc": acc["right"] / max(acc["count"], 1),
-                   "count": acc["count"], "frames_per_s": acc["frames"] / max(dt, 1e-9), "elapsed_s": dt}
+        add_action_terms(acc, terms, batch["mask"].sum())
+        if due(step, cfg.log_every, cfg.steps):
+            row = action_row(acc, time.perf_counter() - t0)
             metrics.log(step, "train", row)
-            if bar is not None:
-                bar.set_postfix(loss=f"{row['loss']:.3f}", acc=f"{row['acc']:.3f}")
-            acc = {"loss": 0.0, "right": 0.0, "count": 0.0, "n": 0, "frames": 0.0}
-        if (cfg.checkpoint_every and step % cfg.checkpoint_every == 0) or step == cfg.steps:
-            run.save(step, {"version": CHECKPOINT_VERSION, "kind": "bc", "step": step, "spec": agent.spec(),
-                            "model": agent.state_dict(), "optimizer": opt.state_dict(),
-                            "stream": train.state_dict(), "rng": rng_state(), "acc": dict(acc),
-                            "config": to_dict(cfg)}, keep=cfg.keep_checkpoints)
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
+            bar.set_postfix(loss=f"{row['loss']:.3f}", acc=f"{row['acc']:.3f}")
+            acc = action_sums()
+        if due(step, cfg.checkpoint_every, cfg.steps):
+            save_checkpoint(run, step, "bc", CHECKPOINT_VERSION, cfg, agent, opt, train, acc)
+        bar.update(1)
+    bar.close()
     held = {}
     if eval_sel["episodes"] and cfg.eval_batches:
         agent.eval()

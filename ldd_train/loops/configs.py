@@ -1,14 +1,75 @@
 """The typed configs of ``ldd-train idm`` and ``ldd-train bc`` (one per command; their fields are the
 commands' options, the resolved values are saved in each run directory). In a module of their own,
-without torch, so that ``ldd-train --help`` does not import it."""
+without torch, so that ``ldd-train --help`` does not import it.
+
+The fields both commands have, with the same help, are defined once (:data:`SHARED`); a class names
+them where they go, in its order, with :func:`shared` (so ``--help`` and config.json keep that order).
+"""
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from ..config import _help, check_ranges
 
+# name -> (type, a fresh field): the options of every training loop here
+SHARED: dict[str, tuple[str, Callable[[], Any]]] = {
+    "steps": ("int", lambda: _help("optimiser steps", default=1000, low=1)),
+    "batch_size": ("int", lambda: _help("windows per step", default=16, low=1)),
+    "lr": ("float", lambda: _help("AdamW learning rate", default=1e-3, low=0, low_open=True)),
+    "weight_decay": ("float", lambda: _help("AdamW weight decay", default=0.0, low=0)),
+    "grad_clip": ("float", lambda: _help("gradient norm clip (0 = off)", default=1.0, low=0)),
+    "seed": ("int", lambda: _help("seed of the model initialisation and the data order", default=0, low=0)),
+    "text_len": ("int", lambda: _help("tokens kept per step text field", default=32, low=1)),
+    "episode_text_len": ("int", lambda: _help("tokens kept per episode text field (manual, task)",
+                                              default=128, low=1)),
+    "train_split": ("str", lambda: _help("split to train on (the rule of ldd-train pretrain)", default="")),
+    "holdout": ("float", lambda: _help("fraction of the training episodes held out when there is no "
+                                       "held-out split", default=0.1, low=0, high=1, high_open=True)),
+    "checkpoint_every": ("int", lambda: _help("steps between checkpoints (0 = only at the end)", default=200,
+                                              low=0)),
+    "keep_checkpoints": ("int", lambda: _help("checkpoints kept besides the last (0 = all)", default=3,
+                                              low=0)),
+    "log_every": ("int", lambda: _help("steps between metric rows", default=10, low=1)),
+    "threads": ("int", lambda: _help("torch CPU threads (0 = torch's default)", default=0, low=0)),
+    "prefetch": ("int", lambda: _help("batches prepared ahead by the stream's background thread", default=2,
+                                      low=0)),
+    "device": ("str", lambda: _help("cpu | cuda | cuda:N", default="cpu")),
+    "progress": ("bool", lambda: _help("show a progress bar", default=True)),
+}
+OPTIMISATION = ("lr", "weight_decay", "grad_clip", "seed", "text_len", "episode_text_len", "train_split")
+RUN_CONTROL = ("checkpoint_every", "keep_checkpoints", "log_every", "threads", "prefetch", "device",
+               "progress")
 
-@dataclass
+
+class _Shared(tuple):
+    """A placeholder in a config class: these fields of :data:`SHARED` go here."""
+
+
+def shared(*names: str) -> _Shared:
+    return _Shared(names)
+
+
+def training_config(cls):
+    """``@dataclass`` of ``cls`` with each :func:`shared` placeholder replaced, in place, by its fields,
+    and ranges checked on construction (:func:`ldd_train.config.check_ranges`)."""
+    own = cls.__dict__.get("__annotations__", {})
+    annotations = {}
+    for key, value in list(vars(cls).items()):
+        if isinstance(value, _Shared):
+            delattr(cls, key)
+            for name in value:
+                annotations[name], make = SHARED[name]
+                setattr(cls, name, make())
+        elif key in own:
+            annotations[key] = own[key]
+    cls.__annotations__ = annotations
+    cls.__post_init__ = check_ranges
+    return dataclass(cls)
+
+
+@training_config
 class IdmConfig:
     dataset: str = _help("dataset with logged actions: a registry name, a dataset directory, an exported Hub "
                          "folder or a Hub repo id", default="")
@@ -19,35 +80,18 @@ class IdmConfig:
     head_args: dict = _help("pair head settings, KEY=VALUE (hidden, channels)", default_factory=dict)
     drop: list = _help("fields to remove from the model's input, comma-separated", default_factory=list)
     n_actions: int = _help("number of actions (0: the dataset's largest logged action + 1)", default=0, low=0)
-    steps: int = _help("optimiser steps", default=1000, low=1)
-    batch_size: int = _help("windows per step", default=16, low=1)
+    _sizes = shared("steps", "batch_size")
     seq_len: int = _help("steps per window (seq_len - 1 transitions)", default=8, low=2)
-    lr: float = _help("AdamW learning rate", default=1e-3, low=0, low_open=True)
-    weight_decay: float = _help("AdamW weight decay", default=0.0, low=0)
-    grad_clip: float = _help("gradient norm clip (0 = off)", default=1.0, low=0)
-    seed: int = _help("seed of the model initialisation and the data order", default=0, low=0)
-    text_len: int = _help("tokens kept per step text field", default=32, low=1)
-    episode_text_len: int = _help("tokens kept per episode text field (manual, task)", default=128, low=1)
-    train_split: str = _help("split to train on (the rule of ldd-train pretrain)", default="")
+    _optimisation = shared(*OPTIMISATION)
     eval_split: str = _help("held-out split (the rule of ldd-train pretrain)", default="")
-    holdout: float = _help("fraction of the training episodes held out when there is no held-out split",
-                           default=0.1, low=0, high=1, high_open=True)
+    _holdout = shared("holdout")
     eval_every: int = _help("steps between held-out evaluations (0 = only at the end)", default=0, low=0)
     eval_episodes: int = _help("held-out episodes scored by the evaluations on the way (the final one "
                                "scores every held-out transition)", default=64, low=1)
-    checkpoint_every: int = _help("steps between checkpoints (0 = only at the end)", default=200, low=0)
-    keep_checkpoints: int = _help("checkpoints kept besides the last (0 = all)", default=3, low=0)
-    log_every: int = _help("steps between metric rows", default=10, low=1)
-    threads: int = _help("torch CPU threads (0 = torch's default)", default=0, low=0)
-    prefetch: int = _help("batches prepared ahead by the stream's background thread", default=2, low=0)
-    device: str = _help("cpu | cuda | cuda:N", default="cpu")
-    progress: bool = _help("show a progress bar", default=True)
-
-    def __post_init__(self):
-        check_ranges(self)
+    _run = shared(*RUN_CONTROL)
 
 
-@dataclass
+@training_config
 class BcConfig:
     dataset: str = _help("dataset: a registry name, a dataset directory, an exported Hub folder or a Hub "
                          "repo id",
@@ -63,32 +107,15 @@ class BcConfig:
                            "dataset's largest action + 1)", default=0, low=0)
     min_confidence: float = _help("clone only pseudo-actions at least this probable", default=0.0, low=0,
                                   high=1)
-    steps: int = _help("optimiser steps", default=1000, low=1)
-    batch_size: int = _help("windows per step", default=16, low=1)
+    _sizes = shared("steps", "batch_size")
     seq_len: int = _help("steps per window (the agent's state starts from zero at each window)", default=8,
                          low=1)
-    lr: float = _help("AdamW learning rate", default=1e-3, low=0, low_open=True)
-    weight_decay: float = _help("AdamW weight decay", default=0.0, low=0)
-    grad_clip: float = _help("gradient norm clip (0 = off)", default=1.0, low=0)
-    seed: int = _help("seed of the model initialisation and the data order", default=0, low=0)
-    text_len: int = _help("tokens kept per step text field", default=32, low=1)
-    episode_text_len: int = _help("tokens kept per episode text field (manual, task)", default=128, low=1)
-    train_split: str = _help("split to train on (the rule of ldd-train pretrain)", default="")
+    _optimisation = shared(*OPTIMISATION)
     eval_split: str = _help("held-out split of the dataset (the rule of ldd-train pretrain)", default="")
-    holdout: float = _help("fraction of the training episodes held out when there is no held-out split",
-                           default=0.1, low=0, high=1, high_open=True)
+    _holdout = shared("holdout")
     eval_batches: int = _help("held-out batches scored for action accuracy at the end", default=16, low=0)
     env: str = _help("environment to play the clone in at the end (win rate), e.g. two-exits-v0", default="")
     env_split: str = _help("environment split it plays", default="test")
     env_episodes: int = _help("held-out environment episodes (fixed seeds)", default=200, low=1)
     env_args: dict = _help("environment arguments, KEY=VALUE (JSON values)", default_factory=dict)
-    checkpoint_every: int = _help("steps between checkpoints (0 = only at the end)", default=200, low=0)
-    keep_checkpoints: int = _help("checkpoints kept besides the last (0 = all)", default=3, low=0)
-    log_every: int = _help("steps between metric rows", default=10, low=1)
-    threads: int = _help("torch CPU threads (0 = torch's default)", default=0, low=0)
-    prefetch: int = _help("batches prepared ahead by the stream's background thread", default=2, low=0)
-    device: str = _help("cpu | cuda | cuda:N", default="cpu")
-    progress: bool = _help("show a progress bar", default=True)
-
-    def __post_init__(self):
-        check_ranges(self)
+    _run = shared(*RUN_CONTROL)

@@ -12,10 +12,7 @@ majority-action baseline's on the same transitions, per-class recall) and ``labe
 """
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 import logging
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -25,17 +22,19 @@ import torch
 
 import ldd_data
 
-from .. import __version__
-from ..config import ConfigError, InputError, from_dict, to_dict
+from ..config import ConfigError, InputError, to_dict
 from ..data import WindowStream
 from ..data.vocab import Vocab
 from ..models import ENCODERS, FieldInfo, default_encoder
+from ..models.agent_file import read_model_file, write_model_file
 from ..models.inverse import InverseModel
 from ..objectives.inverse import action_terms, confusion, confusion_summary, pair_targets
 from ..registry import resolve
-from ..runs import Metrics, RunDir, UnsafeFileError, load_plain, rng_state, set_rng_state
 from .configs import IdmConfig
-from .pretrain import available_fields, episode_sets, field_infos, selection_summary, stream_selection
+from .harness import (action_row, action_sums, add_action_terms, due, open_metrics, optimise,
+                      progress_bar, resolve_run, resume_from, save_checkpoint, selection_summary,
+                      training_device, write_run_files)
+from .pretrain import available_fields, episode_sets, field_infos, stream_selection
 
 log = logging.getLogger(__name__)
 
@@ -46,26 +45,7 @@ RESUMABLE_CHANGES = {"steps", "eval_every", "checkpoint_every", "log_every", "pr
 METRIC_COLUMNS = ["loss", "acc", "count", "majority_acc", "frames_per_s", "elapsed_s"]
 
 
-# --------------------------------------------------------------------------- shared with bc and vae
-def resolve_run(cls, cfg, changed: set[str], resume: bool, prefix: str, resumable: set[str]):
-    """(config, run dir, checkpoint step to resume or None): the saved config wins on --resume, except
-    the settings in ``resumable``; another changed setting is a ConfigError naming it."""
-    name = Path(cfg.dataset.rstrip("/")).name or "dataset"
-    cfg = dataclasses.replace(cfg, out=cfg.out or f"runs/{prefix}-{name}")
-    run = RunDir(cfg.out)
-    step = run.resume_step(resume)
-    if resume and not (run.path / "config.json").exists():
-        raise InputError(f"{cfg.out}: --resume: no run there (no config.json); start one without --resume")
-    if resume:
-        saved = from_dict(cls, run.read_json("config.json")["config"])
-        clash = {k: (getattr(saved, k), getattr(cfg, k)) for k in changed - resumable - {"out"}
-                 if getattr(saved, k) != getattr(cfg, k)}
-        if clash:
-            raise ConfigError(f"--resume: these settings differ from the saved run {cfg.out}: {clash}")
-        cfg = dataclasses.replace(saved, **{k: getattr(cfg, k) for k in changed & resumable})
-    return cfg, run, step
-
-
+# --------------------------------------------------------------------------- shared with bc
 def input_fields(ds, encoder: str, drop) -> tuple[str, list[str], list[str]]:
     """(encoder, step fields, episode text fields) an encoder reads from ``ds``, minus ``drop``."""
     avail = available_fields(ds)
@@ -155,30 +135,10 @@ def majority_action(ds, episode_ids) -> tuple[int, dict[int, int]]:
     return (max(counts, key=lambda k: (counts[k], -k)) if counts else 0), counts
 
 
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def device_of(name: str) -> torch.device:
-    try:
-        device = torch.device(name)
-    except RuntimeError as e:
-        raise ConfigError(f"--device {name}: {str(e).splitlines()[0]}") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(f"--device {name}: this torch has no CUDA device (torch {torch.__version__})")
-    return device
-
-
 # --------------------------------------------------------------------------- the loop
 def train_idm(cfg: IdmConfig, resume: bool = False, changed: set[str] | None = None) -> dict[str, Any]:
     cfg, run, start = resolve_run(IdmConfig, cfg, set(changed or ()), resume, "idm", RESUMABLE_CHANGES)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    device = device_of(cfg.device)
+    device = training_device(cfg)
     source = resolve(cfg.dataset)
     ds = ldd_data.open(source)
     n_actions = cfg.n_actions or dataset_actions(ds)
@@ -203,78 +163,42 @@ def train_idm(cfg: IdmConfig, resume: bool = False, changed: set[str] | None = N
                           f"inverse model cannot be built with them ({type(e).__name__}: {e})") from None
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     majority, counts = majority_action(ds, train_sel["episodes"])
-    step, acc = 0, {"loss": 0.0, "right": 0.0, "count": 0.0, "major": 0.0, "n": 0, "frames": 0.0}
+    step, acc = 0, action_sums("major")
     if start is not None:
-        ck = run.load(start)
-        if ck.get("version") != CHECKPOINT_VERSION or ck.get("kind") != "idm":
-            raise InputError(f"{run.path}: checkpoint {start} is not an idm checkpoint of version "
-                             f"{CHECKPOINT_VERSION}")
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        try:
-            train.load_state_dict(ck["stream"])
-        except ValueError as e:
-            raise InputError(f"{run.path}: checkpoint {start} was read from other data ({e})") from None
-        set_rng_state(ck["rng"])
-        step, acc = ck["step"], dict(ck["acc"])
+        step, acc, _ = resume_from(run, start, "idm", "an idm", CHECKPOINT_VERSION, model, opt, train)
         log.info("resuming %s from step %d", run.path, start)
-    run.write_json("config.json", {
+    write_run_files(run, {
         "config": to_dict(cfg), "model": model.spec(), "parameters": model.parameter_counts(),
         "dataset": {"source": source, "name": ds.name, "fields": step_fields, "episode_text": episode_text,
                     "train": selection_summary(train_sel), "eval": selection_summary(eval_sel),
-                    "train_action_counts": counts},
-        "ldd_version": __version__, "torch": torch.__version__, "command": " ".join(sys.argv)})
-    run.write_json("episodes.json", {
-        "train": {**selection_summary(train_sel), "episode_ids": train_sel["episodes"]},
-        "eval": {**selection_summary(eval_sel), "episode_ids": eval_sel["episodes"]}})
-    metrics = Metrics(run, METRIC_COLUMNS,
-                      resume_step=start if start is not None else (-1 if resume else None))
+                    "train_action_counts": counts}}, train_sel, eval_sel)
+    metrics = open_metrics(run, METRIC_COLUMNS, start, resume)
     vocabs = train.vocabs
-    bar = None
-    if cfg.progress:
-        from tqdm import tqdm
-        bar = tqdm(total=cfg.steps, initial=step, desc="idm", unit="step", dynamic_ncols=True)
+    bar = progress_bar(cfg, step, "idm")
     it, t0 = iter(train), time.perf_counter()
     while step < cfg.steps:
         batch = {k: v.to(device) for k, v in next(it).items()}
         action, valid = pair_targets(batch)
         terms = action_terms(model(batch), action, valid)
-        opt.zero_grad(set_to_none=True)
-        terms["loss"].backward()
-        if cfg.grad_clip:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        opt.step()
+        optimise(opt, terms["loss"], model.parameters(), cfg.grad_clip)
         step += 1
-        acc["loss"] += float(terms["loss"].detach())
-        acc["right"] += float(terms["right"])
-        acc["count"] += float(terms["count"])
+        add_action_terms(acc, terms, batch["mask"].sum())
         acc["major"] += float(((action == majority) & valid).sum())
-        acc["n"] += 1
-        acc["frames"] += float(batch["mask"].sum())
-        if step % cfg.log_every == 0 or step == cfg.steps:
-            dt = time.perf_counter() - t0
-            row = {"loss": acc["loss"] / max(acc["n"], 1), "acc": acc["right"] / max(acc["count"], 1),
-                   "count": acc["count"], "majority_acc": acc["major"] / max(acc["count"], 1),
-                   "frames_per_s": acc["frames"] / max(dt, 1e-9), "elapsed_s": dt}
+        if due(step, cfg.log_every, cfg.steps):
+            row = action_row(acc, time.perf_counter() - t0, majority_acc=acc["major"] / max(acc["count"], 1))
             metrics.log(step, "train", row)
-            if bar is not None:
-                bar.set_postfix(loss=f"{row['loss']:.3f}", acc=f"{row['acc']:.3f}")
-            acc = {"loss": 0.0, "right": 0.0, "count": 0.0, "major": 0.0, "n": 0, "frames": 0.0}
+            bar.set_postfix(loss=f"{row['loss']:.3f}", acc=f"{row['acc']:.3f}")
+            acc = action_sums("major")
         if cfg.eval_every and step % cfg.eval_every == 0 and step < cfg.steps and eval_sel["episodes"]:
             some = eval_sel["episodes"][:cfg.eval_episodes]
             ev = evaluate_episodes(model, ds, some, vocabs, majority, device)
             metrics.log(step, "eval", {"acc": ev["accuracy"], "count": ev["count"],
                                        "majority_acc": ev["majority_accuracy"]})
-        if (cfg.checkpoint_every and step % cfg.checkpoint_every == 0) or step == cfg.steps:
-            run.save(step, {"version": CHECKPOINT_VERSION, "kind": "idm", "step": step, "spec": model.spec(),
-                            "model": model.state_dict(), "optimizer": opt.state_dict(),
-                            "stream": train.state_dict(), "rng": rng_state(), "acc": dict(acc),
-                            "config": to_dict(cfg), "vocabs": {n: v.to_json() for n, v in vocabs.items()}},
-                     keep=cfg.keep_checkpoints)
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
+        if due(step, cfg.checkpoint_every, cfg.steps):
+            save_checkpoint(run, step, "idm", CHECKPOINT_VERSION, cfg, model, opt, train, acc,
+                            vocabs={n: v.to_json() for n, v in vocabs.items()})
+        bar.update(1)
+    bar.close()
     final = evaluate_episodes(model, ds, eval_sel["episodes"], vocabs, majority, device) \
         if eval_sel["episodes"] else {}
     if final:
@@ -295,10 +219,7 @@ def train_idm(cfg: IdmConfig, resume: bool = False, changed: set[str] | None = N
 
 
 def save_model(model: InverseModel, path: Path, extra: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"version": 1, "kind": "idm", "spec": model.spec(), "state_dict": model.state_dict(),
-                "extra": extra}, tmp)
-    tmp.replace(path)
+    write_model_file(path, "idm", model, extra)
 
 
 def load_model(path: str | Path) -> tuple[InverseModel, dict]:
@@ -306,15 +227,10 @@ def load_model(path: str | Path) -> tuple[InverseModel, dict]:
     path = Path(path)
     if path.is_dir():
         path = path / MODEL_FILE
-    blob = load_plain(path, what="inverse model")
-    if not isinstance(blob, dict) or blob.get("kind") != "idm" or "spec" not in blob:
-        raise UnsafeFileError(f"{path}: not an ldd inverse-dynamics model (made by ldd-train idm)")
-    try:
-        model = InverseModel.from_spec(blob["spec"])
-        model.load_state_dict(blob["state_dict"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as e:
-        raise UnsafeFileError(f"{path}: not a usable inverse model ({type(e).__name__}: {e})") from None
-    return model.eval(), blob.get("extra", {})
+    model, extra = read_model_file(path, "idm", InverseModel, what="inverse model",
+                                   not_ours="an ldd inverse-dynamics model (made by ldd-train idm)",
+                                   unusable="a usable inverse model")
+    return model.eval(), extra
 
 
 # --------------------------------------------------------------------------- the labeller
@@ -328,7 +244,7 @@ class IdmLabeller:
         self.vocabs = {n: Vocab.from_json(v) for n, v in self.extra.get("vocabs", {}).items()}
         self.n_actions = self.model.n_actions
         self.identity = {"kind": "idm", "run": str(Path(run_dir).resolve()), "file": MODEL_FILE,
-                         "sha256": sha256_file(path), "steps": self.extra.get("steps"),
+                         "sha256": ldd_data.sha256_file(path), "steps": self.extra.get("steps"),
                          "trained_on": self.extra.get("dataset"),
                          "held_out_accuracy": (self.extra.get("eval") or {}).get("accuracy")}
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -24,7 +23,6 @@ import torch.distributed as dist
 import ldd_data
 from ldd_data.format.schema import EPISODE_LANGUAGE
 
-from .. import __version__
 from ..config import ConfigError, InputError, PretrainConfig, from_dict, to_dict
 from ..data import WindowStream
 from ..evaluation import (accumulate, batch_terms, evaluate, new_sums, progress_fields, reduce_sums,
@@ -33,7 +31,9 @@ from ..models import ENCODERS, DynamicsModel, FieldInfo, default_encoder, save_t
 from ..models.grid_text import add_word_tokens
 from ..optimisation import lr_factor, make_optimizer, set_lr, warmup_steps
 from ..registry import resolve
-from ..runs import Metrics, RunDir, rng_state, set_rng_state
+from ..runs import RunDir, rng_state, set_rng_state
+from .harness import (open_metrics, optimise, progress_bar, selection_summary, training_device,
+                      write_run_files)
 
 log = logging.getLogger(__name__)
 
@@ -109,14 +109,6 @@ def episode_sets(ds, cfg: PretrainConfig) -> tuple[dict, dict]:
              train_name is not None},
             {"split": train_name, "episodes": sorted(perm[:n_eval].tolist()), "holdout": cfg.holdout,
              "of": train_name or "+".join(dict.fromkeys(col[rows].tolist()))})
-
-
-def selection_summary(sel: dict) -> dict:
-    """What config.json says of an episode set: its split by name (or the fraction held out of which
-    split), and how many episodes."""
-    if "holdout" in sel:
-        return {"holdout": sel["holdout"], "of": sel["of"], "episodes": len(sel["episodes"])}
-    return {"split": sel["split"], "episodes": len(sel["episodes"])}
 
 
 def stream_selection(sel: dict) -> dict:
@@ -251,14 +243,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
     if cfg.objective == "vae":  # the VAE baseline: its own loop, the same run directory and teacher file
         from .vae import pretrain_vae
         return pretrain_vae(cfg, run, start, world)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    try:
-        device = torch.device(cfg.device)
-    except RuntimeError as e:
-        raise ConfigError(f"--device {cfg.device}: {str(e).splitlines()[0]}") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(f"--device {cfg.device}: this torch has no CUDA device (torch {torch.__version__})")
+    device = training_device(cfg)
     if cfg.batch_size % world:
         raise ConfigError(f"--batch-size {cfg.batch_size} does not divide over {world} processes")
     source = resolve(cfg.dataset)
@@ -320,26 +305,17 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
         set_rng_state(ck["rng"][rank])
         step, acc, best = ck["step"], dict(ck["acc"][rank]), dict(ck.get("best") or {})
     if rank == 0:
-        run.write_json("config.json", {
+        write_run_files(run, {
             "config": to_dict(cfg), "model": model.spec(), "parameters": model.parameter_counts(),
             "dataset": {"source": source, "name": ds.name, "fields": step_fields,
                         "episode_text": episode_text,
                         "train": selection_summary(train_sel), "eval": selection_summary(eval_sel)},
-            "world_size": world, "ldd_version": __version__, "torch": torch.__version__,
-            "command": " ".join(sys.argv)})
-        # exactly which episodes trained and which were held out (by id), so a result can be audited
-        run.write_json("episodes.json", {
-            "train": {**selection_summary(train_sel), "episode_ids": train_sel["episodes"]},
-            "eval": {**selection_summary(eval_sel), "episode_ids": eval_sel["episodes"]}})
-        metrics = Metrics(run, METRIC_COLUMNS,
-                          resume_step=start if start is not None else (-1 if resume else None))
+            "world_size": world}, train_sel, eval_sel)
+        metrics = open_metrics(run, METRIC_COLUMNS, start, resume)
     if start is not None and rank == 0:
         log.info("resuming %s from step %d", run.path, start)
 
-    bar = None
-    if rank == 0 and cfg.progress:
-        from tqdm import tqdm
-        bar = tqdm(total=cfg.steps, initial=step, desc="pretrain", unit="step", dynamic_ncols=True)
+    bar = progress_bar(cfg, step, "pretrain") if rank == 0 else None
     last_eval: dict[str, float] = {}
     if rank == 0 and step == 0 and cfg.eval_every:
         # the untrained model: what the decoder's prior alone scores (copying the last frame, and for
@@ -359,11 +335,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
         set_lr(opt, cfg.lr * lr_factor(step, cfg.steps, cfg.schedule, warmup_steps(cfg.warmup, cfg.steps),
                                        cfg.lr_final))
         terms = batch_terms(net, batch, target, inputs, cfg.loss_steps, ignore, device, regions)
-        opt.zero_grad(set_to_none=True)
-        terms["loss"].backward()
-        if cfg.grad_clip:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        opt.step()
+        optimise(opt, terms["loss"], model.parameters(), cfg.grad_clip)
         step += 1
         accumulate(acc, terms)
         acc["frames"] += float(batch["mask"][:, 1:].sum())

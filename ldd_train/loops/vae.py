@@ -14,7 +14,6 @@ Single process only (no torchrun).
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from typing import Any
 
@@ -22,17 +21,16 @@ import torch
 
 import ldd_data
 
-from .. import __version__
-from ..config import ConfigError, InputError, PretrainConfig, to_dict
+from ..config import ConfigError, PretrainConfig, to_dict
 from ..data import WindowStream
 from ..models import save_teacher
 from ..models.vae import VaeModel
 from ..objectives.vae import count_symbols, most_frequent, vae_terms
 from ..registry import resolve
-from ..runs import Metrics, RunDir, rng_state, set_rng_state
-from .idm import device_of
-from .pretrain import (check_episodes, choose_fields, episode_sets, field_infos, selection_summary,
-                       stream_selection)
+from ..runs import RunDir
+from .harness import (due, open_metrics, optimise, progress_bar, resume_from, save_checkpoint,
+                      selection_summary, training_device, write_run_files)
+from .pretrain import check_episodes, choose_fields, episode_sets, field_infos, stream_selection
 
 log = logging.getLogger(__name__)
 
@@ -61,9 +59,7 @@ def _row(acc: dict) -> dict[str, float]:
 def pretrain_vae(cfg: PretrainConfig, run: RunDir, start: int | None, world: int = 1) -> dict[str, Any]:
     if world > 1:
         raise ConfigError("--objective vae runs in one process (not under torchrun)")
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    device = device_of(cfg.device)
+    device = training_device(cfg)
     source = resolve(cfg.dataset)
     ds = ldd_data.open(source)
     encoder, target, step_fields, episode_text = choose_fields(ds, cfg)
@@ -95,27 +91,13 @@ def pretrain_vae(cfg: PretrainConfig, run: RunDir, start: int | None, world: int
     baseline = most_frequent(counts)
     step, acc = 0, _sums()
     if start is not None:
-        ck = run.load(start)
-        if ck.get("version") != CHECKPOINT_VERSION or ck.get("kind") != "vae":
-            raise InputError(f"{run.path}: checkpoint {start} is not a VAE checkpoint of version "
-                             f"{CHECKPOINT_VERSION}")
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        try:
-            train.load_state_dict(ck["stream"])
-        except ValueError as e:
-            raise InputError(f"{run.path}: checkpoint {start} was read from other data ({e})") from None
-        set_rng_state(ck["rng"])
-        step, acc = ck["step"], dict(ck["acc"])
-    run.write_json("config.json", {
+        step, acc, _ = resume_from(run, start, "vae", "a VAE", CHECKPOINT_VERSION, model, opt, train)
+    write_run_files(run, {
         "config": to_dict(cfg), "model": model.spec(), "objective": "vae",
         "dataset": {"source": source, "name": ds.name, "fields": step_fields, "episode_text": episode_text,
-                    "train": selection_summary(train_sel), "eval": selection_summary(eval_sel)},
-        "ldd_version": __version__, "torch": torch.__version__, "command": " ".join(sys.argv)})
-    run.write_json("episodes.json", {
-        "train": {**selection_summary(train_sel), "episode_ids": train_sel["episodes"]},
-        "eval": {**selection_summary(eval_sel), "episode_ids": eval_sel["episodes"]}})
-    metrics = Metrics(run, METRIC_COLUMNS, resume_step=start)
+                    "train": selection_summary(train_sel), "eval": selection_summary(eval_sel)}},
+        train_sel, eval_sel)
+    metrics = open_metrics(run, METRIC_COLUMNS, start, resume=False)
 
     def evaluate() -> dict[str, float]:
         if not eval_sel["episodes"] or cfg.eval_batches <= 0:
@@ -131,42 +113,30 @@ def pretrain_vae(cfg: PretrainConfig, run: RunDir, start: int | None, world: int
         model.train()
         return _row(ev)
 
-    bar = None
-    if cfg.progress:
-        from tqdm import tqdm
-        bar = tqdm(total=cfg.steps, initial=step, desc="pretrain vae", unit="step", dynamic_ncols=True)
+    bar = progress_bar(cfg, step, "pretrain vae")
     it, t0 = iter(train), time.perf_counter()
     last_eval: dict[str, float] = {}
     while step < cfg.steps:
         b = {k: v.to(device) for k, v in next(it).items()}
         logits, mu, logvar = model({n: b[n] for n in model.inputs}, None, b["done"])
         terms = vae_terms(logits, b[target], b["mask"], mu, logvar, model.beta_at(step, cfg.steps), baseline)
-        opt.zero_grad(set_to_none=True)
-        terms["loss"].backward()
-        if cfg.grad_clip:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        opt.step()
+        optimise(opt, terms["loss"], model.parameters(), cfg.grad_clip)
         step += 1
         _add(acc, terms)
         acc["frames"] += float(b["mask"].sum())
-        if step % cfg.log_every == 0 or step == cfg.steps:
+        if due(step, cfg.log_every, cfg.steps):
             dt = time.perf_counter() - t0
             metrics.log(step, "train", {**_row(acc), "frames_per_s": acc["frames"] / max(dt, 1e-9),
                                         "elapsed_s": dt})
             acc = _sums()
-        if (cfg.eval_every and step % cfg.eval_every == 0) or step == cfg.steps:
+        if due(step, cfg.eval_every, cfg.steps):
             last_eval = evaluate()
             if last_eval:
                 metrics.log(step, "eval", last_eval)
-        if (cfg.checkpoint_every and step % cfg.checkpoint_every == 0) or step == cfg.steps:
-            run.save(step, {"version": CHECKPOINT_VERSION, "kind": "vae", "step": step, "spec": model.spec(),
-                            "model": model.state_dict(), "optimizer": opt.state_dict(),
-                            "stream": train.state_dict(), "rng": rng_state(), "acc": dict(acc),
-                            "config": to_dict(cfg)}, keep=cfg.keep_checkpoints)
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
+        if due(step, cfg.checkpoint_every, cfg.steps):
+            save_checkpoint(run, step, "vae", CHECKPOINT_VERSION, cfg, model, opt, train, acc)
+        bar.update(1)
+    bar.close()
     metrics.close()
     vocabs = {n: v.to_json() for n, v in train.vocabs.items()}
     save_teacher(model.teacher(), run.path / "teacher.pt", extra={

@@ -19,12 +19,34 @@ from .agent import Agent
 AGENT_FILE_VERSION = 1
 
 
-def save_agent(agent: Agent, path: str | Path, extra: dict | None = None) -> None:
+def write_model_file(path: str | Path, kind: str, model, extra: dict | None = None, version: int = 1) -> None:
+    """A model file of ``kind``: its spec, weights and ``extra``, plain data written atomically (the
+    agent files here, ``idm.pt`` of ``ldd-train idm``)."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save({"version": AGENT_FILE_VERSION, "kind": "agent", "spec": agent.spec(),
-                "state_dict": agent.state_dict(), "extra": extra or {}}, tmp)
+    torch.save({"version": version, "kind": kind, "spec": model.spec(), "state_dict": model.state_dict(),
+                "extra": extra or {}}, tmp)
     tmp.replace(path)
+
+
+def read_model_file(path: Path, kind: str, cls, what: str, not_ours: str, unusable: str,
+                    map_location: Any = "cpu") -> tuple[Any, dict]:
+    """(model of ``cls``, extra) from a file :func:`write_model_file` wrote; a file of another kind, or
+    one that does not build, is an UnsafeFileError naming it (``not_ours`` / ``unusable``: what it is
+    not, as the error says it)."""
+    blob = load_plain(path, map_location, what=what)
+    if not isinstance(blob, dict) or blob.get("kind") != kind or "spec" not in blob:
+        raise UnsafeFileError(f"{path}: not {not_ours}")
+    try:
+        model = cls.from_spec(blob["spec"])
+        model.load_state_dict(blob["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise UnsafeFileError(f"{path}: not {unusable} ({type(e).__name__}: {e})") from None
+    return model, blob.get("extra", {})
+
+
+def save_agent(agent: Agent, path: str | Path, extra: dict | None = None) -> None:
+    write_model_file(path, "agent", agent, extra, AGENT_FILE_VERSION)
 
 
 def load_agent(path: str | Path, map_location: Any = "cpu") -> tuple[Agent, dict]:
@@ -32,15 +54,9 @@ def load_agent(path: str | Path, map_location: Any = "cpu") -> tuple[Agent, dict
     path = Path(path)
     if path.is_dir():
         path = path / "agent.pt"
-    blob = load_plain(path, map_location, what="agent")
-    if not isinstance(blob, dict) or blob.get("kind") != "agent" or "spec" not in blob:
-        raise UnsafeFileError(f"{path}: not an ldd agent file (made by ldd-train bc)")
-    try:
-        agent = Agent.from_spec(blob["spec"])
-        agent.load_state_dict(blob["state_dict"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as e:
-        raise UnsafeFileError(f"{path}: not a usable ldd agent ({type(e).__name__}: {e})") from None
-    return agent, blob.get("extra", {})
+    return read_model_file(path, "agent", Agent, what="agent",
+                           not_ours="an ldd agent file (made by ldd-train bc)", unusable="a usable ldd agent",
+                           map_location=map_location)
 
 
 class Init(NamedTuple):
