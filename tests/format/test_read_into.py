@@ -160,16 +160,22 @@ def corrupt_chunk(shard, off: int, n: int, how: str) -> None:
     """Break the stored chunk at ``off`` (``n`` bytes with its crc tail): "crc" flips a byte (its
     crc32c check fails, found when it is read); "zstd" (any codec, named so for old callers) breaks
     the compressed data and fixes the crc (found only by decompressing it, on a decode thread when
-    decoded ahead): a zstd frame's magic, or an lz4 block (after its size header) made of 0xff
-    bytes, a literal run longer than the block."""
+    decoded ahead): a zstd frame's magic; a Blosc frame's compressed-size field (its blocks may be
+    stored as is, where any bytes decode; a frame whose header disagrees with its length never does);
+    or an lz4 block (after its size header) made of 0xff bytes, a literal run longer than the block."""
     import google_crc32c
     raw = bytearray(shard.read_bytes())
     if how == "crc":
         raw[off + 20] ^= 0x40
     elif bytes(raw[off:off + 4]) == b"\x28\xb5\x2f\xfd":
         raw[off] ^= 0x40
-    elif raw[off] == 2 and raw[off + 2] >> 5 == 1:  # a Blosc frame of one LZ4 block: after its headers
-        raw[off + 24:off + n - 4] = b"\xff" * (n - 28)
+    elif raw[off] == 2 and raw[off + 2] >> 5 == 1:  # a Blosc frame (LZ4 inside)
+        nbytes, first = (int.from_bytes(raw[off + i:off + i + 4], "little") for i in (4, 20))
+        if raw[off + 2] & 0x02 or first == nbytes:   # stored as is: any bytes decode
+            size = int.from_bytes(raw[off + 12:off + 16], "little")
+            raw[off + 12:off + 16] = (size + 1).to_bytes(4, "little")
+        else:                                        # one LZ4 block: after its headers
+            raw[off + 24:off + n - 4] = b"\xff" * (n - 28)
     else:
         raw[off + 4:off + n - 4] = b"\xff" * (n - 8)
     if how != "crc":
