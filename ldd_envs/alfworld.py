@@ -46,7 +46,7 @@ import numpy as np
 
 from ldd_data.sources.alfworld import FIELDS, AlfworldUnavailable
 from ldd_data.sources.alfworld.fields import jlist
-from ldd_data.sources.alfworld.record import ENV_VAR, GAME_FILE, GAME_GLOB, HOW_TO_GET, find_games
+from ldd_data.sources.alfworld.record import HOW_TO_GET
 from ldd_data.sources.alfworld.traces import goal_from_scene, task_type_from_game
 
 from .base import LddEnv, Policy
@@ -62,7 +62,8 @@ MAX_COMMANDS = 64
 def unavailable_reasons(data: str | os.PathLike | None, split: str, games) -> tuple[Path | None, list[Path],
                                                                                       list[str]]:
     """(data root, game files, what is missing): the packages, and the games unless ``games`` names them."""
-    from ldd_data.sources.alfworld.record import _missing_packages   # the recorder's own check, same pins
+    # the recorder's own checks (same variable, same pins, same messages)
+    from ldd_data.sources.alfworld.record import _missing_packages, data_problems
     problems: list[str] = []
     root = None
     found: list[Path] = []
@@ -70,19 +71,7 @@ def unavailable_reasons(data: str | os.PathLike | None, split: str, games) -> tu
         found = [Path(g).expanduser() for g in games]
         problems += [f"game file {g}: no such file" for g in found if not g.is_file()]
     else:
-        raw = data if data is not None else os.environ.get(ENV_VAR)
-        root = Path(raw).expanduser() if raw else None
-        if root is None:
-            problems.append(f"{ENV_VAR} is not set (and no data= or games= given): it must point at the "
-                            f"official ALFWorld data folder holding {GAME_GLOB}")
-        elif not root.is_dir():
-            problems.append(f"{ENV_VAR}={raw}: no such directory")
-        else:
-            found, c = find_games(root, split)
-            if not found:
-                problems.append(f"{root}: no playable games in {root / 'json_2.1.1' / split} (found "
-                                f"{c['traj_data']} traj_data.json, {c['game_files']} {GAME_FILE}, "
-                                f"{c['unsupported']} movable/sliced, {c['unsolvable']} not marked solvable)")
+        root, found, problems = data_problems(data, split)
     problems += _missing_packages()
     return root, found, problems
 

@@ -17,13 +17,13 @@ FORMAT_VERSION = "1.4"  # what a dataset written at the defaults records (blosc 
 # which a 1.0 reader hands to zarr-python); 1.0 datasets (zstd only) stay as they are.
 SUPPORTED_MAJOR = 1
 LZ4_SINCE = "1.1"
-# 1.3 added label sets: labels/NAME/ beside the shards, with its own labels.json (format/labels.py,
-# docs/labels.md). The dataset's manifest is not changed by one; a reader before 1.3 ignores the folder.
-LABELS_SINCE = "1.3"
 # 1.2 added list columns (dtype "list<T>", a variable-length list of numbers per step: every key
 # pressed on a frame, their times). Only a dataset that declares one is written as 1.2; a 1.1
 # reader stops at its field spec, naming the dtype.
 LISTS_SINCE = "1.2"
+# 1.3 added label sets: labels/NAME/ beside the shards, with its own labels.json (format/labels.py,
+# docs/labels.md). The dataset's manifest is not changed by one; a reader before 1.3 ignores the folder.
+LABELS_SINCE = "1.3"
 # 1.4 added blosc chunks (the Zarr v3 core "blosc" codec around LZ4, the new default): a reader
 # before 1.4 hands them to zarr-python, which reads them, more slowly. Recorded once a blosc shard
 # is committed; zstd-only datasets keep their version.

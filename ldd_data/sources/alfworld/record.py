@@ -71,6 +71,16 @@ def find_games(data: Path, split: str) -> tuple[list[Path], dict[str, int]]:
 
 def check(data: str | os.PathLike | None = None, split: str = "train") -> tuple[Path, list[Path]]:
     """(data root, playable games), or AlfworldUnavailable naming everything that is missing."""
+    root, games, problems = data_problems(data, split)
+    problems += _missing_packages()
+    if problems:
+        raise AlfworldUnavailable("cannot record ALFWorld games:\n  - " + "\n  - ".join(problems)
+                                  + f"\nTo get them: {HOW_TO_GET}.")
+    return root, games
+
+
+def data_problems(data: str | os.PathLike | None, split: str) -> tuple[Path | None, list[Path], list[str]]:
+    """(data root, playable games of ``split``, what is wrong with the data: unset, missing, no games)."""
     problems = []
     raw = data if data is not None else os.environ.get(ENV_VAR)
     games: list[Path] = []
@@ -88,11 +98,7 @@ def check(data: str | os.PathLike | None = None, split: str = "train") -> tuple[
                 f"{ENV_VAR}={raw}: no playable games in {where} (looked for {GAME_GLOB}; found "
                 f"{c['traj_data']} {TRAJ_FILE}, {c['game_files']} {GAME_FILE}, {c['unsupported']} "
                 f"movable/sliced, {c['unsolvable']} not marked solvable)")
-    problems += _missing_packages()
-    if problems:
-        raise AlfworldUnavailable("cannot record ALFWorld games:\n  - " + "\n  - ".join(problems)
-                                  + f"\nTo get them: {HOW_TO_GET}.")
-    return root, games
+    return root, games, problems
 
 
 def _make_env(game: Path, max_steps: int):
