@@ -12,7 +12,8 @@ def test_counts_json_and_line(tmp_path):
                      seconds=2.0, details={"graph": {"links": 7}})
     assert r.write(tmp_path) is r
     on_disk = json.loads((tmp_path / REPORT).read_text())
-    assert on_disk == r.to_dict() and r["summary"] == on_disk["summary"]
+    history = on_disk.pop("history")
+    assert history == [] and on_disk == r.to_dict() and r["summary"] == on_disk["summary"]  # a first run
     assert list(on_disk["summary"]) == ["files", "routes", "ok", "skipped", "failed", "ignored", "warnings",
                                         "steps", "seconds", "graph"]
     assert [on_disk["summary"][k] for k in ("ok", "skipped", "failed", "steps")] == [1, 1, 1, 5]
