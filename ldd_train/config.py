@@ -43,8 +43,10 @@ class PretrainConfig:
                            "current observation through a KL-regularised latent, loops/vae.py; --head-args "
                            "latent, beta)",
                            default="dynamics", choices=("dynamics", "vae"))
-    model: str = _help("encoder: nethack | grid_text | text (default: chosen from the dataset's fields)",
-                       default="")
+    model: str = _help("encoder: nethack | grid_text | emma | text (default: chosen from the dataset's "
+                       "fields)", default="")
+    model_size: str = _help("the encoder's named size where it has them (grid_text: small | paper, the "
+                            "paper's SIR sizes); the same as --model-args size=NAME", default="")
     model_args: dict = _help("encoder settings, KEY=VALUE (JSON values), e.g. hidden=128",
                              default_factory=dict)
     head_args: dict = _help("dynamics decoder settings, KEY=VALUE (hidden, coarse, stride)",

@@ -274,7 +274,8 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
     torch.manual_seed(cfg.seed)
     infos = field_infos(train, episode_text)
     try:
-        model = DynamicsModel(encoder, infos, target, cfg.model_args, cfg.head_args).to(device)
+        settings = {**({"size": cfg.model_size} if cfg.model_size else {}), **cfg.model_args}
+        model = DynamicsModel(encoder, infos, target, settings, cfg.head_args).to(device)
     except (TypeError, ValueError, RuntimeError) as e:  # a setting the encoder or decoder cannot take
         why = f"{type(e).__name__}: {str(e).splitlines()[0][:160]}" if str(e) else type(e).__name__
         raise ConfigError(f"--model-args {cfg.model_args} / --head-args {cfg.head_args}: the {encoder} "

@@ -1,6 +1,7 @@
 """grid_text: words on the grid embedded with the manual's table, and the small / paper size presets."""
 from __future__ import annotations
 
+import json
 import logging
 
 import pytest
@@ -90,3 +91,22 @@ def test_size_presets(simple):
         GridTextEncoder(conv.fields, size="huge")
     x = {k: v.unsqueeze(1) for k, v in conv([obs, obs]).items()}
     assert paper(x).rep.shape == (2, 1, 400)
+
+
+def test_model_size_option_reaches_pretraining(tmp_path):
+    """`pretrain --model-size paper` builds grid_text at the paper's sizes (a named preset, the same as
+    --model-args size=paper; explicit settings still win)."""
+    from ldd_envs.rollouts import ingest_rollouts
+    from ldd_train.config import PretrainConfig
+    from ldd_train.loops.pretrain import pretrain
+    ingest_rollouts("two-exits-v0", tmp_path / "ds", 12, progress=False)
+    runs = {}
+    for size in ("small", "paper"):
+        out = tmp_path / size
+        pretrain(PretrainConfig(dataset=str(tmp_path / "ds"), out=str(out), steps=1, batch_size=2, seq_len=2,
+                                eval_every=0, holdout=0.0, progress=False, threads=1, model_size=size))
+        runs[size] = json.loads((out / "config.json").read_text())
+    assert runs["paper"]["model"]["settings"]["size"] == "paper"
+    assert runs["paper"]["config"]["model_size"] == "paper"
+    sizes = {k: (tmp_path / k / "teacher.pt").stat().st_size for k in runs}
+    assert sizes["paper"] > 5 * sizes["small"]   # the weights themselves: the paper's is far larger
