@@ -199,3 +199,18 @@ def test_text_encoder_scores_commands_by_their_words_not_their_slots():
     with torch.no_grad():
         accuracy = (logits(obs).argmax(1) == slot).float().mean().item()
     assert accuracy > 0.95, accuracy
+
+
+@needs_extra
+def test_pretrain_runs_a_few_steps_on_recorded_games(game, tmp_path):
+    """Expert rollouts of the constructed game train the text dynamics model (issue 17's acceptance:
+    pretraining runs on ALFWorld as on the grid games)."""
+    from ldd_envs.rollouts import ingest_rollouts
+    from ldd_train.config import PretrainConfig
+    from ldd_train.loops.pretrain import pretrain
+    ingest_rollouts("alfworld-v0", tmp_path / "roll", 2, policy="expert", seed=0,
+                    env_kwargs={"max_steps": 30}, progress=False)
+    pretrain(PretrainConfig(dataset=str(tmp_path / "roll"), out=str(tmp_path / "pre"), steps=2, batch_size=2,
+                            seq_len=2, eval_every=0, holdout=0.0, progress=False, threads=1,
+                            model_args={"emb": 8, "text_hidden": 8, "hidden": 16}))
+    assert (tmp_path / "pre" / "teacher.pt").is_file()
