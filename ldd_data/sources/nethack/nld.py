@@ -124,15 +124,6 @@ def ingest_nld(db: str | os.PathLike, out: str | os.PathLike, dataset: str | Non
     """Ingest the games of an nle.dataset database into dataset ``out`` (``options``: those of
     ``ingest_ttyrec``: workers, engine, split, salt, steps, codec, progress, ...). Returns the report,
     whose details also say which database, dataset and root were read."""
-    from ...format.files import atomic_write_json, read_json
-    from ..report import REPORT
     from .recordings import ingest_ttyrec
     found, summary = find_games(db, dataset, root)
-    report = ingest_ttyrec([], out, inputs=found, allow_empty=True, **options)
-    report.details["nld"] = summary
-    # the report is written; add where its games came from to this run's summary (history unchanged)
-    path = Path(out) / REPORT
-    written = read_json(path)
-    written["summary"] = report.summary()
-    atomic_write_json(path, written)
-    return report
+    return ingest_ttyrec([], out, inputs=found, allow_empty=True, details={"nld": summary}, **options)

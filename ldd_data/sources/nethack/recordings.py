@@ -78,7 +78,8 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
                   engine: str = "local", split: str = "train", salt: str = "ldd",
                   progress: bool = True, prefetch: bool = True, codec: str = "blosc",
                   follow_symlinks: bool = False, allow_empty: bool = False,
-                  steps: str = "record", inputs: Inputs | None = None, screen: str = "24x80") -> IngestReport:
+                  steps: str = "record", inputs: Inputs | None = None, screen: str = "24x80",
+                  details: dict[str, Any] | None = None) -> IngestReport:
     """Ingest every game under ``sources`` into dataset ``out``; returns the report, also written to
     ``out/ingest-report.json``.
     ``codec``: of the dense arrays' chunks, "blosc" or "zstd" (smaller, slower to read).
@@ -100,7 +101,8 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
         raise ValueError(f"screen {screen!r}: use one of {', '.join(SCREENS)}")
     out = Path(out)
     t0 = time.perf_counter()
-    # ``inputs``: games found elsewhere (``ingest nld`` reads them from an nle.dataset database)
+    # ``inputs``: games found elsewhere (``ingest nld`` reads them from an nle.dataset database), and
+    # ``details``: what the report says of where they came from
     found = inputs if inputs is not None else find_inputs(list(sources), follow_symlinks)
     games, problems = found.games, found.problems
     out.mkdir(parents=True, exist_ok=True)
@@ -111,11 +113,11 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     recovered = 0
 
     def make_report() -> IngestReport:
-        details = {"recovered_episodes": recovered, "workers": workers, "engine": engine,
-                   "follow_symlinks": follow_symlinks, "followed_symlinks": found.followed, "steps": steps,
-                   "bad_timestamps": sum(bool(e.get("timestamps")) for e in entries)}
+        said = {"recovered_episodes": recovered, "workers": workers, "engine": engine,
+                "follow_symlinks": follow_symlinks, "followed_symlinks": found.followed, "steps": steps,
+                "bad_timestamps": sum(bool(e.get("timestamps")) for e in entries), **(details or {})}
         return IngestReport({"games": len(games)}, "frames", entries, problems, time.perf_counter() - t0,
-                            details, empty=found.empty, allow_empty=allow_empty)
+                            said, empty=found.empty, allow_empty=allow_empty)
 
     def take(e):
         entries.append(e)
