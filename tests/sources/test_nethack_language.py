@@ -116,9 +116,11 @@ def test_language_agrees_with_nles_own_message_and_blstats():
     window covers the map, and hunger, encumbrance and conditions are NLE's blstats."""
     import gymnasium as gym
     import nle  # noqa: F401
-    env = gym.make("NetHackChallenge-v0", character="mon-hum-neu-mal",
+    env = gym.make("NetHackScore-v0", character="mon-hum-neu-mal",  # Challenge refuses seeds
                    observation_keys=("tty_chars", "blstats", "message"))
     rng = np.random.default_rng(0)
+    games = iter(range(1, 1000))
+    env.unwrapped.seed(next(games), 0, reseed=False)  # the same games on every run
     obs, _ = env.reset()
     frames, msgs, bl = [], [], []
     for _ in range(2500):
@@ -127,6 +129,7 @@ def test_language_agrees_with_nles_own_message_and_blstats():
         bl.append(obs["blstats"].copy())
         obs, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
         if term or trunc:
+            env.unwrapped.seed(next(games), 0, reseed=False)
             obs, _ = env.reset()
     env.close()
     out = language_fields(np.stack(frames))
@@ -136,11 +139,14 @@ def test_language_agrees_with_nles_own_message_and_blstats():
             continue
         compared += 1
         ours = out["message"][i]
-        # NLE's message also holds what was typed at a prompt past the screen's edge, and a count
-        # the screen does not show: there ours is its start
+        # NLE's message also holds what was typed at a prompt past the screen's edge, a count the
+        # screen does not show, and the answer to a [yn] prompt the screen has not echoed yet:
+        # there ours is its start
         rest = m.strip()[len(ours):]
-        full = frames[i][0, 79] != 32  # row 0 reaches the screen's edge
-        assert m.strip().startswith(ours) and (not rest or rest.strip().isdigit() or full), (ours, m)
+        answered = ours.endswith(("]", ")")) and len(rest.strip()) == 1
+        # row 0 reaches the screen's edge: the terminal leaves its last column to the cursor
+        full = (frames[i][0, 78:] != 32).any()
+        assert m.strip().startswith(ours) and (not rest or rest.strip().isdigit() or full or answered), (ours, m)
     assert compared > 1000
     hunger = {0: "Satiated", 1: None, 2: "Hungry", 3: "Weak", 4: "Fainting", 5: "Fainted", 6: "Starved"}
     for i, b in enumerate(bl):
