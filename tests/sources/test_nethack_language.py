@@ -146,7 +146,8 @@ def test_language_agrees_with_nles_own_message_and_blstats():
         answered = ours.endswith(("]", ")")) and len(rest.strip()) == 1
         # row 0 reaches the screen's edge: the terminal leaves its last column to the cursor
         full = (frames[i][0, 78:] != 32).any()
-        assert m.strip().startswith(ours) and (not rest or rest.strip().isdigit() or full or answered), (ours, m)
+        explained = not rest or rest.strip().isdigit() or full or answered
+        assert m.strip().startswith(ours) and explained, (ours, m)
     assert compared > 1000
     hunger = {0: "Satiated", 1: None, 2: "Hungry", 3: "Weak", 4: "Fainting", 5: "Fainted", 6: "Starved"}
     for i, b in enumerate(bl):
