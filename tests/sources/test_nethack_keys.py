@@ -102,26 +102,34 @@ def test_keypress_steps_equal_nles_live_observations(tmp_path):
     """Play NLE with its own recorder on; the keypress view of the recording is, step by step, the
     observation NLE gave the agent before each action, and the key it took."""
     import nle  # noqa: F401
+    # the Challenge task, as NLE-made datasets are recorded: it cannot be seeded, so the game differs
+    # between runs (it never presses keys for the agent; NetHackScore skips --More-- by itself)
     env = gym.make("NetHackChallenge-v0", character="mon-hum-neu-mal", save_ttyrec_every=1,
                    savedir=str(tmp_path / "rec"), observation_keys=("tty_chars", "tty_colors", "tty_cursor"))
     keys = [int(a) for a in env.unwrapped.actions]
     rng = np.random.default_rng(3)
     obs, _ = env.reset()
-    seen, pressed = [], []
+    seen, pressed, ended = [], [], False
     for _ in range(300):
         seen.append({k: v.copy() for k, v in obs.items()})
         a = int(rng.integers(len(keys)))
         pressed.append(keys[a])
         obs, _, term, trunc, _ = env.step(a)
         if term or trunc:
+            ended = True
             break
     env.close()
     ingest_ttyrec([tmp_path / "rec"], tmp_path / "kp", progress=False, steps="keypress")
     ingest_ttyrec([tmp_path / "rec"], tmp_path / "rec_ds", progress=False)
     ep = ldd_data.open(tmp_path / "kp").episode(0)
-    assert len(ep["action"]) == len(seen) and ep["action"].tolist() == pressed
+    # NLE presses keys itself, which the file records: a space past a --More-- at reset (2 games in
+    # 20), and through the end-of-game screens after a death. The agent's keys come between.
+    act = ep["action"].tolist()
+    skip = next(k for k in range(len(act) - len(pressed) + 1) if act[k:k + len(pressed)] == pressed)
+    assert set(act[:skip]) <= {32, 13}
+    assert len(act) >= skip + len(seen) if ended else len(act) == skip + len(seen)
     exact = 0
-    for i, o in enumerate(seen):
+    for i, o in enumerate(seen, start=skip):
         # A meta key typed into a prompt (Search for: ...) is echoed as a byte >= 128, which the
         # file cannot tell from an IBMgraphics glyph: the decoder folds it as NLE's converter does.
         differ = ep["tty_chars"][i] != o["tty_chars"]
@@ -134,7 +142,8 @@ def test_keypress_steps_equal_nles_live_observations(tmp_path):
         assert (r, c) == (nr, nc) or ((c, nc) == (80, 0) and nr == r + 1), i
     assert exact >= len(seen) // 3
     rec = ldd_data.open(tmp_path / "rec_ds").episode(0)
-    assert [key for ks in rec["keys"] for key in ks] == pressed  # record steps keep them all too
+    recorded = [key for ks in rec["keys"] for key in ks]
+    assert recorded[skip:skip + len(pressed)] == pressed  # record steps keep them all too
     assert len(rec["action"]) < len(pressed)  # random keys often share a frame (why keys exists)
 
 
