@@ -2,7 +2,7 @@
 # Messenger stage 1, the paper's comparison at a CPU budget: a teacher pretrained on expert
 # demonstrations (action-free), then rl | ldd | ldd-no-init (paper: LDD-init) | ldd-no-distill
 # (paper: LDD-distill) | reward, SEEDS seeds each, the same frames, held-out win rate (test games)
-# every EVAL_EVERY frames; finally the table at three points of training (pipelines/rl_table.py).
+# every EVAL_EVERY frames; finally `ldd-train compare --points 3` (IQM [CI] over seeds, at 3 points too).
 # Re-running resumes every step (ingest skips episodes, pretrain and rl continue from checkpoints).
 # Env: LDD_DATA_ROOT (data/ of the repository), RUNS (runs/), DEMOS (10000), PRETRAIN_STEPS (3000), FRAMES (300000),
 #      SEEDS ("0 1 2"), METHODS ("rl ldd ldd-no-init ldd-no-distill reward"), ALGO (ppo, as the paper),
@@ -26,4 +26,4 @@ for seed in $SEEDS; do
       --device "$DEVICE" --out "$RUNS/rl-messenger/$method-s$seed" --resume ${RL_ARGS:-}
   done
 done
-python "$LDD_REPO"/pipelines/rl_table.py "$RUNS/rl-messenger" --points 3 | tee "$RUNS/rl-messenger/table.md"
+ldd-train compare "$RUNS/rl-messenger" --points 3 --out "$RUNS/rl-messenger/report"

@@ -18,6 +18,8 @@ from collections import defaultdict
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ..config import InputError, _help
 from . import aggregate, curves, plots
 
@@ -32,8 +34,9 @@ class CompareConfig:
                        default_factory=list)
     out: str = _help("report folder (created; report.md, report.json, one PNG and SVG per curve)",
                      default="report")
-    group_by: str = _help("what puts runs together: method (the run's --method; a pretraining run's "
-                          "dropped fields) | name (the folder name less a trailing -s<seed>)",
+    group_by: str = _help("what puts runs together: method (the run's --method, or for a run started "
+                          "from an --init file what made it: vae, inverse, bc; a pretraining run's "
+                          "objective and dropped fields) | name (the folder name less a trailing -s<seed>)",
                           default="method", choices=("method", "name"))
     mode: str = _help("which held-out evaluation of RL runs: greedy | sampled", default="greedy",
                       choices=("greedy", "sampled"))
@@ -42,6 +45,8 @@ class CompareConfig:
     confidence: float = _help("coverage of the intervals", default=0.95, low=0, high=1, low_open=True,
                               high_open=True)
     seed: int = _help("seed of the bootstrap (the same runs give the same report)", default=0, low=0)
+    points: int = _help("also tabulate each metric's IQM [CI] at this many evaluations spread evenly over "
+                        "training, first to last (0: only the final and AUC columns)", default=0, low=0)
     plots: bool = _help("draw the figures (PNG + SVG); --no-plots writes the tables only", default=True)
     title: str = _help("heading of the report (default: the environments or datasets compared)", default="")
 
@@ -69,7 +74,8 @@ def _group_runs(cfg: CompareConfig) -> dict[str, dict[str, list[curves.Run]]]:
     return out
 
 
-def _metric_summary(kind: str, metric: str, runs: list[curves.Run], cfg: CompareConfig) -> dict | None:
+def _grid(kind: str, metric: str, runs: list[curves.Run]):
+    """(runs that have the metric, x, y [runs, n]) on their shared grid, or None."""
     have = [r for r in runs if metric in r.curves]
     if not have:
         return None
@@ -78,13 +84,39 @@ def _metric_summary(kind: str, metric: str, runs: list[curves.Run], cfg: Compare
         log.warning("%s %s: the runs' curves share no range of %s; left out", have[0].group, metric,
                     curves.x_label(kind))
         return None
-    x, y = grid
+    return have, *grid
+
+
+def spread(xs: list[float], n: int) -> list[float]:
+    """``n`` of the sorted values ``xs`` spread evenly from the first to the last (fewer when there
+    are fewer)."""
+    if n <= 0 or not xs:
+        return []
+    if n == 1:
+        return [xs[-1]]
+    return sorted({xs[round(i * (len(xs) - 1) / (n - 1))] for i in range(n)})
+
+
+def point_key(x: float) -> str:
+    """A point's key in ``report.json`` (``"100000"``; a fraction as Python writes it)."""
+    return f"{x:.0f}" if float(x).is_integer() else repr(float(x))
+
+
+def _metric_summary(grid, at: list[float], cfg: CompareConfig) -> dict:
+    have, x, y = grid
     final = aggregate.iqm_interval(aggregate.final_scores(y), cfg.reps, cfg.confidence, cfg.seed)
     auc = aggregate.iqm_interval(aggregate.auc_scores(x, y), cfg.reps, cfg.confidence, cfg.seed)
     iqm, low, high = aggregate.iqm_band(y, cfg.band_reps, cfg.confidence, cfg.seed)
+    points = {}
+    for a in at:  # only where every run of the group was evaluated (or interpolated): on its grid
+        k = np.flatnonzero(x == a)
+        if k.size:
+            e = aggregate.iqm_interval(y[:, k[0]], cfg.reps, cfg.confidence, cfg.seed)
+            points[point_key(a)] = {**e.as_dict(), "values": y[:, k[0]].tolist()}
     return {"seeds": [r.seed for r in have], "runs": [str(r.path) for r in have], "final_x": float(x[-1]),
             "final": {**final.as_dict(), "values": aggregate.final_scores(y).tolist()},
             "auc": {**auc.as_dict(), "values": aggregate.auc_scores(x, y).tolist()},
+            **({"points": points} if at else {}),
             "curve": {"x": x.tolist(), "iqm": iqm.tolist(), "low": low.tolist(), "high": high.tolist()}}
 
 
@@ -138,6 +170,17 @@ def _markdown(report: dict) -> str:
                 L.append(f"| {method} | {len(m['seeds'])} | {_fmt(m['final'])} | {m['final']['mean']:.3f} | "
                          f"{m['final_x']:,.0f} | {_fmt(m['auc'])} |")
             L.append("")
+            at = sorted({float(x) for _, m in rows for x in m.get("points", {})})  # keys are numbers
+            if at:  # the same metric over training (--points)
+                unit = "frames" if kind == "rl" else "steps"
+                L += [f"Over training, IQM [CI] at each point ({unit}):", "",
+                      "| method | seeds | " + " | ".join(f"{x:,.0f}" for x in at) + " |",
+                      "| --- " * (len(at) + 2) + "|"]
+                for g, m in rows:
+                    have = m.get("points", {})
+                    cells = [_fmt(have[point_key(x)]) if point_key(x) in have else "-" for x in at]
+                    L.append(f"| {g} | {len(m['seeds'])} | " + " | ".join(cells) + " |")
+                L.append("")
         for fig in section["figures"]:
             if fig.endswith(".png"):
                 L += [f"![{fig[:-4]}]({fig})", ""]
@@ -153,11 +196,14 @@ def compare(cfg: CompareConfig) -> dict:
     for kind in ("rl", "pretrain"):
         if kind not in grouped:
             continue
-        summary = {}
-        for g in plots.ordered(grouped[kind]):
-            runs = grouped[kind][g]
-            table = curves.RL_METRICS if kind == "rl" else curves.PRETRAIN_METRICS
-            summary[g] = {m: s for m in table for s in [_metric_summary(kind, m, runs, cfg)] if s is not None}
+        table = curves.RL_METRICS if kind == "rl" else curves.PRETRAIN_METRICS
+        grids = {g: {m: grid for m in table for grid in [_grid(kind, m, grouped[kind][g])]
+                     if grid is not None} for g in plots.ordered(grouped[kind])}
+        # the points of the over-training table: spread over every evaluation any group has
+        at = {m: spread(sorted({float(v) for gs in grids.values() if m in gs for v in gs[m][1]}), cfg.points)
+              for m in table}
+        summary = {g: {m: _metric_summary(grid, at[m], cfg) for m, grid in gs.items()}
+                   for g, gs in grids.items()}
         infos = [r.info for runs in grouped[kind].values() for r in runs]
         keys = ("env", "algo") if kind == "rl" else ("dataset",)
         info = {k: ", ".join(sorted({str(i.get(k)) for i in infos})) for k in keys}

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import math
 import re
 from dataclasses import dataclass, field
@@ -18,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..config import InputError
+
+log = logging.getLogger(__name__)
 
 #: metric -> (file, row split, column, x column, label), by kind of run; ``{mode}`` is greedy or sampled
 RL_METRICS = {
@@ -73,9 +76,64 @@ def _curve(rows: list[dict[str, str]], split: str, column: str, xcol: str):
 
 def pretrain_method(cfg: dict) -> str:
     """The name of a pretraining run's variant: ``dynamics`` or ``dynamics-no-<dropped fields>``
-    (the language ablations drop fields from the model's input)."""
+    (the language ablations drop fields from the model's input); ``vae`` for ``--objective vae``
+    (its accuracies are of reconstruction, not of the next step)."""
     drop = [d for d in cfg.get("drop") or [] if d]
-    return "dynamics" + (f"-no-{','.join(drop)}" if drop else "")
+    base = "vae" if cfg.get("objective") == "vae" else "dynamics"
+    return base + (f"-no-{','.join(drop)}" if drop else "")
+
+
+def _init_file(init: str, run: Path) -> Path | None:
+    """Where an RL run's ``--init PATH`` is now: the path itself when absolute, else relative to this
+    directory or to one of the run's parent folders (the folder the run was started from, when its
+    ``--out`` was relative)."""
+    given = Path(init)
+    if given.is_absolute():
+        return given if given.exists() else None
+    for base in (Path.cwd(), *run.resolve().parents):
+        if (base / given).exists():
+            return base / given
+    return None
+
+
+def init_origin(init: str, run: Path) -> str | None:
+    """What an ``--init`` file was made by, from the ``config.json`` of the run that wrote it: ``vae``
+    (``pretrain --objective vae``), ``inverse`` (``bc --labels``: a clone of pseudo-labelled
+    demonstrations), ``bc`` (a clone of logged actions), ``dynamics`` (a dynamics teacher); None when
+    the file or its run's config is not found."""
+    found = _init_file(init, run)
+    if found is None:
+        return None
+    folder = found if found.is_dir() else found.parent
+    try:
+        cfg = json.loads((folder / "config.json").read_text())["config"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError):
+        return None
+    if "labels" in cfg and "min_confidence" in cfg:  # ldd-train bc
+        return "inverse" if cfg.get("labels") else "bc"
+    if "objective" in cfg or "target" in cfg:  # ldd-train pretrain
+        return "vae" if cfg.get("objective") == "vae" else "dynamics"
+    return None
+
+
+def rl_method(cfg: dict, run: Path) -> str:
+    """The method an RL run is counted under: its ``--method``, except for a run started from an
+    ``--init`` file, which is named by what made that file, so the paper's baselines that are
+    ``--method rl`` from a pretrained start group apart from tabula-rasa RL: ``vae`` (from a VAE
+    teacher), ``inverse`` (from a clone of inverse-dynamics labels), ``bc``, ``rl+dynamics-init``;
+    another method from a file is ``<method>+<origin>``; an ``--init`` file that is not found any
+    more, ``<method>+init`` (with a warning)."""
+    method, init = cfg["method"], cfg.get("init") or ""
+    if init in ("", "teacher", "none"):
+        return method
+    origin = init_origin(init, run)
+    if origin is None:
+        log.warning("%s: its --init %s (or the config.json of the run that made it) is not found; "
+                    "counted as %s+init", run, init, method)
+        return f"{method}+init"
+    if origin == "dynamics":
+        return f"{method}+dynamics-init"
+    return origin if method == "rl" else f"{method}+{origin}"
 
 
 def read_run(path: str | Path, group_by: str = "method", mode: str = "greedy") -> Run:
@@ -99,7 +157,7 @@ def read_run(path: str | Path, group_by: str = "method", mode: str = "greedy") -
         want = "eval.csv or metrics.csv" if kind == "rl" else "metrics.csv"
         raise InputError(f"{p}: no {want} (the run has not logged anything yet)")
     if group_by == "method":
-        group = cfg["method"] if kind == "rl" else pretrain_method(cfg)
+        group = rl_method(cfg, p) if kind == "rl" else pretrain_method(cfg)
     else:  # the folder's name, less a trailing -s<seed>
         group = SEED_SUFFIX.sub("", p.name)
     info = ({"env": cfg.get("env"), "algo": cfg.get("algo"), "frames": cfg.get("frames")} if kind == "rl"

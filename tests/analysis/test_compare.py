@@ -109,6 +109,30 @@ def test_table_numbers_are_rliables(runs, tmp_path):
     assert rep["sections"]["rl"]["groups"]["rl"]["eval_win_rate"]["final"]["values"] == [0.5] * 4
 
 
+def test_points_over_training(runs, tmp_path):
+    """--points N (what the removed pipelines/rl_table.py printed): the IQM [CI] at N evaluations spread from the
+    first to the last any method has; a method not evaluated at one of them has '-' there."""
+    rep = compare(CompareConfig(runs=[str(runs)], out=str(tmp_path / "p"), points=3, reps=300, band_reps=50,
+                                seed=1, plots=False))
+    pts = rep["sections"]["rl"]["groups"]["rl"]["eval_win_rate"]["points"]
+    assert list(pts) == ["0", "100", "200"]
+    assert pts["100"]["values"] == pytest.approx([v / 2 for v in FINAL["rl"]])
+    got = tuple(pts["100"][k] for k in ("iqm", "ci_low", "ci_high"))
+    assert got == pytest.approx(rliable_iqm([v / 2 for v in FINAL["rl"]], 300, 1))
+    assert pts["200"] == rep["sections"]["rl"]["groups"]["rl"]["eval_win_rate"]["final"]  # the last: final
+    rl_run(runs, "reward", 0, 0.6, frames=(0, 150, 300))
+    res = CliRunner().invoke(main, ["compare", str(runs), "--out", str(tmp_path / "r"), "--points", "5",
+                                    "--reps", "100", "--band-reps", "50", "--no-plots"])
+    assert res.exit_code == 0, res.output
+    md = (tmp_path / "r" / "report.md").read_text()
+    assert "| method | seeds | 0 | 100 | 150 | 200 | 300 |" in md
+    row = next(ln for ln in md.splitlines() if ln.startswith("| reward | 1 | 0.000 [0.000, 0.000] |"))
+    assert row.split(" | ")[3:6] == ["-", "0.300 [0.300, 0.300]", "-"]
+    plain = compare(CompareConfig(runs=[str(runs)], out=str(tmp_path / "z"), reps=100, band_reps=50,
+                                  plots=False))
+    assert "points" not in plain["sections"]["rl"]["groups"]["rl"]["eval_win_rate"]
+
+
 def test_figures_are_images_of_the_right_size(runs, tmp_path):
     pretrain_run(runs, "pre-a", 0)
     pretrain_run(runs, "pre-b", 0, drop=["message"])
@@ -145,6 +169,46 @@ def test_group_by_name_and_unaligned_schedules(tmp_path):
     # the shared frames 0 (both) and 0..200: run 1 interpolated at 100 and 200
     assert m["curve"]["x"] == [0.0, 100.0, 150.0, 200.0]
     assert m["final"]["values"] == pytest.approx([0.4, 0.4 + (200 - 150) / 150 * 0.4])
+
+
+def test_runs_from_init_files_are_named_by_what_made_the_file(tmp_path, caplog, monkeypatch):
+    """The baselines that are ``--method rl`` from a pretrained start (paper.py's vae and inverse)
+    group apart from tabula-rasa rl, by the config.json of the run that wrote their --init file; a
+    relative --init is found from a parent folder of the run (where it was started)."""
+    made = tmp_path / "made"
+    for name, cfg in (("vae", {"dataset": "d", "objective": "vae", "target": "symbols"}),
+                      ("dyn", {"dataset": "d", "objective": "dynamics", "target": "symbols"}),
+                      ("bc-idm", {"dataset": "d", "labels": "idm-s0", "min_confidence": 0.0}),
+                      ("bc-true", {"dataset": "d", "labels": "", "min_confidence": 0.0})):
+        (made / name).mkdir(parents=True)
+        (made / name / "config.json").write_text(json.dumps({"config": cfg}))
+        (made / name / ("agent.pt" if name.startswith("bc") else "teacher.pt")).write_bytes(b"")
+    runs = tmp_path / "runs"
+    inits = {("rl", 0): "", ("rl", 1): str(made / "vae" / "teacher.pt"), ("rl", 2): "made/bc-idm/agent.pt",
+             ("rl", 3): str(made / "bc-true"), ("rl", 4): str(made / "dyn" / "teacher.pt"),
+             ("ldd", 5): str(made / "vae" / "teacher.pt"), ("rl", 6): str(tmp_path / "gone" / "agent.pt"),
+             ("rl", 7): "none"}
+    for (method, seed), init in inits.items():
+        run = rl_run(runs, method, seed, 0.5)
+        cfg = json.loads((run / "config.json").read_text())
+        cfg["config"]["init"] = init
+        (run / "config.json").write_text(json.dumps(cfg))
+    monkeypatch.chdir(runs)  # the relative --init is not under the working directory, but under a parent
+    vae_pretrain = pretrain_run(tmp_path, "vae-pretrain", 0)
+    cfg = json.loads((vae_pretrain / "config.json").read_text())
+    cfg["config"]["objective"] = "vae"
+    (vae_pretrain / "config.json").write_text(json.dumps(cfg))
+    with caplog.at_level("WARNING", logger="ldd_train.analysis.curves"):
+        rep = compare(CompareConfig(runs=[str(runs), str(vae_pretrain)], out=str(tmp_path / "r"), reps=100,
+                                    band_reps=50, plots=False))
+    groups = {g: s["eval_win_rate"]["seeds"] for g, s in rep["sections"]["rl"]["groups"].items()}
+    assert groups == {"rl": [0, 7], "inverse": [2], "vae": [1], "bc": [3], "ldd+vae": [5],
+                      "rl+dynamics-init": [4], "rl+init": [6]}
+    assert list(groups)[:3] == ["rl", "inverse", "vae"]  # the paper's order first
+    assert [r.message for r in caplog.records if "is not found" in r.message] == [
+        f"{runs / 'rl-s6'}: its --init {tmp_path / 'gone' / 'agent.pt'} (or the config.json of the run that "
+        "made it) is not found; counted as rl+init"]
+    assert list(rep["sections"]["pretrain"]["groups"]) == ["vae"]
 
 
 def test_cli_report_and_errors(runs, tmp_path):
