@@ -131,6 +131,9 @@ def info(dataset):
     click.echo("fields:")
     for f in ds.fields:
         click.echo(f"  {f.name:<16} {f.kind:<7} {f.dtype:<8} {list(f.shape)!s:<10} {f.description}")
+    from .show import label_set_lines
+    for line in label_set_lines(ds):
+        click.echo(line)
 
 
 @main.command()
@@ -177,12 +180,14 @@ def validate(dataset, no_checksums):
               help="Step within the episode.")
 @click.option("--png", type=click.Path(dir_okay=False), default=None,
               help="Also draw the step into this PNG file (as `render` does).")
-def show(dataset, episode_id, step, png):
+@click.option("--labels", default=None,
+              help="Label set NAME: its pseudo-action and confidence beside the action.")
+def show(dataset, episode_id, step, png, labels):
     """Print one step: screens and grids as text, then its language fields."""
     from .show import render_step
     ds = _open(dataset)
     try:
-        click.echo(render_step(ds, episode_id, step))
+        click.echo(render_step(ds, episode_id, step, labels=labels))
         if png:
             from .render import render as draw
             click.echo(f"wrote {draw(ds, episode_id, png, steps=str(step))['path']}")

@@ -1,4 +1,5 @@
-"""Render one step of a dataset as text for humans (`ldd-data show`)."""
+"""Render one step of a dataset as text for humans (`ldd-data show`, with a label set's pseudo-action
+beside the stored one), and the label-set lines of `ldd-data info`."""
 from __future__ import annotations
 
 import numpy as np
@@ -53,7 +54,40 @@ def action_text(ds: Dataset, code: int) -> str:
     return f"{code} ({key_name(code)})" if keypress_actions(ds) and code >= 0 else str(code)
 
 
-def render_step(ds: Dataset, episode_id: int, t: int) -> str:
+def label_set_lines(ds: Dataset) -> list[str]:
+    """One line per label set of ``ds``: name, steps labelled, the model (kind, hash, training steps),
+    when it was made; read from each set's manifest (nothing rescanned)."""
+    from .label import label_sets_stats
+    sets = label_sets_stats(ds)
+    if not sets:
+        return []
+    out = ["label sets:"]
+    for name, ls in sorted(sets.items()):
+        m = ls.get("model") or {}
+        made = [str(m.get("kind", "?")), str(m.get("sha256") or "")[:12]]
+        if m.get("steps") is not None:
+            made.append(f"{m['steps']} steps")
+        if m.get("held_out_accuracy") is not None:
+            made.append(f"held-out accuracy {m['held_out_accuracy']:.3f}")
+        state = "" if ls.get("complete", True) else f" (incomplete: {ls['shards']} of {ls['of']} shards)"
+        out.append(f"  {name:<16} {ls['labelled_steps']:>10} steps labelled{state}  model "
+                   f"{' '.join(x for x in made if x)}  made {ls.get('created_at') or '-'}")
+    return out
+
+
+def pseudo_action_text(ds: Dataset, labels: str, offset: int) -> str:
+    """The label set's action at global step ``offset`` and its confidence, as ``show`` prints it."""
+    from .format.labels import open_labels
+    labelled = open_labels(ds, labels)
+    a, conf = labelled.labels.get(offset, offset + 1)
+    if int(a[0]) < 0:
+        return f"pseudo:{labels}: none (nothing inferred: an episode's last step)"
+    return f"pseudo:{labels}: {action_text(ds, int(a[0]))} (confidence {float(conf[0]):.4f})"
+
+
+def render_step(ds: Dataset, episode_id: int, t: int, labels: str | None = None) -> str:
+    """The step as text; ``labels``: a label set whose action (and confidence) is shown beside the
+    stored action."""
     info = ds.episode_info(episode_id)
     step = ds.window(episode_id, t, 1)
     # columns as stored, so that a missing value prints as None rather than the reader's fill
@@ -78,7 +112,11 @@ def render_step(ds: Dataset, episode_id: int, t: int) -> str:
             a = raw["action"]
             shown = action_text(ds, int(a)) if a is not None else a
             L.append(f"action: {shown} (source: {raw['action_source']})")
+            if labels:
+                L.append(pseudo_action_text(ds, labels, offset))
         else:
             L.append(f"{f.name}: {raw[f.name]!r}")
+    if labels and not any(f.kind == "action" for f in ds.fields):
+        L.append(pseudo_action_text(ds, labels, offset))
     L.append(f"done: {raw['done']}  reward: {raw['reward']}  timestamp: {raw['timestamp']}")
     return "\n".join(L)
