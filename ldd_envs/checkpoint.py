@@ -333,7 +333,8 @@ def _sidecar(path: Path) -> dict | None:
         d = json.loads(side.read_text())
         if d.get("format") != "ldd-policy" or not isinstance(d.get("inputs"), dict):
             raise ValueError("not an ldd-policy sidecar")
-        d["text"] = {n: {"index": {t: i for i, t in enumerate(v["tokens"])}, "max_len": int(v["max_len"])}
+        d["text"] = {n: {"index": {t: i for i, t in enumerate(v["tokens"])}, "max_len": int(v["max_len"]),
+                         "rows": int(v.get("rows", 0))}
                      for n, v in (d.get("text") or {}).items()}
     except (ValueError, KeyError, TypeError, AttributeError) as e:
         raise UnsafeCheckpointError(side, f"not a policy sidecar ({type(e).__name__}: {e})") from None
@@ -341,6 +342,11 @@ def _sidecar(path: Path) -> dict | None:
 
 
 def _token_ids(text: str | None, spec: dict) -> np.ndarray:
+    if spec.get("rows"):   # a command list (a JSON array): [rows, max_len], one command a row
+        out = np.zeros((spec["rows"], spec["max_len"]), np.int64)
+        for k, c in enumerate(json.loads(text or "[]")[:spec["rows"]]):
+            out[k] = _token_ids(str(c), {**spec, "rows": 0})
+        return out
     ids = [spec["index"].get(w, 1) for w in re.findall(r"\w+", text.lower())] if text else []
     out = np.zeros(spec["max_len"], np.int64)
     ids = ids[:spec["max_len"]]

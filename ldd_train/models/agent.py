@@ -10,6 +10,12 @@ which is what an actor sees: it acts on ``obs[t]``, the environment reports the 
 The paper's model (section 3.3): ``pi(s) = f_pi(f_rep(s))``, ``V(s) = f_V(f_rep(s))``; ``f_rep`` is the
 pretrained dynamics model's encoder (``--init teacher``: ``Agent.from_teacher``) or a fresh one of
 the same architecture (``init="none"``), so the student's ``rep`` can be compared with the teacher's.
+
+Command scoring: when the encoder was built to score commands (the text encoder with
+``command_scorer=True``; ``rl.observations`` then gives its command list as ``[T, B, K, Lc]`` rows, K = the
+number of actions), the policy logits are the encoder's ``score_commands`` of each slot's command (masked
+by ``action_mask`` as always) and there is no slot head: the policy prefers a command for its words,
+wherever the environment lists it (docs/alfworld.md).
 """
 from __future__ import annotations
 
@@ -69,11 +75,25 @@ class Agent(nn.Module):
         self.encoder_name, self.fields = encoder_name, dict(fields)
         self.n_actions, self.settings = int(n_actions), dict(settings or {})
         self.encoder = ENCODERS[encoder_name](self.fields, **self.settings)
-        self.policy = PolicyHead(self.encoder.rep_dim, self.n_actions)
+        self.scored = self._scored_field()
+        # the policy: the encoder's command scores, or a head over the action slots
+        self.policy = PolicyHead(self.encoder.rep_dim, self.n_actions) if self.scored is None else None
         self.value = ValueHead(self.encoder.rep_dim)
+        last = self.policy.fc if self.policy is not None else self.encoder.command_query
         with torch.no_grad():   # a near-uniform first policy (small last layer, as CleanRL's 0.01 init)
-            self.policy.fc.weight.mul_(0.01)
-            self.policy.fc.bias.zero_()
+            last.weight.mul_(0.01)
+            last.bias.zero_()
+
+    def _scored_field(self) -> str | None:
+        """The command-list field whose scores are the policy's logits, or None (a slot head)."""
+        if getattr(self.encoder, "command_query", None) is None:
+            return None
+        name = self.encoder.commands[0]
+        shape = tuple(self.fields[name].shape)
+        if len(shape) != 2 or shape[0] != self.n_actions:
+            raise ValueError(f"the encoder scores commands, so field {name!r} must be [n_actions, command "
+                             f"tokens] = [{self.n_actions}, Lc] rows, one command per action; it is {shape}")
+        return name
 
     # ---------------------------------------------------------------- construction
     @classmethod
@@ -118,10 +138,14 @@ class Agent(nn.Module):
                 done: torch.Tensor | None = None) -> AgentOutput:
         """obs: ``[T, B, ...]`` tensors by field name, plus ``action_mask`` bool ``[T, B, A]`` when the
         environment has one; state: from ``initial_state`` or the previous call; done ``[T, B]``."""
-        out = self.encoder(batch_major(obs, self.encoder.inputs), state,
-                           done.transpose(0, 1) if done is not None else None)
+        x = batch_major(obs, self.encoder.inputs)
+        out = self.encoder(x, state, done.transpose(0, 1) if done is not None else None)
         rep = out.rep.transpose(0, 1)                                     # [T, B, D]
-        logits = mask_logits(self.policy(rep), obs.get("action_mask"))
+        if self.scored is None:
+            logits = self.policy(rep)
+        else:   # [B, T, K] scores of the slots' commands
+            logits = self.encoder.score_commands(out.rep, x[self.scored]).transpose(0, 1)
+        logits = mask_logits(logits, obs.get("action_mask"))
         return AgentOutput(logits, self.value(rep), rep, out.state)
 
 

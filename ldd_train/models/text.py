@@ -8,8 +8,10 @@ Command scoring (``command_scorer=True``): the admissible commands may arrive on
 Each command is then encoded on its own by the commands' bi-GRU and :meth:`TextOnlyEncoder.score_commands`
 gives action logits ``[B, T, K]``: the dot product of a query made from ``rep`` with each command's
 summary, scaled by ``1 / sqrt(F)``. A command scores the same in every slot, so the policy follows
-the words of a command, not its position in the list. With the commands as one flat text ``[B, T, L]``
-(how a dataset's JSON ``admissible`` is tokenised today) the encoder reads them as context only."""
+the words of a command, not its position in the list; the RL agent takes these scores as its policy
+logits (``ldd_train.models.agent``). As context, the rows' summaries are averaged over the non-empty
+slots. With the commands as one flat text ``[B, T, L]`` (how a dataset's JSON ``admissible`` is
+tokenised) the encoder reads them as context only."""
 from __future__ import annotations
 
 import math
@@ -25,6 +27,7 @@ COMMAND_FIELDS = ("admissible",)
 
 class TextOnlyEncoder(Encoder):
     name = "text"
+    command_fields = COMMAND_FIELDS   # the fields score_commands scores (rl.observations lays out their rows)
 
     def __init__(self, fields: dict[str, FieldInfo], observation: str = "observation", emb: int = 32,
                  text_hidden: int = 64, hidden: int = 128, recurrent: bool = True,
@@ -59,7 +62,9 @@ class TextOnlyEncoder(Encoder):
         summaries, cells = [], None
         for n in self.inputs:
             if n in self.commands and obs[n].dim() == 4:   # one command a row: their mean is the context
-                summaries.append(self._command_summaries(n, obs[n]).mean(2).flatten(0, 1))
+                present = (obs[n] != 0).any(-1, keepdim=True).to(torch.float32)       # [B, T, K, 1]
+                mean = (self._command_summaries(n, obs[n]) * present).sum(2) / present.sum(2).clamp(min=1)
+                summaries.append(mean.flatten(0, 1))
                 continue
             feats, summary, _ = encode_distinct(self.text[n], obs[n].flatten(0, 1))
             summaries.append(summary)
@@ -83,4 +88,5 @@ class TextOnlyEncoder(Encoder):
                              f"{tuple(commands.shape)}")
         keys = self._command_summaries(self.commands[0], commands)              # [B, T, K, F]
         query = self.command_query(rep)                                        # [B, T, F]
-        return torch.einsum("btf,btkf->btk", query, keys) / math.sqrt(keys.shape[-1])
+        # a matmul, not einsum: aten::einsum has an argument named "path", which the policy loader refuses
+        return (keys @ query.unsqueeze(-1)).squeeze(-1) / math.sqrt(keys.shape[-1])

@@ -63,6 +63,16 @@ class RLConfig:
     text_len: int = _help("tokens kept per step text field (default: the teacher's)", default=0)
     episode_text_len: int = _help("tokens kept per episode text field such as the manual (default: the "
                                   "teacher's)", default=0)
+    vocab_episodes: int = _help("episodes of the training split played (by the game's expert, else at "
+                                "random) to build the text vocabularies when there is no teacher; ALFWorld "
+                                "resets cost ~0.7 s each, so a few do for a handful of games", default=200,
+                                low=1)
+    command_scorer: str = _help("where the environment lists its actions as text (ALFWorld's admissible "
+                                "commands) and the encoder can score them (text): on = the policy's logits "
+                                "are the encoder's scores of each command's words, off = a head over the "
+                                "action slots; auto = on without a teacher or --init file (theirs read the "
+                                "list as one text)", default="auto", choices=("auto", "on", "off"))
+    command_len: int = _help("tokens kept per command when commands are scored", default=12, low=1)
     env_args: dict = _help("environment arguments, KEY=VALUE (JSON values), e.g. max_steps=8",
                            default_factory=dict)
     train_split: str = _help("environment split to train on", default="train")

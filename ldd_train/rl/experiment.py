@@ -191,7 +191,8 @@ def _attach_agent(setup: Setup, probe) -> None:
                                   vocabs=setup.teacher_extra.get("vocabs") if setup.teacher_model is not None
                                   else (init.vocabs if init is not None else None),
                                   text_len=cfg.text_len or 32, episode_text_len=cfg.episode_text_len or 128,
-                                  encoder=cfg.model or None, seed=cfg.seed)
+                                  encoder=cfg.model or None, seed=cfg.seed, vocab_episodes=cfg.vocab_episodes,
+                                  command_scorer=cfg.command_scorer, command_len=cfg.command_len)
     setup.convert = conv
     teacher, n = setup.teacher_model, setup.n_actions
 
@@ -201,7 +202,8 @@ def _attach_agent(setup: Setup, probe) -> None:
             return init_agent(init, conv.fields, n)
         if teacher is not None:
             return Agent.from_teacher(teacher, n, init=cfg.init == "teacher")
-        settings = {**({"size": cfg.model_size} if cfg.model_size else {}), **cfg.model_args}
+        settings = {**({"size": cfg.model_size} if cfg.model_size else {}), **conv.encoder_settings,
+                    **cfg.model_args}
         return Agent.for_fields(conv.fields, n, encoder=cfg.model or None, settings=settings)
     setup.agent_factory = factory
 

@@ -10,7 +10,12 @@ them (one per environment) into ``[E, ...]`` tensors:
 * step text: ``[E, text_len]`` int64 ids, episode text ``[E, episode_text_len]``: tokenised by
   ``Vocab.encode`` (lower-cased ``\\w+`` words, truncated, right-padded with 0; unknown words 1), the
   same ids ``Vocab.encode_table`` gives the stream;
-* ``action_mask``: bool ``[E, A]``, when the environment gives one.
+* ``action_mask``: bool ``[E, A]``, when the environment gives one;
+* a command list (a text field whose ``FieldInfo.shape`` is ``(K, Lc)``: ALFWorld's ``admissible``, a JSON
+  array holding the command of each action slot): ``[E, K, Lc]``, row ``k`` the ids of slot ``k``'s command
+  (``Vocab.encode`` of that command alone), all-zero rows for empty slots. :func:`for_agent` lays the
+  list out so when the agent scores commands (``RLConfig.command_scorer``), with ``K`` the number of
+  actions; otherwise the list is one text ``[E, text_len]`` as a dataset stores it.
 
 So a teacher pretrained on recorded demonstrations sees in RL the ids it saw in pretraining
 (``tests/train/test_agent.py`` checks a dataset step against the live observation of the same state).
@@ -25,6 +30,7 @@ vocabularies, so a run directory can rebuild the converter (resume, evaluation, 
 """
 from __future__ import annotations
 
+import json
 import logging
 from collections import Counter
 from typing import Any
@@ -61,6 +67,9 @@ class ObservationConverter:
                  constants: dict[str, str] | None = None):
         self.fields, self.vocabs = dict(fields), dict(vocabs)
         self.constants = dict(constants or {})
+        # what the agent's encoder must be told about the layout (Agent settings); for_agent fills it
+        self.encoder_settings: dict[str, Any] = {}
+        self._rows: dict[tuple[str, str], np.ndarray] = {}
         missing = [n for n, f in self.fields.items() if f.kind in TEXT_KINDS and n not in self.vocabs]
         if missing:
             raise ValueError(f"no vocabulary for text fields {missing}")
@@ -74,7 +83,10 @@ class ObservationConverter:
             raise ValueError("no observations to convert")
         out = {}
         for n, f in self.fields.items():
-            if f.kind in TEXT_KINDS:
+            if f.kind in TEXT_KINDS and len(f.shape) == 2:
+                out[n] = torch.from_numpy(np.stack([self._command_rows(n, self._value(o, n))
+                                                    for o in observations]))
+            elif f.kind in TEXT_KINDS:
                 vocab, L = self.vocabs[n], int(f.shape[0])
                 rows = [vocab.encode(self._value(o, n), L) for o in observations]
                 out[n] = torch.from_numpy(np.stack(rows))
@@ -93,21 +105,50 @@ class ObservationConverter:
             return self.constants[name]
         raise KeyError(f"observation has no field {name!r} (it has {sorted(obs)})")
 
+    def _command_rows(self, name: str, value) -> np.ndarray:
+        """``[K, Lc]`` ids of a command list (a JSON array string or a list), one command a row."""
+        key = (name, value if isinstance(value, str) else json.dumps(value))
+        rows = self._rows.get(key)
+        if rows is not None:
+            return rows
+        K, Lc = (int(x) for x in self.fields[name].shape)
+        try:
+            commands = json.loads(value) if isinstance(value, str) else list(value or [])
+        except ValueError as e:
+            raise ValueError(f"field {name!r}: not a JSON list of commands ({e}): {str(value)[:80]!r}") \
+                from None
+        if not isinstance(commands, list):
+            raise ValueError(f"field {name!r}: not a JSON list of commands: {str(value)[:80]!r}")
+        rows = np.zeros((K, Lc), np.int64)
+        for k, c in enumerate(commands[:K]):   # the environment offers the first K (its action slots)
+            rows[k] = self.vocabs[name].encode(str(c), Lc)
+        if len(self._rows) < 1 << 14:
+            self._rows[key] = rows
+        return rows
+
     def text_fields(self) -> dict[str, tuple[Vocab, int]]:
-        """{text field: (vocabulary, token positions)}."""
-        return {n: (self.vocabs[n], int(f.shape[0])) for n, f in self.fields.items() if f.kind in TEXT_KINDS}
+        """{text field: (vocabulary, token positions)}; a command list's are per command."""
+        return {n: (self.vocabs[n], int(f.shape[-1])) for n, f in self.fields.items() if f.kind in TEXT_KINDS}
+
+    def command_fields(self) -> dict[str, int]:
+        """{command-list field: K, the commands (rows) it holds}."""
+        return {n: int(f.shape[0]) for n, f in self.fields.items()
+                if f.kind in TEXT_KINDS and len(f.shape) == 2}
 
     def spec(self) -> dict:
         return {"version": SPEC_VERSION, "fields": {n: f.to_dict() for n, f in self.fields.items()},
-                "vocabs": {n: v.to_json() for n, v in self.vocabs.items()}, "constants": self.constants}
+                "vocabs": {n: v.to_json() for n, v in self.vocabs.items()}, "constants": self.constants,
+                "encoder_settings": self.encoder_settings}
 
     @classmethod
     def from_spec(cls, spec: dict) -> ObservationConverter:
         if spec.get("version") != SPEC_VERSION:
             raise ValueError(f"observation converter spec version {spec.get('version')!r}; "
                              f"this code reads {SPEC_VERSION}")
-        return cls({n: FieldInfo.from_dict(d) for n, d in spec["fields"].items()},
+        conv = cls({n: FieldInfo.from_dict(d) for n, d in spec["fields"].items()},
                    {n: Vocab.from_json(d) for n, d in spec["vocabs"].items()}, spec.get("constants"))
+        conv.encoder_settings = dict(spec.get("encoder_settings") or {})
+        return conv
 
 
 # --------------------------------------------------------------------------- what an environment offers
@@ -169,13 +210,18 @@ def env_vocabs(env, names: list[str], episodes: int = 200, seed: int = 0, policy
 
 
 def env_fields(env, vocabs: dict[str, Vocab], kinds: dict[str, str], text_len: int = 32,
-               episode_text_len: int = 128) -> dict[str, FieldInfo]:
+               episode_text_len: int = 128, commands: dict[str, tuple[int, int]] | None = None
+               ) -> dict[str, FieldInfo]:
     """:class:`FieldInfo` of the fields ``kinds`` (name -> kind) of ``env``, as pretraining would
-    describe a dataset recorded from it (text lengths as ``PretrainConfig``'s defaults)."""
+    describe a dataset recorded from it (text lengths as ``PretrainConfig``'s defaults); the text
+    fields in ``commands`` (name -> (K, Lc)) as command lists, one command a row."""
     specs = {f.name: f for f in env.fields}
     infos = {}
     for n, kind in kinds.items():
-        if kind == "episode_text":
+        if n in (commands or {}):
+            infos[n] = FieldInfo("text", "int64", tuple(int(x) for x in commands[n]),
+                                 vocab_size=len(vocabs[n]))
+        elif kind == "episode_text":
             infos[n] = FieldInfo("episode_text", "int64", (int(episode_text_len),), vocab_size=len(vocabs[n]))
         elif kind == "text":
             infos[n] = FieldInfo("text", "int64", (int(text_len),), vocab_size=len(vocabs[n]))
@@ -216,7 +262,8 @@ def check_teacher_fields(env, obs: dict[str, Any], fields: dict[str, FieldInfo])
 
 def for_agent(env, obs: dict[str, Any] | None = None, teacher=None, vocabs: dict[str, Any] | None = None,
               text_len: int = 32, episode_text_len: int = 128, encoder: str | None = None,
-              vocab_episodes: int = 200, seed: int = 0) -> ObservationConverter:
+              vocab_episodes: int = 200, seed: int = 0, command_scorer: str = "auto",
+              command_len: int = 12) -> ObservationConverter:
     """The converter for an agent in ``env`` (of the training split).
 
     With ``teacher`` (a ``DynamicsModel``): its fields, with ``vocabs`` (the teacher file's
@@ -224,7 +271,14 @@ def for_agent(env, obs: dict[str, Any] | None = None, teacher=None, vocabs: dict
     mismatch with the environment is a ``ValueError`` naming the fields. Without: the fields the
     encoder (``encoder``, else the default for the environment's kinds) wants, vocabularies from
     :func:`env_vocabs` (this resets ``env``; ``text_len`` / ``episode_text_len`` set the token
-    positions). ``obs``: an observation of ``env`` (one is taken by a reset when None)."""
+    positions). ``obs``: an observation of ``env`` (one is taken by a reset when None).
+
+    ``command_scorer`` (auto | on | off): whether the agent scores the environment's command list
+    (:func:`scored_commands`); when it does, that field becomes ``[K, command_len]`` rows (K = the number
+    of actions) and ``encoder_settings`` says ``command_scorer=True``. ``auto`` is on without a teacher;
+    a teacher's (or agent's) fields decide the layout themselves."""
+    if command_scorer not in ("auto", "on", "off"):
+        raise ValueError(f"command_scorer must be auto, on or off, not {command_scorer!r}")
     if obs is None:
         obs, _ = env.reset(seed=seed)
     if teacher is not None:
@@ -235,8 +289,13 @@ def for_agent(env, obs: dict[str, Any] | None = None, teacher=None, vocabs: dict
         if missing:
             raise InputError(f"the teacher reads text fields {missing} but carries no vocabulary for them "
                              f"(a teacher file from ldd-train pretrain has them in extra['vocabs'])")
-        return ObservationConverter(fields, {n: given[n] for n, f in fields.items() if f.kind in TEXT_KINDS},
+        conv = ObservationConverter(fields, {n: given[n] for n, f in fields.items() if f.kind in TEXT_KINDS},
                                     constants)
+        if command_scorer == "on" and not conv.command_fields():
+            raise InputError("--command-scorer on: the teacher (or --init file) reads the command list as "
+                             "one text, so its encoder cannot score commands; leave the option at auto, or "
+                             "train without a teacher")
+        return conv
     kinds = env_kinds(env, obs)
     name = encoder or default_encoder(kinds)
     if name not in ENCODERS:
@@ -249,6 +308,22 @@ def for_agent(env, obs: dict[str, Any] | None = None, teacher=None, vocabs: dict
             constants[n] = episode[n]
             log.warning("%s: episode text %r is not in the observations; using this episode's %r throughout",
                         env.env_id, n, episode[n])
+    scored = scored_commands(name, wanted)
+    if command_scorer == "on" and not scored:
+        raise InputError(f"--command-scorer on: encoder {name!r} scores no command list that {env.env_id} "
+                         f"gives (it reads {sorted(wanted)}); only the text encoder scores commands "
+                         f"(ALFWorld's admissible)")
+    rows = {n: (int(env.action_space.n), int(command_len)) for n in scored} if command_scorer != "off" else {}
     texts = [n for n, k in wanted.items() if k in TEXT_KINDS]
     built = env_vocabs(env, texts, episodes=vocab_episodes, seed=seed) if texts else {}
-    return ObservationConverter(env_fields(env, built, wanted, text_len, episode_text_len), built, constants)
+    conv = ObservationConverter(env_fields(env, built, wanted, text_len, episode_text_len, rows), built,
+                                constants)
+    if rows:
+        conv.encoder_settings = {"command_scorer": True}
+    return conv
+
+
+def scored_commands(encoder: str, kinds: dict[str, str]) -> list[str]:
+    """The step-text fields among ``kinds`` that encoder ``encoder`` can score as a command list (its
+    ``command_fields``: the text encoder's ``admissible``)."""
+    return [n for n in getattr(ENCODERS[encoder], "command_fields", ()) if kinds.get(n) == "text"]

@@ -133,22 +133,63 @@ def test_recorded_traces_are_its_demonstrations(game, tmp_path):
 
 
 @needs_extra
-def test_rl_runs_a_few_frames_on_the_constructed_game(game, tmp_path, monkeypatch):
-    from ldd_train.rl import observations
-    from ldd_train.rl.config import RLConfig
-    from ldd_train.rl.learners import train
-    # a TextWorld reset costs ~0.2-0.7 s and RL builds its vocabularies from 200 expert episodes (not an
-    # RLConfig option yet): 3 are enough for one game
-    build = observations.env_vocabs
-    monkeypatch.setattr(observations, "env_vocabs", lambda env, names, episodes=200, **kw:
-                        build(env, names, episodes=3, **kw))
-    # games= the one game for every split (evaluation plays "test")
-    args = {"games": [str(game)], "max_steps": 4, "max_commands": 16}
-    result = train(RLConfig(env="alfworld-v0", env_args=args, frames=16,
-                            actors=0, envs_per_actor=2, unroll=4, eval_episodes=2, eval_envs=2,
-                            progress=False, export=False, out=str(tmp_path / "rl"),
-                            model_args={"emb": 8, "text_hidden": 8, "hidden": 16, "recurrent": False}))
-    assert result["frames"] >= 16
+def test_rl_scores_commands_on_the_constructed_game(game, tmp_path):
+    """`ldd-train rl` on the constructed game: the policy's logits are the text encoder's scores of the
+    commands (permuting the list permutes them), and the exported policy picks the same command
+    wherever the list puts it."""
+    import json
+
+    import torch
+    from click.testing import CliRunner
+
+    from ldd_data.sources.alfworld.fields import jlist
+    from ldd_envs.checkpoint import CheckpointPolicy
+    from ldd_train.cli import main
+    from ldd_train.models.agent import Agent
+    from ldd_train.rl.acting import time_major
+    from ldd_train.rl.observations import ObservationConverter
+    from ldd_train.runs import RunDir
+    out = tmp_path / "rl"
+    # games= the one game for every split (evaluation plays "test"); a TextWorld reset costs ~0.2-0.7 s,
+    # so the vocabularies come from 2 expert episodes (--vocab-episodes), not 200
+    args = ["rl", "--env", "alfworld-v0", "--env-args", f"games={json.dumps([str(game)])}",
+            "--env-args", "max_steps=4", "--env-args", "max_commands=16", "--frames", "16", "--actors", "0",
+            "--envs-per-actor", "2", "--unroll", "4", "--eval-episodes", "2", "--eval-envs", "2",
+            "--vocab-episodes", "2", "--no-progress", "--out", str(out), "--threads", "1",
+            "--model-args", "emb=8", "--model-args", "text_hidden=8", "--model-args", "hidden=16",
+            "--model-args", "recurrent=false"]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["config"]["command_scorer"] == "auto" and saved["config"]["vocab_episodes"] == 2
+    assert saved["agent"]["settings"]["command_scorer"] is True
+    assert saved["observations"]["fields"]["admissible"]["shape"] == [16, 12]   # [K, command_len]
+    agent = Agent.from_spec(saved["agent"])
+    agent.load_state_dict(RunDir(out).load()["model"])
+    agent.eval()
+    assert agent.policy is None and agent.scored == "admissible"
+    conv = ObservationConverter.from_spec(saved["observations"])
+
+    env = AlfworldEnv(games=[str(game)], max_commands=16)
+    obs, _ = env.reset(seed=3)
+    offered = commands(obs)
+    n = len(offered)
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(0))
+    shuffled = {**obs, "admissible": jlist([offered[i] for i in perm])}
+    with torch.no_grad():
+        logits = agent(time_major(conv([obs])))[0][0, 0]
+        moved = agent(time_major(conv([shuffled])))[0][0, 0]
+    torch.testing.assert_close(moved[:n], logits[:n][perm], rtol=1e-5, atol=1e-6)
+    assert logits[:n].std() > 0 and (logits[n:] < -1e8).all()   # the words differ, so do the scores
+    # the exported policy (policy.pt2 + its sidecar's per-command rows) chooses the same command
+    assert json.loads((out / "policy.pt2.json").read_text())["text"]["admissible"]["rows"] == 16
+    pol = CheckpointPolicy(out / "policy.pt2")
+    pol.reset(env)
+    best = offered[int(logits[:n].argmax())]
+    assert offered[pol.act(obs, env)] == best
+    pol.reset(env)
+    assert [offered[i] for i in perm][pol.act(shuffled, env)] == best
+    env.close()
 
 
 def test_text_encoder_scores_commands_by_their_words_not_their_slots():

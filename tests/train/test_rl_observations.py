@@ -1,0 +1,101 @@
+"""Command lists in RL observations: a JSON list of commands becomes [K, Lc] rows (one command a row,
+as its own text would be tokenised), the agent's logits are then the text encoder's scores of those rows
+(no slot head), and the converter and agent rebuild from their specs. Runs without the alfworld extra:
+the observations are ALFWorld-shaped dicts."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import ldd_envs
+from ldd_train.config import InputError
+from ldd_train.data.vocab import Vocab
+from ldd_train.models import FieldInfo
+from ldd_train.models.agent import MASKED_LOGIT, Agent
+from ldd_train.rl import observations
+from ldd_train.rl.acting import time_major
+from ldd_train.rl.observations import ObservationConverter
+
+K, LC = 6, 5
+WORDS = ["go", "to", "countertop", "1", "fridge", "take", "apple", "from", "look", "put", "in", "the"]
+
+
+def converter() -> ObservationConverter:
+    vocabs = {n: Vocab(WORDS, n, "test") for n in ("observation", "goal", "admissible")}
+    fields = {"observation": FieldInfo("text", "int64", (8,), vocab_size=len(vocabs["observation"])),
+              "goal": FieldInfo("episode_text", "int64", (8,), vocab_size=len(vocabs["goal"])),
+              "admissible": FieldInfo("text", "int64", (K, LC), vocab_size=len(vocabs["admissible"]))}
+    conv = ObservationConverter(fields, vocabs)
+    conv.encoder_settings = {"command_scorer": True}
+    return conv
+
+
+def obs(cmds: list[str]) -> dict:
+    mask = np.zeros(K, bool)
+    mask[:len(cmds)] = True
+    return {"observation": "you see a fridge 1 and a countertop 1", "goal": "put the apple in the fridge",
+            "admissible": json.dumps(cmds), "action_mask": mask}
+
+
+CMDS = ["go to fridge 1", "go to countertop 1", "take apple 1 from countertop 1", "look"]
+
+
+def test_command_lists_become_one_row_per_command():
+    conv = converter()
+    t = conv([obs(CMDS), obs(CMDS[:2])])
+    v = conv.vocabs["admissible"]
+    assert t["admissible"].shape == (2, K, LC) and t["admissible"].dtype == torch.int64
+    for k, c in enumerate(CMDS):   # row k: slot k's command alone, truncated to LC tokens
+        assert t["admissible"][0, k].tolist() == v.encode(c, LC).tolist()
+    assert t["admissible"][0, 2].tolist() == [v.stoi[w] for w in ["take", "apple", "1", "from", "countertop"]]
+    assert not t["admissible"][0, 4:].any() and not t["admissible"][1, 2:].any()   # empty slots
+    assert t["observation"].shape == (2, 8) and t["action_mask"].shape == (2, K)
+    assert conv.command_fields() == {"admissible": K} and conv.text_fields()["admissible"][1] == LC
+    again = ObservationConverter.from_spec(json.loads(json.dumps(conv.spec())))
+    assert again.encoder_settings == {"command_scorer": True} and again.fields == conv.fields
+    torch.testing.assert_close(again([obs(CMDS)])["admissible"], t["admissible"][:1])
+    with pytest.raises(ValueError, match="field 'admissible': not a JSON list of commands"):
+        conv([{**obs(CMDS), "admissible": "go to fridge 1"}])
+
+
+def test_the_agent_scores_commands_instead_of_slots():
+    conv = converter()
+    torch.manual_seed(0)
+    agent = Agent("text", conv.fields, K, {"emb": 8, "text_hidden": 8, "hidden": 16, "command_scorer": True})
+    assert agent.policy is None and agent.scored == "admissible"
+    with torch.no_grad():   # a trained scorer would not be this flat; make the scores readable
+        agent.encoder.command_query.weight.mul_(100)
+    x = time_major(conv([obs(CMDS), obs(CMDS[:3])]))
+    out = agent(x)
+    assert out.logits.shape == (1, 2, K)
+    rep = out.rep.transpose(0, 1)
+    want = agent.encoder.score_commands(rep, x["admissible"].transpose(0, 1)).transpose(0, 1)
+    torch.testing.assert_close(out.logits[0, 0, :4], want[0, 0, :4])
+    assert (out.logits[0, 0, 4:] == MASKED_LOGIT).all() and (out.logits[0, 1, 3:] == MASKED_LOGIT).all()
+    assert out.logits[0, 0, :4].std() > 1e-3
+    # a command scores the same wherever the list puts it
+    perm = [2, 0, 3, 1]
+    moved = agent(time_major(conv([obs([CMDS[i] for i in perm])]))).logits[0, 0, :4]
+    torch.testing.assert_close(moved, out.logits[0, 0, :4][perm], rtol=1e-5, atol=1e-5)
+    again = Agent.from_spec(json.loads(json.dumps(agent.spec())))
+    again.load_state_dict(agent.state_dict())
+    torch.testing.assert_close(again(x).logits, out.logits)
+    # without the scorer: the slot head, as before (and the rows are context)
+    plain = Agent("text", conv.fields, K, {"emb": 8, "text_hidden": 8, "hidden": 16})
+    assert plain.scored is None and plain(x).logits.shape == (1, 2, K)
+    with pytest.raises(ValueError, match=r"must be \[n_actions, command tokens\] = \[7, Lc\]"):
+        Agent("text", conv.fields, K + 1, {"command_scorer": True})
+
+
+def test_command_scorer_on_needs_a_command_list():
+    env = ldd_envs.make("two-exits-v0")
+    with pytest.raises(InputError, match="--command-scorer on: encoder 'grid_text' scores no command list"):
+        observations.for_agent(env, vocab_episodes=2, command_scorer="on")
+    conv = observations.for_agent(env, vocab_episodes=2)   # auto: nothing to score, nothing changes
+    assert conv.encoder_settings == {} and conv.command_fields() == {}
+    kinds = {"observation": "text", "admissible": "text"}
+    assert observations.scored_commands("text", kinds) == ["admissible"]
+    assert observations.scored_commands("grid_text", {"admissible": "text"}) == []
