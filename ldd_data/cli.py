@@ -241,11 +241,16 @@ def export_hf(dataset, out):
               help="Labelling model: a run directory of ldd-train idm (its labeller.json names "
                    "the labeller).")
 @click.option("--name", required=True, help="Label set name (labels/NAME/; read back with labels=NAME).")
-def label(dataset, model_dir, name):
+@click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="This process, or Ray tasks, one shard each (RAY_ADDRESS: a cluster; docs/cluster.md).")
+@click.option("--workers", type=click.IntRange(min=1), default=2, show_default=True,
+              help="CPUs of the local Ray that --engine ray starts (a cluster uses its own).")
+def label(dataset, model_dir, name, engine, workers):
     """Infer DATASET's actions with a model into the label set NAME (resumable; the steps are never
     rewritten). Prints one JSON object."""
     from .label import label_dataset, open_labeller
-    click.echo(json.dumps(label_dataset(dataset, name, open_labeller(model_dir), progress=True), default=str))
+    click.echo(json.dumps(label_dataset(dataset, name, open_labeller(model_dir), progress=True, engine=engine,
+                                        workers=workers), default=str))
 
 
 def codec_option(f):

@@ -11,6 +11,13 @@ actions for its steps go to ``labels/NAME/NNNNNN.parquet`` (written to a tempora
 into place), then the label manifest is replaced to list it (the commit). A killed run leaves every
 committed shard; the next run with the same model carries on; a run with another model is refused
 (a label set is one model's).
+
+``engine="ray"``: the shards are labelled by Ray tasks (``parallel.ray_map``, the Ray path every bulk
+job shares), one shard a task, the labeller shipped to them once through Ray's object store; this
+process still writes every label file and commits the manifest as each shard's labels come back, so a
+label set is the same whichever engine made it, and a killed run resumes the same way. On a cluster
+(``RAY_ADDRESS``) each node must read the dataset at the same path and import the labeller's code
+(ldd installed there): docs/cluster.md.
 """
 from __future__ import annotations
 
@@ -18,6 +25,7 @@ import json
 import logging
 import os
 import time
+from contextlib import closing
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -113,10 +121,19 @@ def _add_stats(total: dict[str, Any], s: dict[str, Any]) -> None:
         total["histogram"][v] = total["histogram"].get(v, 0) + c
 
 
+def _label_shard(labeller: Labeller, root: str, shard: str, start: int, stop: int):
+    """One Ray task: (shard id, actions, probabilities) of one dataset shard."""
+    act, conf = labeller.label(LocalDataset(root), start, stop)
+    return shard, act, conf
+
+
 def label_dataset(path: str | Path, name: str, labeller: Labeller, progress: bool = False,
-                  stop_after: int | None = None) -> dict[str, Any]:
+                  stop_after: int | None = None, engine: str = "local", workers: int = 2) -> dict[str, Any]:
     """Label every shard of the dataset at ``path`` not yet in label set ``name``; returns a summary.
-    ``stop_after``: commit at most that many shards this run (tests and budgets; rerun to go on)."""
+    ``stop_after``: commit at most that many shards this run (tests and budgets; rerun to go on).
+    ``engine``: ``local`` (this process) or ``ray`` (Ray tasks; ``workers`` CPUs on a local Ray)."""
+    if engine not in ("local", "ray"):
+        raise ValueError(f"engine {engine!r}: use local or ray")
     bad = label_name_problem(name)
     if bad:
         raise SchemaError(bad)
@@ -139,39 +156,49 @@ def label_dataset(path: str | Path, name: str, labeller: Labeller, progress: boo
             p.unlink(missing_ok=True)
         bar = tqdm(total=sum(s["steps"] for s in todo), unit="step", desc=f"label {name}",
                    disable=not progress)
+        todo = todo if stop_after is None else todo[:max(0, stop_after)]
+        by_id = {s["id"]: s for s in todo}
+        if engine == "ray":
+            from .parallel import ray_map
+            calls = [(str(ds.root), s["id"], int(s["start"]), int(s["start"]) + int(s["steps"]))
+                     for s in todo]
+            results = ray_map(_label_shard, calls, workers, str(d), shared=labeller)
+        else:
+            results = ((s["id"], *labeller.label(ds, int(s["start"]), int(s["start"]) + int(s["steps"])))
+                       for s in todo)
         committed = 0
-        for s in todo:
-            if stop_after is not None and committed >= stop_after:
-                break
-            start, n = int(s["start"]), int(s["steps"])
-            act, conf = labeller.label(ds, start, start + n)
-            act, conf = np.asarray(act, np.int64), np.asarray(conf, np.float32)
-            if act.shape != (n,) or conf.shape != (n,):
-                raise DatasetError(f"{d}: the labeller gave {act.shape} actions for shard {s['id']} of "
-                                   f"{n} steps")
-            if np.any(act >= labeller.n_actions) or np.any(act < -1):
-                raise DatasetError(f"{d}: the labeller gave actions outside [0, {labeller.n_actions})")
-            has = act >= 0
-            table = pa.table({"step": pa.array(np.arange(start, start + n), pa.int64()),
-                              "action": pa.array(act, pa.int64(), mask=~has),
-                              "action_confidence": pa.array(conf, pa.float32(), mask=~has)},
-                             schema=label_schema())
-            fname = label_file(s["id"])
-            tmp = d / f".{fname}.tmp-{os.getpid()}"
-            pq.write_table(table, tmp, compression="zstd", write_page_checksum=True)
-            tmp.replace(d / fname)
-            fsync_dir(d)
-            rel = f"{LABELS}/{name}/{fname}"
-            m = json.loads(json.dumps(m))  # a copy: the committed one stays as it was if this fails
-            m["files"][rel] = {"bytes": (d / fname).stat().st_size, "sha256": sha256_file(d / fname)}
-            m["shards"].append({"id": s["id"], "start": start, "steps": n,
-                                "steps_sha256": steps_sha256(ds.manifest, s["id"])})
-            _add_stats(m["stats"], _shard_stats(act, conf))
-            m["dataset"] = {"name": ds.name, "steps": ds.num_steps, "shards": len(ds.shards)}
-            m["updated_at"] = _now()
-            atomic_write_json(d / LABEL_MANIFEST, m)
-            committed += 1
-            bar.update(n)
+        with closing(results):   # a failed commit stops the Ray tasks too
+            for sid, act, conf in results:
+                s = by_id[sid]
+                start, n = int(s["start"]), int(s["steps"])
+                act, conf = np.asarray(act, np.int64), np.asarray(conf, np.float32)
+                if act.shape != (n,) or conf.shape != (n,):
+                    raise DatasetError(f"{d}: the labeller gave {act.shape} actions for shard {s['id']} of "
+                                       f"{n} steps")
+                if np.any(act >= labeller.n_actions) or np.any(act < -1):
+                    raise DatasetError(f"{d}: the labeller gave actions outside [0, {labeller.n_actions})")
+                has = act >= 0
+                table = pa.table({"step": pa.array(np.arange(start, start + n), pa.int64()),
+                                  "action": pa.array(act, pa.int64(), mask=~has),
+                                  "action_confidence": pa.array(conf, pa.float32(), mask=~has)},
+                                 schema=label_schema())
+                fname = label_file(s["id"])
+                tmp = d / f".{fname}.tmp-{os.getpid()}"
+                pq.write_table(table, tmp, compression="zstd", write_page_checksum=True)
+                tmp.replace(d / fname)
+                fsync_dir(d)
+                rel = f"{LABELS}/{name}/{fname}"
+                m = json.loads(json.dumps(m))  # a copy: the committed one stays as it was if this fails
+                m["files"][rel] = {"bytes": (d / fname).stat().st_size, "sha256": sha256_file(d / fname)}
+                m["shards"].append({"id": s["id"], "start": start, "steps": n,
+                                    "steps_sha256": steps_sha256(ds.manifest, s["id"])})
+                m["shards"].sort(key=lambda x: x["start"])   # Ray's shards come back as they finish
+                _add_stats(m["stats"], _shard_stats(act, conf))
+                m["dataset"] = {"name": ds.name, "steps": ds.num_steps, "shards": len(ds.shards)}
+                m["updated_at"] = _now()
+                atomic_write_json(d / LABEL_MANIFEST, m)
+                committed += 1
+                bar.update(n)
         bar.close()
     st = m["stats"]
     return {"dataset": str(ds.root), "label_set": name, "shards": len(m["shards"]), "of": len(ds.shards),

@@ -1,7 +1,8 @@
 """Parallel ingest: worker processes write datasets of their own, then one commit merges them.
 
 Every parallel ingester (ttyrec recordings and nle.dataset databases, rollouts) shares this, on
-either engine: local worker processes, or Ray tasks (``run_ray``, one machine or a cluster). Items
+either engine: local worker processes, or Ray tasks (``run_ray``, one machine or a cluster; its task
+runner ``ray_map`` is also ``ldd-data label --engine ray``'s). Items
 are split over workers,
 each worker runs ``convert(writer, item) -> report entry`` into ``<out>/_workers/wNNN`` (a complete
 dataset), entries stream back to the main process for its progress bar and report, and at the end
@@ -165,6 +166,48 @@ class ParallelRun:
             self.close()
 
 
+def ray_map(fn: Callable[..., Any], calls: Sequence[tuple], cpus: int, what: str, shared: Any = None
+            ) -> Iterator[Any]:
+    """``fn(*args)`` for every ``args`` of ``calls`` as Ray tasks of one CPU each, yielding each result as
+    its task finishes (not in ``calls``' order). ``shared``: one object every task gets as its first
+    argument, put into Ray's object store once (a labelling model, say). Locally ``ray.init`` starts a
+    one-node cluster of ``cpus`` CPUs, shut down at the end; with ``RAY_ADDRESS`` set it joins that
+    cluster; a Ray already running in this process is used as it is. A task that fails does not stop the
+    others: their results are yielded, then ``ParallelError`` (``what``: a task failed) is raised.
+    Every bulk job's Ray engine is this: ``run_ray`` (ingest) and ``ldd-data label``."""
+    import ray  # optional (ldd[ray]): imported only when this engine runs
+    if not calls:
+        return
+    started = False
+    if not ray.is_initialized():
+        ray.init(num_cpus=None if os.environ.get("RAY_ADDRESS") else max(1, cpus), include_dashboard=False,
+                 log_to_driver=False, configure_logging=False)
+        started = True
+    remote = ray.remote(num_cpus=1, max_retries=0)(fn)
+    try:
+        head = (ray.put(shared),) if shared is not None else ()
+        pending = [remote.remote(*head, *args) for args in calls]
+        failure = None
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            try:
+                result = ray.get(done[0])
+            except ray.exceptions.RayError as e:   # the others finish; the caller keeps their work
+                log.debug("a Ray task of %s failed: %s", what, e)
+                failure = failure or e
+                continue
+            yield result
+        if failure is not None:
+            # the task's own exception, in one line (Ray's message carries the remote traceback)
+            cause = getattr(failure, "cause", None)
+            said = f"{type(cause).__name__}: {cause}" if isinstance(cause, BaseException) else \
+                str(failure).strip().splitlines()[-1]
+            raise ParallelError(f"{what}: a Ray task failed: {said}")
+    finally:
+        if started:
+            ray.shutdown()
+
+
 def run_ray(chunks: Sequence[Sequence], out: Path, fields, convert: Callable[[TrajectoryWriter, Any], dict],
             tasks_per_cpu: int = 4) -> Iterator[dict[str, Any]]:
     """The same conversion on Ray, for corpora that want a cluster: the items become Ray tasks of a
@@ -175,41 +218,25 @@ def run_ray(chunks: Sequence[Sequence], out: Path, fields, convert: Callable[[Tr
     that cluster, whose every node must see ``out`` at the same path (shared storage). A task that
     fails ends the run with ``ParallelError`` after what the others committed is merged."""
     import uuid
-
-    import ray  # optional (ldd[ray]): imported only when this engine runs
     items = [it for c in chunks for it in c]
     if not items:
         return
     cpus = max(1, len([c for c in chunks if len(c)]))
-    started = False
-    if not ray.is_initialized():
-        ray.init(num_cpus=None if os.environ.get("RAY_ADDRESS") else cpus, include_dashboard=False,
-                 log_to_driver=False, configure_logging=False)
-        started = True
     workdir = out / WORKERS_DIR
 
-    @ray.remote(num_cpus=1, max_retries=0)
     def task(batch: list, path: str) -> list[dict[str, Any]]:
         with TrajectoryWriter(path, fields=fields, name=os.path.basename(path)) as w:
             return [convert(w, it) for it in batch]
 
     size = max(1, len(items) // (tasks_per_cpu * cpus))
+    calls = [(items[i:i + size], str(workdir / f"ray-{uuid.uuid4().hex[:12]}"))
+             for i in range(0, len(items), size)]
     try:
-        pending = [task.remote(items[i:i + size], str(workdir / f"ray-{uuid.uuid4().hex[:12]}"))
-                   for i in range(0, len(items), size)]
-        failure = None
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            try:
-                yield from ray.get(done[0])
-            except ray.exceptions.RayError as e:   # the others finish; their work is merged below
-                failure = failure or e
-        if failure is not None:
-            recover(out, fields)
-            raise ParallelError(f"{out}: a Ray task failed: {failure}") from None
-    finally:
-        if started:
-            ray.shutdown()
+        for entries in ray_map(task, calls, cpus, str(out)):
+            yield from entries
+    except ParallelError:
+        recover(out, fields)   # what the other tasks committed
+        raise
     recover(out, fields)
 
 
