@@ -306,7 +306,8 @@ class CheckpointPolicy(Policy):
             inputs[n] = t.unsqueeze(0)
         if self.sidecar is not None:
             for n, spec in self.sidecar["text"].items():
-                text = obs[n] if isinstance(obs.get(n), str) else (env.episode_values() or {}).get(n)
+                src = spec.get("field", n)   # rows of a command list read beside it: their field
+                text = obs[src] if isinstance(obs.get(src), str) else (env.episode_values() or {}).get(src)
                 inputs[n] = torch.from_numpy(_token_ids(text, spec)).unsqueeze(0)
             if self.sidecar.get("episode_start"):
                 inputs["episode_start"] = torch.tensor([self._start])
@@ -334,7 +335,7 @@ def _sidecar(path: Path) -> dict | None:
         if d.get("format") != "ldd-policy" or not isinstance(d.get("inputs"), dict):
             raise ValueError("not an ldd-policy sidecar")
         d["text"] = {n: {"index": {t: i for i, t in enumerate(v["tokens"])}, "max_len": int(v["max_len"]),
-                         "rows": int(v.get("rows", 0))}
+                         "rows": int(v.get("rows", 0)), "field": str(v.get("field", n))}
                      for n, v in (d.get("text") or {}).items()}
     except (ValueError, KeyError, TypeError, AttributeError) as e:
         raise UnsafeCheckpointError(side, f"not a policy sidecar ({type(e).__name__}: {e})") from None

@@ -13,9 +13,10 @@ the same architecture (``init="none"``), so the student's ``rep`` can be compare
 
 Command scoring: when the encoder was built to score commands (the text encoder with
 ``command_scorer=True``; ``rl.observations`` then gives its command list as ``[T, B, K, Lc]`` rows, K = the
-number of actions), the policy logits are the encoder's ``score_commands`` of each slot's command (masked
-by ``action_mask`` as always) and there is no slot head: the policy prefers a command for its words,
-wherever the environment lists it (docs/alfworld.md).
+number of actions, or under the key its ``command_rows`` names, beside the teacher's one-text layout), the
+policy logits are the encoder's ``score_commands`` of each slot's command (masked by ``action_mask`` as
+always) and there is no slot head: the policy prefers a command for its words, wherever the environment
+lists it (docs/alfworld.md).
 """
 from __future__ import annotations
 
@@ -85,9 +86,12 @@ class Agent(nn.Module):
             last.bias.zero_()
 
     def _scored_field(self) -> str | None:
-        """The command-list field whose scores are the policy's logits, or None (a slot head)."""
+        """The observation key of the command rows whose scores are the policy's logits, or None (a
+        slot head)."""
         if getattr(self.encoder, "command_query", None) is None:
             return None
+        if getattr(self.encoder, "command_rows", ""):   # beside the field (checked on each call)
+            return self.encoder.command_rows
         name = self.encoder.commands[0]
         shape = tuple(self.fields[name].shape)
         if len(shape) != 2 or shape[0] != self.n_actions:
@@ -97,15 +101,26 @@ class Agent(nn.Module):
 
     # ---------------------------------------------------------------- construction
     @classmethod
-    def from_teacher(cls, teacher: DynamicsModel, n_actions: int, init: bool | str = True) -> Agent:
+    def from_teacher(cls, teacher: DynamicsModel, n_actions: int, init: bool | str = True,
+                     settings: dict | None = None) -> Agent:
         """An agent with the teacher's encoder architecture and fields. ``init`` True / "teacher":
         the encoder's weights are copied from the teacher (heads fresh); False / "none": fresh
-        weights (the paper's "LDD-init" ablation, or tabula rasa with the teacher's shape)."""
+        weights (the paper's "LDD-init" ablation, or tabula rasa with the teacher's shape).
+        ``settings``: encoder settings added to the teacher's, only those that add a part the teacher
+        lacks (``command_scorer``, ``command_rows``: that part starts fresh)."""
         if init not in (True, False, "teacher", "none"):
             raise ValueError(f"init must be 'teacher' or 'none', not {init!r}")
-        agent = cls(teacher.encoder_name, teacher.fields, n_actions, teacher.settings)
+        extra = dict(settings or {})
+        if set(extra) - {"command_scorer", "command_rows"}:
+            raise ValueError(f"settings {sorted(extra)}: only command_scorer and command_rows may be added "
+                             f"to a teacher's encoder")
+        agent = cls(teacher.encoder_name, teacher.fields, n_actions, {**teacher.settings, **extra})
         if init in (True, "teacher"):
-            agent.encoder.load_state_dict(teacher.encoder.state_dict())
+            missing, unexpected = agent.encoder.load_state_dict(teacher.encoder.state_dict(), strict=False)
+            fresh = [k for k in missing if not k.startswith("command_query.")]
+            if fresh or unexpected:
+                raise ValueError(f"the teacher's encoder does not fit the agent's: missing {fresh}, "
+                                 f"unexpected {unexpected}")
         return agent
 
     @classmethod
@@ -144,7 +159,11 @@ class Agent(nn.Module):
         if self.scored is None:
             logits = self.policy(rep)
         else:   # [B, T, K] scores of the slots' commands
-            logits = self.encoder.score_commands(out.rep, x[self.scored]).transpose(0, 1)
+            rows = x[self.scored] if self.scored in x else obs[self.scored].transpose(0, 1)
+            if rows.dim() != 4 or rows.shape[2] != self.n_actions:
+                raise ValueError(f"{self.scored!r} must be [T, B, n_actions={self.n_actions}, Lc] command "
+                                 f"rows; got {tuple(obs[self.scored].shape)}")
+            logits = self.encoder.score_commands(out.rep, rows).transpose(0, 1)
         logits = mask_logits(logits, obs.get("action_mask"))
         return AgentOutput(logits, self.value(rep), rep, out.state)
 

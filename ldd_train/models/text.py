@@ -9,9 +9,12 @@ Each command is then encoded on its own by the commands' bi-GRU and :meth:`TextO
 gives action logits ``[B, T, K]``: the dot product of a query made from ``rep`` with each command's
 summary, scaled by ``1 / sqrt(F)``. A command scores the same in every slot, so the policy follows
 the words of a command, not its position in the list; the RL agent takes these scores as its policy
-logits (``ldd_train.models.agent``). As context, the rows' summaries are averaged over the non-empty
-slots. With the commands as one flat text ``[B, T, L]`` (how a dataset's JSON ``admissible`` is
-tokenised) the encoder reads them as context only."""
+logits (``ldd_train.models.agent``). ``command_rows="admissible_rows"``: the rows come under that key
+while the field itself stays one text (read as a dataset-trained teacher reads it, so a teacher's
+encoder weights fit unchanged), and only ``score_commands`` reads the rows. Rows in the field itself
+are context too: their summaries averaged over the non-empty slots. With the commands as one flat
+text ``[B, T, L]`` (how a dataset's JSON ``admissible`` is tokenised) the encoder reads them as
+context only."""
 from __future__ import annotations
 
 import math
@@ -31,7 +34,7 @@ class TextOnlyEncoder(Encoder):
 
     def __init__(self, fields: dict[str, FieldInfo], observation: str = "observation", emb: int = 32,
                  text_hidden: int = 64, hidden: int = 128, recurrent: bool = True,
-                 command_scorer: bool = False):
+                 command_scorer: bool = False, command_rows: str = ""):
         super().__init__()
         texts = [n for n, f in fields.items() if f.kind in ("text", "episode_text") and f.vocab_size]
         if observation not in texts:
@@ -50,6 +53,9 @@ class TextOnlyEncoder(Encoder):
             raise ValueError(f"command_scorer needs a commands field {COMMAND_FIELDS}; text fields: {texts}")
         # opt-in, so encoders saved before it load unchanged (their state dicts lack the query)
         self.command_query = nn.Linear(hidden, 2 * text_hidden) if command_scorer else None
+        # where the scored rows are when the commands field itself is one text (a teacher's layout): the
+        # observation key of its [K, Lc] rows, which the agent passes to score_commands; "" = the field
+        self.command_rows = command_rows
 
     @staticmethod
     def wants(available: dict[str, str]) -> list[str]:

@@ -201,7 +201,7 @@ def _attach_agent(setup: Setup, probe) -> None:
         if init is not None:
             return init_agent(init, conv.fields, n)
         if teacher is not None:
-            return Agent.from_teacher(teacher, n, init=cfg.init == "teacher")
+            return Agent.from_teacher(teacher, n, init=cfg.init == "teacher", settings=conv.encoder_settings)
         settings = {**({"size": cfg.model_size} if cfg.model_size else {}), **conv.encoder_settings,
                     **cfg.model_args}
         return Agent.for_fields(conv.fields, n, encoder=cfg.model or None, settings=settings)

@@ -6,7 +6,8 @@ The contract carries tensors only, so two things travel beside the archive in ``
 (plain JSON): the vocabularies of the text fields (the player turns the environment's text into
 token ids, lower-cased ``\\w+`` words, 0 padding, 1 unknown, as ``ldd_train.data.Vocab`` does), and
 ``rows`` for a command list (ALFWorld's ``admissible`` when the agent scores commands): the text is a
-JSON array and the player gives ``[1, rows, max_len]`` ids, one command a row, zero rows past its end; and
+JSON array and the player gives ``[1, rows, max_len]`` ids, one command a row, zero rows past its end
+(``field``: the observation field the text is read from, where it is not the input's own name); and
 ``episode_start``: the player passes ``inputs["episode_start"]`` (bool ``[1]``), True at the first
 step of an episode, which clears the recurrent state the program keeps in its buffers.
 """
@@ -100,8 +101,10 @@ def export_policy(agent, setup, path: str | Path) -> Path:
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")  # torch.export wants the .pt2 suffix
     torch.export.save(program, str(tmp))
     rows = conv.command_fields() if hasattr(conv, "command_fields") else {}
+    sources = getattr(conv, "sources", {})
     text = {name: {"tokens": list(vocab.itos), "max_len": int(max_len), "pattern": r"\w+", "lower": True,
-                   "pad_id": 0, "unk_id": 1, **({"rows": rows[name]} if name in rows else {})}
+                   "pad_id": 0, "unk_id": 1, **({"rows": rows[name]} if name in rows else {}),
+                   **({"field": sources[name]} if name in sources else {})}
             for name, (vocab, max_len) in conv.text_fields().items()}
     side = {"format": "ldd-policy", "version": SIDECAR_VERSION, "env": setup.cfg.env,
             "n_actions": setup.n_actions,

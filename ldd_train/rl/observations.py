@@ -64,9 +64,12 @@ class ObservationConverter:
     put in its observations (NetHack's fixed ``task``), used for every observation."""
 
     def __init__(self, fields: dict[str, FieldInfo], vocabs: dict[str, Vocab],
-                 constants: dict[str, str] | None = None):
+                 constants: dict[str, str] | None = None, sources: dict[str, str] | None = None):
         self.fields, self.vocabs = dict(fields), dict(vocabs)
         self.constants = dict(constants or {})
+        # key -> the observation field it is read from, where they differ (a teacher's one-text command
+        # list, and beside it the same list as rows for the agent's scorer: admissible_rows <- admissible)
+        self.sources = dict(sources or {})
         # what the agent's encoder must be told about the layout (Agent settings); for_agent fills it
         self.encoder_settings: dict[str, Any] = {}
         self._rows: dict[tuple[str, str], np.ndarray] = {}
@@ -84,7 +87,8 @@ class ObservationConverter:
         out = {}
         for n, f in self.fields.items():
             if f.kind in TEXT_KINDS and len(f.shape) == 2:
-                out[n] = torch.from_numpy(np.stack([self._command_rows(n, self._value(o, n))
+                src = self.sources.get(n, n)
+                out[n] = torch.from_numpy(np.stack([self._command_rows(n, self._value(o, src))
                                                     for o in observations]))
             elif f.kind in TEXT_KINDS:
                 vocab, L = self.vocabs[n], int(f.shape[0])
@@ -138,7 +142,7 @@ class ObservationConverter:
     def spec(self) -> dict:
         return {"version": SPEC_VERSION, "fields": {n: f.to_dict() for n, f in self.fields.items()},
                 "vocabs": {n: v.to_json() for n, v in self.vocabs.items()}, "constants": self.constants,
-                "encoder_settings": self.encoder_settings}
+                "encoder_settings": self.encoder_settings, "sources": self.sources}
 
     @classmethod
     def from_spec(cls, spec: dict) -> ObservationConverter:
@@ -146,7 +150,8 @@ class ObservationConverter:
             raise ValueError(f"observation converter spec version {spec.get('version')!r}; "
                              f"this code reads {SPEC_VERSION}")
         conv = cls({n: FieldInfo.from_dict(d) for n, d in spec["fields"].items()},
-                   {n: Vocab.from_json(d) for n, d in spec["vocabs"].items()}, spec.get("constants"))
+                   {n: Vocab.from_json(d) for n, d in spec["vocabs"].items()}, spec.get("constants"),
+                   spec.get("sources"))
         conv.encoder_settings = dict(spec.get("encoder_settings") or {})
         return conv
 
@@ -262,7 +267,7 @@ def check_teacher_fields(env, obs: dict[str, Any], fields: dict[str, FieldInfo])
 
 def for_agent(env, obs: dict[str, Any] | None = None, teacher=None, vocabs: dict[str, Any] | None = None,
               text_len: int = 32, episode_text_len: int = 128, encoder: str | None = None,
-              vocab_episodes: int = 200, seed: int = 0, command_scorer: str = "auto",
+              vocab_episodes: int = 200, seed: int = 0, command_scorer: str = "off",
               command_len: int = 12) -> ObservationConverter:
     """The converter for an agent in ``env`` (of the training split).
 
@@ -273,10 +278,13 @@ def for_agent(env, obs: dict[str, Any] | None = None, teacher=None, vocabs: dict
     :func:`env_vocabs` (this resets ``env``; ``text_len`` / ``episode_text_len`` set the token
     positions). ``obs``: an observation of ``env`` (one is taken by a reset when None).
 
-    ``command_scorer`` (auto | on | off): whether the agent scores the environment's command list
-    (:func:`scored_commands`); when it does, that field becomes ``[K, command_len]`` rows (K = the number
-    of actions) and ``encoder_settings`` says ``command_scorer=True``. ``auto`` is on without a teacher;
-    a teacher's (or agent's) fields decide the layout themselves."""
+    ``command_scorer`` (auto | on | off; ``ldd-train rl`` passes its ``--command-scorer``, auto): whether
+    the agent scores the environment's command list (:func:`scored_commands`: the text encoder's
+    ``admissible``). Without a teacher that field becomes ``[K, command_len]`` rows (K = the number of
+    actions); with one, whose encoder read the list as one text in pretraining, the field stays so and
+    the rows come beside it as ``<field>_rows`` (read from the same observation field). Either way
+    ``encoder_settings`` tells the agent's encoder (``command_scorer``, ``command_rows``). ``auto`` and
+    ``on`` differ only in that ``on`` refuses an environment or encoder with nothing to score."""
     if command_scorer not in ("auto", "on", "off"):
         raise ValueError(f"command_scorer must be auto, on or off, not {command_scorer!r}")
     if obs is None:
@@ -289,12 +297,25 @@ def for_agent(env, obs: dict[str, Any] | None = None, teacher=None, vocabs: dict
         if missing:
             raise InputError(f"the teacher reads text fields {missing} but carries no vocabulary for them "
                              f"(a teacher file from ldd-train pretrain has them in extra['vocabs'])")
-        conv = ObservationConverter(fields, {n: given[n] for n, f in fields.items() if f.kind in TEXT_KINDS},
-                                    constants)
+        vocabs_for = {n: given[n] for n, f in fields.items() if f.kind in TEXT_KINDS}
+        rows, settings = {}, {}
+        flat = {n: f.kind for n, f in fields.items() if len(f.shape) == 1}
+        name = getattr(teacher, "encoder_name", "")
+        scored = scored_commands(name, flat) if name in ENCODERS and command_scorer != "off" else []
+        if scored and not getattr(teacher, "settings", {}).get("command_scorer"):
+            # the teacher reads the list as one text, as its dataset stores it; the agent scores the same
+            # list as rows, under a key of their own
+            n = scored[0]
+            key = f"{n}_rows"
+            fields[key] = FieldInfo("text", "int64", (int(env.action_space.n), int(command_len)),
+                                    vocab_size=len(given[n]))
+            vocabs_for[key], rows[key], settings = given[n], n, {"command_scorer": True, "command_rows": key}
+        conv = ObservationConverter(fields, vocabs_for, constants, rows)
+        conv.encoder_settings = settings
         if command_scorer == "on" and not conv.command_fields():
-            raise InputError("--command-scorer on: the teacher (or --init file) reads the command list as "
-                             "one text, so its encoder cannot score commands; leave the option at auto, or "
-                             "train without a teacher")
+            raise InputError(f"--command-scorer on: the teacher's encoder ({name or 'unknown'}) scores no "
+                             f"command list of {env.env_id} (only the text encoder scores ALFWorld's "
+                             f"admissible commands)")
         return conv
     kinds = env_kinds(env, obs)
     name = encoder or default_encoder(kinds)

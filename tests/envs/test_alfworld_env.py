@@ -243,9 +243,11 @@ def test_text_encoder_scores_commands_by_their_words_not_their_slots():
 
 
 @needs_extra
-def test_pretrain_runs_a_few_steps_on_recorded_games(game, tmp_path):
+def test_pretrain_then_ldd_on_recorded_games(game, tmp_path):
     """Expert rollouts of the constructed game train the text dynamics model (issue 17's acceptance:
-    pretraining runs on ALFWorld as on the grid games)."""
+    pretraining runs on ALFWorld as on the grid games), and `ldd-train rl --method ldd` distils from it
+    with the teacher's encoder plus the command scorer (the list as one text for the teacher, as rows
+    beside it for the scorer); the exported policy plays its choice."""
     from ldd_envs.rollouts import ingest_rollouts
     from ldd_train.config import PretrainConfig
     from ldd_train.loops.pretrain import pretrain
@@ -255,3 +257,39 @@ def test_pretrain_runs_a_few_steps_on_recorded_games(game, tmp_path):
                             seq_len=2, eval_every=0, holdout=0.0, progress=False, threads=1,
                             model_args={"emb": 8, "text_hidden": 8, "hidden": 16}))
     assert (tmp_path / "pre" / "teacher.pt").is_file()
+
+    import json
+
+    import torch
+    from click.testing import CliRunner
+
+    from ldd_envs.checkpoint import CheckpointPolicy
+    from ldd_train.cli import main
+    from ldd_train.models.agent import Agent
+    from ldd_train.rl.acting import time_major
+    from ldd_train.rl.observations import ObservationConverter
+    from ldd_train.runs import RunDir, read_metrics
+    out = tmp_path / "ldd"
+    res = CliRunner().invoke(main, [
+        "rl", "--env", "alfworld-v0", "--method", "ldd", "--teacher", str(tmp_path / "pre"),
+        "--env-args", f"games={json.dumps([str(game)])}", "--env-args", "max_steps=4", "--frames", "8",
+        "--actors", "0", "--envs-per-actor", "2", "--unroll", "4", "--eval-episodes", "1", "--eval-envs", "1",
+        "--no-progress", "--out", str(out), "--threads", "1", "--log-every", "1"])
+    assert res.exit_code == 0, res.output
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["agent"]["settings"]["command_rows"] == "admissible_rows"
+    fields = saved["observations"]["fields"]
+    assert len(fields["admissible"]["shape"]) == 1 and fields["admissible_rows"]["shape"] == [64, 12]
+    assert read_metrics(out)[-1]["distill_loss"] > 0
+    agent = Agent.from_spec(saved["agent"])
+    agent.load_state_dict(RunDir(out).load()["model"])
+    agent.eval()
+    conv = ObservationConverter.from_spec(saved["observations"])
+    env = AlfworldEnv(games=[str(game)])
+    obs, _ = env.reset(seed=3)
+    with torch.no_grad():
+        logits = agent(time_major(conv([obs])))[0][0, 0]
+    pol = CheckpointPolicy(out / "policy.pt2")
+    pol.reset(env)
+    assert pol.act(obs, env) == int(logits.argmax()) < len(commands(obs))
+    env.close()

@@ -5,6 +5,7 @@ the observations are ALFWorld-shaped dicts."""
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -99,3 +100,65 @@ def test_command_scorer_on_needs_a_command_list():
     kinds = {"observation": "text", "admissible": "text"}
     assert observations.scored_commands("text", kinds) == ["admissible"]
     assert observations.scored_commands("grid_text", {"admissible": "text"}) == []
+
+
+class OfflineAlfworld:
+    """What for_agent reads of alfworld-v0 (its fields, episode text, action count), without TextWorld."""
+
+    env_id = "alfworld-v0"
+
+    def __init__(self):
+        import gymnasium as gym
+
+        from ldd_data.sources.alfworld import FIELDS
+        self.fields, self.action_space = FIELDS, gym.spaces.Discrete(K)
+
+    def episode_values(self):
+        return {"goal": "put the apple in the fridge"}
+
+
+def test_a_teachers_agent_scores_the_rows_beside_the_teachers_text():
+    """With a teacher (pretrained on datasets, where the list is one text) the teacher's layout stays and
+    the rows come beside it as admissible_rows; the agent's encoder is the teacher's (weights equal, rep
+    equal) plus the fresh scorer."""
+    from ldd_train.models import DynamicsModel
+    base = converter()
+    flat = {**base.fields, "admissible": FieldInfo("text", "int64", (16,), vocab_size=len(WORDS) + 2)}
+    torch.manual_seed(1)
+    teacher = DynamicsModel("text", flat, "observation", {"emb": 8, "text_hidden": 8, "hidden": 16})
+    env, o = OfflineAlfworld(), obs(CMDS)
+    assert observations.for_agent(env, o, teacher=teacher, vocabs=base.vocabs).command_fields() == {}  # off
+    conv = observations.for_agent(env, o, teacher=teacher, vocabs=base.vocabs, command_scorer="auto",
+                                  command_len=LC)
+    assert conv.fields["admissible"].shape == (16,) and conv.fields["admissible_rows"].shape == (K, LC)
+    assert conv.sources == {"admissible_rows": "admissible"}
+    assert conv.command_fields() == {"admissible_rows": K}
+    assert conv.encoder_settings == {"command_scorer": True, "command_rows": "admissible_rows"}
+    x = time_major(conv([o]))
+    torch.testing.assert_close(x["admissible_rows"][0, 0], base([o])["admissible"][0])   # the same rows
+    agent = Agent.from_teacher(teacher, K, settings=conv.encoder_settings)
+    assert agent.scored == "admissible_rows" and agent.policy is None and agent.inputs == teacher.inputs
+    assert all(torch.equal(v, teacher.encoder.state_dict()[k]) for k, v in agent.encoder.state_dict().items()
+               if not k.startswith("command_query."))
+    with torch.no_grad():
+        agent.encoder.command_query.weight.mul_(100)
+        out = agent(x)
+        torch.testing.assert_close(out.rep, teacher.encoder(
+            {n: x[n].transpose(0, 1) for n in teacher.inputs}).rep.transpose(0, 1))
+        # the logits are the scores of the rows; a command's score follows its words, not its slot (the
+        # context, the list as one text as the teacher reads it, does see the order: rep moves a little)
+        rows = x["admissible_rows"].transpose(0, 1)
+        scores = agent.encoder.score_commands(out.rep.transpose(0, 1), rows).transpose(0, 1)
+        torch.testing.assert_close(out.logits[0, 0, :4], scores[0, 0, :4])
+        perm = [3, 1, 0, 2]
+        moved = agent.encoder.score_commands(out.rep.transpose(0, 1), rows[:, :, perm])[0, 0]
+        torch.testing.assert_close(moved, scores[0, 0, perm], rtol=1e-5, atol=1e-5)
+        assert (out.logits[0, 0, 4:] == MASKED_LOGIT).all() and scores[0, 0, :4].std() > 1e-3
+    again = Agent.from_spec(json.loads(json.dumps(agent.spec())))
+    assert again.scored == "admissible_rows"
+    assert ObservationConverter.from_spec(json.loads(json.dumps(conv.spec()))).sources == conv.sources
+    with pytest.raises(ValueError, match="only command_scorer and command_rows may be added"):
+        Agent.from_teacher(teacher, K, settings={"hidden": 32})
+    with pytest.raises(InputError, match="the teacher's encoder \\(grid_text\\) scores no command list"):
+        other = SimpleNamespace(fields=flat, encoder_name="grid_text", settings={})   # reads no commands
+        observations.for_agent(env, o, teacher=other, vocabs=base.vocabs, command_scorer="on")
