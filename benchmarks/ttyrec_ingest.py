@@ -1,25 +1,36 @@
 """End-to-end ttyrec ingest speed against NLE's converter, on the same files in the same run.
 
     python benchmarks/ttyrec_ingest.py [--games 24] [--max-steps 3000] [--out bench-out/ttyrec_ingest]
+                                       [--baseline /path/to/other/checkout]
 
 Corpus: games recorded here with NLE (`ldd-data record nethack`, walking policy) plus the public-server
 recordings that ship in the nle wheel (read in place). Figures, frames per second on this machine:
   nle_decode          nle.dataset.Converter, decode only (no language, no writing), one process
   ours_decode         our decoder alone (ldd_data.sources.ttyrec.decode), one process
-  ingest_1_worker     `ldd-data ingest ttyrec` end to end: hashing, decoding, language fields, writing, commit
+  ingest_1_worker     `ldd-data ingest ttyrec` end to end: hashing, decoding, language fields, writing,
+                      commits.
+                      One worker process uses helper threads where the work releases the GIL: the next
+                      game's decompression, decoding a few batches ahead, compressing / counting the
+                      dense arrays and encoding Parquet while the text statistics are computed
   ingest_2_workers    the same with --workers 2 (includes the merge)
-  ingest_1_worker_one_thread   ingest_1_worker in one thread: by default each worker decompresses
-                      its next game in a second thread (NLE's decode is one thread); here it does not
-Target: ingest_1_worker / nle_decode >= 1.0. Two ratios are printed because the engines count frames
-differently on NLE's own v2/v3 files (NLE: one frame per keypress; ours: one per terminal-output
-record, more of them): frames/s against frames/s, and time against time for the same files (the
-stricter). The last line is one JSON object.
+  ingest_1_worker_one_thread   ingest_1_worker with every helper thread off (no prefetch,
+                      convert.AHEAD = 0, shard_write.THREADS = 0): all in one thread, as NLE's decode
+  ingest_1_worker_baseline     with --baseline DIR: ingest_1_worker of the code in DIR (another
+                      checkout), timed the same way in a subprocess, in the same rounds
+The headline is time against time for the same files: ingest_1_worker's seconds against NLE's decode
+(target >= 1.5). Frames/s ratios are printed too, but the engines count frames differently on NLE's
+own v2/v3 files (NLE: one frame per keypress; ours: one per terminal-output record, more of them).
+Rounds interleave every measurement and each figure is its best round. The last line is one JSON object.
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import os
 import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -54,6 +65,39 @@ def ours_decode(files: list[Path]) -> int:
     return sum(len(b) for f in files for b in decode([f], batch_size=1024))
 
 
+# Run in a subprocess on the code of another checkout (--baseline): one untimed ingest, then one timed.
+BASELINE_RUN = """
+import json, shutil, sys
+from pathlib import Path
+from ldd_data.sources.nethack.recordings import ingest_ttyrec
+srcs, out = [Path(p) for p in json.loads(sys.argv[1])], Path(sys.argv[2])
+for _ in range(2):
+    shutil.rmtree(out, ignore_errors=True)
+    r = ingest_ttyrec(srcs, out, progress=False)
+assert r["summary"]["failed"] == 0
+print(r["summary"]["seconds"])
+"""
+
+
+def baseline_seconds(code: str, sources: list[Path], out: Path) -> float:
+    env = {**os.environ, "PYTHONPATH": code}
+    res = subprocess.run([sys.executable, "-c", BASELINE_RUN, json.dumps([str(p) for p in sources]),
+                          str(out)], env=env, capture_output=True, text=True, check=True)
+    return float(res.stdout.split()[-1])
+
+
+def one_thread(run):
+    """``run()`` with every helper thread of an ingest off."""
+    from ldd_data.format import shard_write
+    from ldd_data.sources.nethack import convert
+    saved = convert.AHEAD, shard_write.THREADS
+    convert.AHEAD, shard_write.THREADS = 0, 0
+    try:
+        return run()
+    finally:
+        convert.AHEAD, shard_write.THREADS = saved
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--games", type=int, default=24)
@@ -61,6 +105,8 @@ def main():
     ap.add_argument("--repeat", type=int, default=3,
                     help="interleaved rounds of every measurement; each figure is its best round")
     ap.add_argument("--out", default="bench-out/ttyrec_ingest")
+    ap.add_argument("--baseline", default=None,
+                    help="a checkout of another version: its ingest_1_worker is timed in the same rounds")
     args = ap.parse_args()
     from ldd_data.sources.nethack.record import record
     from ldd_data.sources.nethack.recordings import ingest_ttyrec
@@ -80,9 +126,9 @@ def main():
           flush=True)
 
     def timed(fn):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         r = fn()
-        return time.perf_counter() - t, r
+        return time.perf_counter() - t, r, time.process_time() - c
 
     nle_decode(versions[:1])  # warm up imports
     # One untimed ingest first: it loads the compiled kernels (as the decode runs above do for
@@ -93,22 +139,28 @@ def main():
     shutil.rmtree(warm, ignore_errors=True)
     # Rounds interleave every measurement and each keeps its best round, so load from other
     # processes on the machine skews no side more than another.
-    t_nle = t_dec = float("inf")
+    t_nle = t_dec = t_base = float("inf")
+    cpu = {"nle": float("inf"), 1: float("inf"), "1-one-thread": float("inf")}
     runs: dict = {}
     for _ in range(max(1, args.repeat)):
-        t, n_nle = timed(lambda: nle_decode(versions))
-        t_nle = min(t_nle, t)
-        t, n_dec = timed(lambda: ours_decode(files))
+        t, n_nle, c = timed(lambda: nle_decode(versions))
+        t_nle, cpu["nle"] = min(t_nle, t), min(cpu["nle"], c)
+        t, n_dec, _ = timed(lambda: ours_decode(files))
         t_dec = min(t_dec, t)
         for workers, threads in ((1, True), (2, True), ("1-one-thread", False)):
             d = out / f"ds-{workers}"
             shutil.rmtree(d, ignore_errors=True)
-            r = ingest_ttyrec([corpus] + PUBLIC, d, workers=1 if workers == "1-one-thread" else workers,
-                              progress=False, prefetch=threads)
+            run = functools.partial(ingest_ttyrec, [corpus] + PUBLIC, d, progress=False, prefetch=threads,
+                                    workers=1 if workers == "1-one-thread" else workers)
+            _, r, c = timed(run if threads else functools.partial(one_thread, run))
+            if workers in cpu:  # this process's CPU time, all its threads (a 2-worker run's is elsewhere)
+                cpu[workers] = min(cpu[workers], c)
             s = r["summary"]
             assert s["failed"] == 0, [e for e in r["sources"] if e["status"] == "failed"]
             if workers not in runs or s["seconds"] < runs[workers]["seconds"]:
                 runs[workers] = s
+        if args.baseline:
+            t_base = min(t_base, baseline_seconds(args.baseline, [corpus] + PUBLIC, out / "ds-baseline"))
     res = {
         "files": len(files), "frames_nle": n_nle, "frames_ours": n_dec,
         "nle_decode_fps": n_nle / t_nle, "ours_decode_fps": n_dec / t_dec,
@@ -127,6 +179,16 @@ def main():
     res["ratio_ingest_1_one_thread_vs_nle_decode"] = (res["ingest_1_worker_one_thread_fps"]
                                                       / res["nle_decode_fps"])
     res["ratio_decode_vs_nle_decode"] = res["ours_decode_fps"] / res["nle_decode_fps"]
+    res["nle_decode_cpu_seconds"] = cpu["nle"]
+    res["ingest_1_worker_cpu_seconds"] = cpu[1]
+    res["ingest_1_worker_one_thread_cpu_seconds"] = cpu["1-one-thread"]
+    res["cpu_ratio_ingest_1_vs_nle_decode"] = cpu["nle"] / cpu[1]
+    res["ingest_1_worker_one_thread_seconds"] = runs["1-one-thread"]["seconds"]
+    res["time_ratio_ingest_1_one_thread_vs_nle_decode"] = t_nle / runs["1-one-thread"]["seconds"]
+    if args.baseline:
+        res["ingest_1_worker_baseline_seconds"] = t_base
+        res["time_ratio_ingest_1_baseline_vs_nle_decode"] = t_nle / t_base
+        res["speedup_ingest_1_vs_baseline"] = t_base / runs[1]["seconds"]
     print(f"frames: NLE {n_nle} (it drops each file's last record), ours {n_dec}")
     for k in ("nle_decode_fps", "ours_decode_fps", "ingest_1_worker_fps", "ingest_2_workers_fps",
               "ingest_1_worker_one_thread_fps"):
@@ -135,8 +197,16 @@ def main():
           f"(one thread: {res['ratio_ingest_1_one_thread_vs_nle_decode']:.2f}), "
           f"2 workers {res['ratio_ingest_2_vs_nle_decode']:.2f}, "
           f"our decoder alone {res['ratio_decode_vs_nle_decode']:.2f}")
-    print(f"time ratios (same files): ingest 1 worker {res['time_ratio_ingest_1_vs_nle_decode']:.2f}, "
+    print(f"time ratios (same files): ingest 1 worker {res['time_ratio_ingest_1_vs_nle_decode']:.2f} "
+          f"(one thread: {res['time_ratio_ingest_1_one_thread_vs_nle_decode']:.2f}), "
           f"2 workers {res['time_ratio_ingest_2_vs_nle_decode']:.2f}")
+    print(f"CPU time (all threads of this process; less sensitive to other load): NLE decode "
+          f"{cpu['nle']:.3f} s, ingest 1 worker {cpu[1]:.3f} s (one thread: {cpu['1-one-thread']:.3f} s), "
+          f"ratio {res['cpu_ratio_ingest_1_vs_nle_decode']:.2f}")
+    if args.baseline:
+        print(f"baseline ({args.baseline}): ingest 1 worker {t_base:.3f} s, time ratio "
+              f"{res['time_ratio_ingest_1_baseline_vs_nle_decode']:.2f}; this code is "
+              f"{res['speedup_ingest_1_vs_baseline']:.2f}x as fast")
     print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in res.items()}))
 
 

@@ -3,12 +3,20 @@ statistics and the checksums of every file, staged and then renamed into place w
 
 Split from the writer: a shard is written from the writer's buffer but needs nothing else of it,
 and ``merge`` writes the tables of absorbed shards the same way (``parquet_bytes``).
+
+Speed: what runs without the GIL (compressing and counting each dense array, Parquet's encoding,
+writing and fsyncing the files) runs in a few threads while this one builds the tables and their
+text statistics; dense arrays are written from the writer's batches as they are, never joined
+into one copy first. The files are the same byte for byte either way.
 """
 from __future__ import annotations
 
+import hashlib
 import io
+import json
 import os
 import shutil
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -17,13 +25,15 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import statistics as st
-from .files import atomic_write_json, fsync_dir, sha256_file, write_bytes_durable
+from .files import write_bytes_durable
 from .manifest import SHARDS, shard_dir_name
 from .recovery import STAGING
 from .schema import EPISODE_LANGUAGE, FieldSpec, episode_schema
 from .zarr_write import write_array, write_group
 
 CHUNK_BYTES = 128 * 1024  # uncompressed bytes per Zarr chunk: a few windows per read
+THREADS = 3  # the two screen grids and the step table each have one; 0: all in the caller's thread
+_pool: list = [None, None]  # [pid, executor]: a forked worker makes its own
 
 
 def chunk_frames(spec: FieldSpec) -> int:
@@ -32,11 +42,46 @@ def chunk_frames(spec: FieldSpec) -> int:
     return max(1, min(1 << 16, CHUNK_BYTES // max(frame, 1)))
 
 
+def _submit(fn, *args) -> Future:
+    """``fn(*args)`` in the pool's threads (here and now when THREADS is 0)."""
+    if THREADS <= 0:
+        done: Future = Future()
+        try:
+            done.set_result(fn(*args))
+        except Exception as e:  # noqa: BLE001 - raised by result(), as from a thread
+            done.set_exception(e)
+        return done
+    if _pool[1] is None or _pool[0] != os.getpid():
+        _pool[:] = [os.getpid(), ThreadPoolExecutor(THREADS, thread_name_prefix="ldd-shard")]
+    return _pool[1].submit(fn, *args)
+
+
+def _write_file(path: Path, data: bytes) -> dict[str, Any]:
+    """Write ``data`` to ``path`` durably; its checksum entry, from the bytes written."""
+    write_bytes_durable(path, data)
+    return {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
+
+
+def _dense(arrays: Path, spec: FieldSpec, parts: list[np.ndarray], codec: str, level: int) -> tuple:
+    """One dense field's statistics and array (a thread's job): (stats, checksums by path)."""
+    d = st.new_field_stats(spec)
+    st.update_dense_stats(d, spec, parts)
+    files = write_array(arrays / spec.name, parts, chunk_frames(spec), level, {"kind": spec.kind},
+                        codec=codec)
+    return d, {f"arrays.zarr/{spec.name}/{rel}": c for rel, c in files.items()}
+
+
+def _steps_file(path: Path, table: pa.Table, level: int) -> dict[str, Any]:
+    return _write_file(path, parquet_bytes(table, level))
+
+
 def write_shard(root: Path, sid: int, start: int, batches: list[dict[str, Any]], rows: list[dict[str, Any]],
                 fields: list[FieldSpec], schema: pa.Schema, codec: str, level: int) -> dict[str, Any]:
     """Write shard ``sid`` (its first step is global step ``start``) from step ``batches`` and
-    episode ``rows``: staged, checksummed, then renamed into ``shards/`` in one step. Returns
-    the record the next commit lists it from (id, start, steps, episodes, files, stats, rows)."""
+    episode ``rows``: staged, checksummed, then renamed into ``shards/`` in one step. Each data
+    file is fsynced (the small ``zarr.json`` files are not); ``shards/`` itself is fsynced by the
+    commit that lists the shard, once for all its shards. Returns the record the next commit
+    lists it from (id, start, steps, episodes, files, stats, rows)."""
     columns = [f for f in fields if not f.dense]
     dense = [f for f in fields if f.dense]
     name = shard_dir_name(sid)
@@ -45,48 +90,47 @@ def write_shard(root: Path, sid: int, start: int, batches: list[dict[str, Any]],
     staging.mkdir(parents=True)
     n = sum(b["_n"] for b in batches)
     stats = st.empty_dataset_stats(fields)
-
-    cols: dict[str, Any] = {}
-    for fld in schema:
-        parts = [b[fld.name] for b in batches]
-        if parts and isinstance(parts[0], np.ndarray):
-            cols[fld.name] = pa.array(np.concatenate(parts), fld.type)
-        else:
-            cols[fld.name] = pa.concat_arrays(parts) if parts else pa.array([], fld.type)
-    steps_table = pa.Table.from_pydict(cols, schema=schema)
-    for f in columns:
-        st.update_field_stats(stats["steps"][f.name], f, steps_table[f.name].combine_chunks())
-    files = {"steps.parquet": parquet_bytes(steps_table, level)}
-
-    ep_table = pa.Table.from_pylist(rows, schema=episode_schema())
-    for k in EPISODE_LANGUAGE:
-        st.update_field_stats(stats["episodes"][k], None, ep_table[k].combine_chunks())
-    files["episodes.parquet"] = parquet_bytes(ep_table, level)
-    for rel, data in files.items():
-        write_bytes_durable(staging / rel, data)
-
-    if dense and n:
-        # no global offsets inside a shard's files but the tables': shards stay relocatable (absorb)
-        write_group(staging / "arrays.zarr", {"steps": n})
-        for f in dense:
-            data = (np.concatenate([b[f.name] for b in batches]) if len(batches) > 1
-                    else batches[0][f.name])
-            st.update_field_stats(stats["steps"][f.name], f, data)
-            write_array(staging / "arrays.zarr" / f.name, data, chunk_frames(f), level,
-                        {"kind": f.kind}, codec=codec)
-    atomic_write_json(staging / "stats.json", stats, compact=True)
-
-    # Checksums of every file, then move the finished shard into place in one rename.
-    checks = {}
-    for p in sorted(staging.rglob("*")):
-        if p.is_file():
-            rel = p.relative_to(staging).as_posix()
-            checks[f"{SHARDS}/{name}/{rel}"] = {"sha256": sha256_file(p), "bytes": p.stat().st_size}
+    checks: dict[str, Any] = {}
+    jobs: dict[str, Future] = {}
+    try:
+        if dense and n:
+            # no global offsets inside a shard's files but the tables': shards stay relocatable (absorb)
+            for rel, c in write_group(staging / "arrays.zarr", {"steps": n}).items():
+                checks[f"arrays.zarr/{rel}"] = c
+            for f in sorted(dense, key=lambda f: -int(np.prod(f.shape)) * f.np_dtype.itemsize):
+                jobs[f.name] = _submit(_dense, staging / "arrays.zarr", f, [b[f.name] for b in batches],
+                                           codec, level)
+        cols: dict[str, Any] = {}
+        for fld in schema:
+            parts = [b[fld.name] for b in batches]
+            if parts and isinstance(parts[0], np.ndarray):
+                cols[fld.name] = pa.array(np.concatenate(parts), fld.type)
+            else:
+                cols[fld.name] = pa.concat_arrays(parts) if parts else pa.array([], fld.type)
+        steps_table = pa.Table.from_pydict(cols, schema=schema)
+        jobs["steps.parquet"] = _submit(_steps_file, staging / "steps.parquet", steps_table, level)
+        for f in columns:
+            st.update_field_stats(stats["steps"][f.name], f, steps_table[f.name].combine_chunks())
+        ep_table = pa.Table.from_pylist(rows, schema=episode_schema())
+        for k in EPISODE_LANGUAGE:
+            st.update_field_stats(stats["episodes"][k], None, ep_table[k].combine_chunks())
+        checks["episodes.parquet"] = _write_file(staging / "episodes.parquet", parquet_bytes(ep_table, level))
+        checks["steps.parquet"] = jobs.pop("steps.parquet").result()
+        for key, job in jobs.items():
+            stats["steps"][key], files = job.result()
+            checks.update(files)
+    finally:
+        for job in jobs.values():
+            job.exception()  # no thread is still writing into staging when this returns or raises
+    # staging belongs to no dataset until it is renamed: its statistics need no atomic replace
+    text = json.dumps(stats, ensure_ascii=False, separators=(",", ":")) + "\n"
+    checks["stats.json"] = _write_file(staging / "stats.json", text.encode())
+    # Checksums of every file in path order, then the finished shard moves into place in one rename.
+    listed = {f"{SHARDS}/{name}/{rel}": checks[rel] for rel in sorted(checks, key=lambda r: r.split("/"))}
     (root / SHARDS).mkdir(exist_ok=True)
     os.replace(staging, root / SHARDS / name)
-    fsync_dir(root / SHARDS)
     return {"id": sid, "start": start, "steps": n, "episodes": len(rows),
-            "files": checks, "stats": stats, "rows": rows}
+            "files": listed, "stats": stats, "rows": rows}
 
 
 def parquet_bytes(table: pa.Table, level: int) -> bytes:

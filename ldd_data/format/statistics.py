@@ -34,6 +34,21 @@ def tokenize(text: str) -> list[str]:
     return TOKEN_RE.findall(low)
 
 
+# The tokens of blank-separated chunks seen lately: the same chunks ("Dlvl:1", "HP:12(12)", words
+# of repeated messages) come back in every shard and column, so each is tokenised about once.
+_CHUNK_TOKENS: dict[str, list[str]] = {}
+CHUNK_CACHE = 1 << 16  # entries; the cache is emptied when full
+
+
+def _chunk_tokens(chunk: str) -> list[str]:
+    toks = _CHUNK_TOKENS.get(chunk)
+    if toks is None:
+        if len(_CHUNK_TOKENS) >= CHUNK_CACHE:
+            _CHUNK_TOKENS.clear()
+        toks = _CHUNK_TOKENS[chunk] = tokenize(chunk)
+    return toks
+
+
 def _new_numeric() -> dict[str, Any]:
     return {"count": 0, "nulls": 0, "min": None, "max": None, "sum": 0.0, "sumsq": 0.0}
 
@@ -150,15 +165,20 @@ def _byte_counts_numpy(b: np.ndarray) -> np.ndarray:
     return counts
 
 
+def _byte_histogram(counts: np.ndarray, dtype: np.dtype) -> dict[int, int]:
+    """{value: count} of 1-byte values of ``dtype`` from their counts by byte [256]."""
+    nz = np.nonzero(counts)[0]
+    keys = nz.astype(np.uint8).view(dtype).astype(np.int64) if dtype != np.bool_ else nz
+    return {int(k): int(counts[i]) for k, i in zip(keys, nz)}
+
+
 def _histogram(values: np.ndarray) -> dict[int, int]:
     flat = values.ravel()
     if flat.size == 0:
         return {}
     if flat.dtype.itemsize == 1 and flat.dtype.kind in "biu":
         counts = _byte_counts(values.view(np.uint8) if values.flags.c_contiguous else flat.view(np.uint8))
-        nz = np.nonzero(counts)[0]
-        keys = nz.astype(np.uint8).view(flat.dtype).astype(np.int64) if flat.dtype != np.bool_ else nz
-        return {int(k): int(counts[i]) for k, i in zip(keys, nz)}
+        return _byte_histogram(counts, flat.dtype)
     if flat.dtype.itemsize == 2 and flat.dtype.kind in "iu":
         # bincount over the raw bit patterns: no widening copy of a large grid
         bits = flat.view(np.uint16)
@@ -224,7 +244,7 @@ def _update_text(d: dict, arr: pa.Array) -> None:
                                     minlength=len(distinct))).astype(np.int64)
     toks: dict[str, int] = {}
     for chunk, k in zip(distinct.to_pylist(), per_chunk.tolist()):
-        for tok in tokenize(chunk):
+        for tok in _chunk_tokens(chunk):
             toks[tok] = toks.get(tok, 0) + k
     tc: dict = d["token_counts"]
     for tok, k in toks.items():
@@ -248,6 +268,25 @@ def update_field_stats(d: dict, spec: FieldSpec, values) -> None:
         _update_from_histogram(d, _histogram(arr), nulls)
     else:
         _update_numeric(d, arr, nulls)
+
+
+def update_dense_stats(d: dict, spec: FieldSpec, parts: list[np.ndarray]) -> None:
+    """``update_field_stats`` of the concatenation of ``parts`` (numpy [n_i, ...] of one dense
+    field) without making it where the counts add up exactly: 1-byte integer grids are counted
+    part by part. Other fields are concatenated (their float moments must be summed in one go to
+    come out the same). Numba's kernels run without the GIL, so this may run in a thread."""
+    if len(parts) == 1:
+        update_field_stats(d, spec, parts[0])
+        return
+    dtype = parts[0].dtype
+    if "histogram" in d and dtype.itemsize == 1 and dtype.kind in "biu":
+        counts = np.zeros(256, np.int64)
+        for p in parts:
+            if p.size:
+                counts += _byte_counts(np.ascontiguousarray(p).view(np.uint8))
+        _update_from_histogram(d, _byte_histogram(counts, dtype), 0)
+        return
+    update_field_stats(d, spec, np.concatenate(parts))
 
 
 def merge_field_stats(a: dict, b: dict) -> dict:

@@ -80,5 +80,5 @@ def to_arrow(v, typ: pa.DataType) -> pa.Array:
     if isinstance(v, np.ma.MaskedArray):
         return pa.array(np.ma.getdata(v), typ, mask=np.ma.getmaskarray(v))
     if isinstance(v, pa.Array):
-        return v.cast(typ)
+        return v if v.type == typ else v.cast(typ)
     return pa.array(v, typ)

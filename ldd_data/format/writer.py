@@ -30,7 +30,7 @@ from ..version import __version__
 from . import merge
 from . import statistics as st
 from .chunk_codecs import CODECS, DEFAULT_CODEC
-from .files import WriterError, atomic_write_json, read_json
+from .files import WriterError, atomic_write_json, fsync_dir, read_json
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
 from .recovery import WriterLock, load_stats, remove_empty_staging, remove_orphans, remove_skeleton
 from .schema import (EPISODE_LANGUAGE, CODEC_SINCE, Episode, FieldSpec, Provenance, fields_version,
@@ -468,6 +468,8 @@ class TrajectoryWriter:
         m["commit"] += 1
         m["updated_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         m["created_by"]["last_version"] = __version__
+        if self._pending:  # the renames that put the new shards in place, before the manifest lists them
+            fsync_dir(self.root / SHARDS)
         atomic_write_json(self.root / MANIFEST, m)
         remove_empty_staging(self.root)
         self.manifest, self._stats = m, stats

@@ -7,6 +7,7 @@ reader's caches or threads.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -27,25 +28,59 @@ def _bytes_codec(dtype: np.dtype) -> dict:
     return {"name": "bytes", "configuration": {"endian": "little"}}
 
 
-def write_group(path: Path, attributes: dict) -> None:
+def write_group(path: Path, attributes: dict) -> dict[str, dict]:
+    """A Zarr v3 group at ``path``; returns the checksum of its ``zarr.json`` as ``write_array`` does."""
     path.mkdir(parents=True, exist_ok=True)
-    meta = {"attributes": attributes, "zarr_format": 3, "node_type": "group"}
-    (path / "zarr.json").write_text(json.dumps(meta))
+    text = json.dumps({"attributes": attributes, "zarr_format": 3, "node_type": "group"}).encode()
+    (path / "zarr.json").write_bytes(text)
+    return {"zarr.json": {"sha256": hashlib.sha256(text).hexdigest(), "bytes": len(text)}}
 
 
-def write_array(path: Path, data: np.ndarray, chunk_frames: int, level: int = 3,
-                attributes: dict | None = None, codec: str = DEFAULT_CODEC) -> None:
+def frame_blocks(parts: list[np.ndarray], c: int):
+    """Blocks of ``c`` frames over the concatenation of ``parts`` (all of one dtype and frame shape),
+    without concatenating them: a block inside one part is a view of it, one across parts is joined,
+    and the last block is padded with the fill value (a regular grid stores edge chunks whole)."""
+    held: list[np.ndarray] = []
+    have = 0
+    for p in parts:
+        i = 0
+        if held:  # a block begun in the part before
+            i = min(c - have, len(p))
+            held.append(p[:i])
+            have += i
+            if have < c:
+                continue
+            yield np.concatenate(held)
+            held, have = [], 0
+        while len(p) - i >= c:
+            yield p[i:i + c]
+            i += c
+        if i < len(p):
+            held, have = [p[i:]], len(p) - i
+    if held:
+        p = held[0]
+        held.append(np.full((c - have, *p.shape[1:]), _fill_value(p.dtype), p.dtype))
+        yield np.concatenate(held)
+
+
+def write_array(path: Path, data: np.ndarray | list[np.ndarray], chunk_frames: int, level: int = 3,
+                attributes: dict | None = None, codec: str = DEFAULT_CODEC,
+                sync: bool = True) -> dict[str, dict]:
     """Write ``data`` [n, ...] as a one-shard Zarr v3 array at ``path`` (bytes -> ``codec`` -> crc32c;
-    ``level`` is zstd's, unused by the others)."""
+    ``level`` is zstd's, unused by the others). ``data`` may be a list of arrays [n_i, ...], written as
+    their concatenation (without making it). ``sync``: the shard file is fsynced (its metadata file
+    is not: it is written again by nothing, and small). Returns the checksums of the files written,
+    {path relative to ``path``: {"sha256", "bytes"}}, computed from the bytes written."""
     if codec not in CODECS:
         raise ValueError(f"codec {codec!r}: not one of {', '.join(CODECS)}")
-
-    n = data.shape[0]
+    parts = list(data) if isinstance(data, (list, tuple)) else [data]
+    dtype = parts[0].dtype
+    le = dtype.newbyteorder("<")
+    parts = [np.ascontiguousarray(p, dtype=le) for p in parts]
+    n = sum(p.shape[0] for p in parts)
+    frame_shape = list(parts[0].shape[1:])
     c = max(1, min(chunk_frames, n))
     n_chunks = -(-n // c)
-    dtype = data.dtype
-    le = dtype.newbyteorder("<")
-    data = np.ascontiguousarray(data, dtype=le)
     inner = inner_codec(codec, le, level)
     if codec == "blosc":  # numcodecs' Blosc (c-blosc 1.x) takes the type size from the block's dtype
         shuffle = BLOSC_SHUFFLE[inner["configuration"]["shuffle"]]
@@ -56,26 +91,27 @@ def write_array(path: Path, data: np.ndarray, chunk_frames: int, level: int = 3,
         compressor = LZ4(acceleration=1)
     blobs, index = [], np.empty((n_chunks, 2), "<u8")
     offset = 0
-    for i in range(n_chunks):
-        block = data[i * c:(i + 1) * c]
-        if block.shape[0] < c:  # a regular grid stores edge chunks whole, padded with the fill value
-            pad = np.full((c - block.shape[0], *data.shape[1:]), _fill_value(dtype), le)
-            block = np.concatenate([block, pad])
+    for i, block in enumerate(frame_blocks(parts, c) if n else ()):
         raw = compressor.encode(block)  # numcodecs reads the contiguous buffer directly
-        blob = bytes(raw) + google_crc32c.value(raw).to_bytes(4, "little")
-        blobs.append(blob)
-        index[i] = (offset, len(blob))
-        offset += len(blob)
+        blobs.append(raw)
+        blobs.append(google_crc32c.value(raw).to_bytes(4, "little"))
+        index[i] = (offset, len(raw) + 4)
+        offset += len(raw) + 4
     idx = index.tobytes()
-    blobs.append(idx + google_crc32c.value(idx).to_bytes(4, "little"))
-    shard = path / "c" / "/".join("0" * data.ndim)
+    blobs.append(idx)
+    blobs.append(google_crc32c.value(idx).to_bytes(4, "little"))
+    rel = "c/" + "/".join("0" * (1 + len(frame_shape)))
+    shard = path / rel
     shard.parent.mkdir(parents=True, exist_ok=True)
+    digest = hashlib.sha256()
     with open(shard, "wb") as f:
         for b in blobs:
             f.write(b)
-        f.flush()
-        os.fsync(f.fileno())
-    shape = list(data.shape)
+            digest.update(b)
+        if sync:
+            f.flush()
+            os.fsync(f.fileno())
+    shape = [n, *frame_shape]
     meta = {
         "shape": shape, "data_type": str(dtype) if dtype != np.bool_ else "bool",
         "chunk_grid": {"name": "regular", "configuration": {"chunk_shape": [n_chunks * c, *shape[1:]]}},
@@ -88,4 +124,7 @@ def write_array(path: Path, data: np.ndarray, chunk_frames: int, level: int = 3,
             "index_location": "end"}}],
         "attributes": attributes or {}, "zarr_format": 3, "node_type": "array", "storage_transformers": [],
     }
-    (path / "zarr.json").write_text(json.dumps(meta))
+    text = json.dumps(meta).encode()
+    (path / "zarr.json").write_bytes(text)
+    return {rel: {"sha256": digest.hexdigest(), "bytes": offset + len(idx) + 4},
+            "zarr.json": {"sha256": hashlib.sha256(text).hexdigest(), "bytes": len(text)}}

@@ -10,8 +10,11 @@ from __future__ import annotations
 import hashlib
 import itertools
 import logging
+import queue
+import threading
 import time
 import traceback
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -31,6 +34,7 @@ CONVERTER = "ldd.ttyrec"
 CONVERTER_VERSION = "1"
 LICENCE = "NetHack General Public License"
 BATCH = 1024  # frames decoded, parsed and appended at a time
+AHEAD = 2  # batches a second thread decodes ahead of the one being converted (0: decode in this one)
 STEPS = ("record", "keypress")
 log = logging.getLogger(__name__)
 
@@ -94,8 +98,8 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
         infos: list = []
         geometries: list = []
         # native: the language is read off the whole terminal of a wide game, the grids cropped
-        batches = decode(game.parts, batch_size=BATCH, info_out=infos, geometry_out=geometries, native=True,
-                         screen=screen)
+        batches = decoded_ahead(decode(game.parts, batch_size=BATCH, info_out=infos, geometry_out=geometries,
+                                       native=True, screen=screen), AHEAD)
         first = next(batches, None)  # opens the first part: its format is known from here on
         head = _episode_header(game, key, shas, salt, infos[0] if infos else None)
         head["meta"]["steps"] = steps
@@ -142,6 +146,54 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
                              "frame timestamps (stored as recorded)")]
         log.warning("%s", done["warnings"][0])
     return done
+
+
+def decoded_ahead(batches: Iterator, depth: int) -> Iterator:
+    """``batches`` as they come, produced by a thread of their own up to ``depth`` ahead (0: here):
+    the decoder's kernels and decompression run without the GIL, so decoding the next batches
+    overlaps reading the language off this one and writing it. An error comes after the batches
+    before it, as from ``batches``; when the consumer stops early, the thread stops and closes it."""
+    if depth <= 0:
+        yield from batches
+        return
+    q: queue.Queue = queue.Queue(depth)
+    stop = threading.Event()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for b in batches:
+                if not put((b, None)):
+                    return
+            put((None, None))
+        except BaseException as e:  # noqa: BLE001 - handed to the consumer, raised there
+            put((None, e))
+        finally:
+            close = getattr(batches, "close", None)
+            if close is not None:
+                close()
+
+    thread = threading.Thread(target=produce, name="ttyrec-decode", daemon=True)
+    thread.start()
+    try:
+        while True:
+            b, err = q.get()
+            if err is not None:
+                raise err
+            if b is None:
+                return
+            yield b
+    finally:
+        stop.set()
+        thread.join()
 
 
 class _Clock:

@@ -203,3 +203,109 @@ def decode_texts(buf: np.ndarray, off: np.ndarray) -> list[str]:
     o = off.tolist()
     return [big[a:b] for a, b in itertools.pairwise(o)]
 
+
+
+@njit
+def _blank(b) -> bool:
+    return b == 32 or 9 <= b <= 13  # what bytes.strip() removes
+
+
+@njit
+def _marker_end(row: np.ndarray, s: int) -> int:
+    """End of the window marker '(end)', '(n of m)' or '--More--' starting at ``row[s]``, or -1
+    (screen._WINDOW_END_RE matched at one position)."""
+    w = row.shape[0]
+    if row[s] == 40:  # (
+        if s + 4 < w and row[s + 1] == 101 and row[s + 2] == 110 and row[s + 3] == 100 and row[s + 4] == 41:
+            return s + 5
+        j = s + 1
+        while j < w and 48 <= row[j] <= 57:
+            j += 1
+        if j == s + 1 or j + 4 > w:
+            return -1
+        if row[j] != 32 or row[j + 1] != 111 or row[j + 2] != 102 or row[j + 3] != 32:  # ' of '
+            return -1
+        k = j + 4
+        while k < w and 48 <= row[k] <= 57:
+            k += 1
+        return k + 1 if k > j + 4 and k < w and row[k] == 41 else -1
+    if (row[s] == 45 and s + 8 <= w and row[s + 1] == 45 and row[s + 2] == 77 and row[s + 3] == 111
+            and row[s + 4] == 114 and row[s + 5] == 101 and row[s + 6] == 45 and row[s + 7] == 45):
+        return s + 8
+    return -1
+
+
+@njit
+def window_edges(chars: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """screen.window_edge of each of ``frames`` (indices into screens [T, H, W]): (row, left column)
+    arrays, row -1 where no window is drawn. The same rows are searched in the same order: from the
+    bottom, each row's leftmost marker, which must end the row and have only blanks left of it."""
+    m = frames.shape[0]
+    rows = np.full(m, -1, np.int64)
+    cols = np.zeros(m, np.int64)
+    _, h, w = chars.shape
+    for i in range(m):
+        t = frames[i]
+        for r in range(h - 1, 0, -1):
+            start = -1
+            end = -1
+            for s in range(w):
+                ch = chars[t, r, s]
+                if ch == 40 or ch == 45:  # only '(' or '-' starts a marker
+                    end = _marker_end(chars[t, r], s)
+                    if end >= 0:
+                        start = s
+                        break
+            if start < 0:
+                continue
+            row = chars[t, r]
+            ok = True
+            for c in range(end, w):
+                if not _blank(row[c]):
+                    ok = False
+                    break
+            for c in range(start):
+                if not ok:
+                    break
+                if not _blank(row[c]):
+                    ok = False
+            if ok:
+                rows[i] = r
+                cols[i] = 0 if start == 1 else start
+                break
+    return rows, cols
+
+
+@njit
+def _status_rows_kernel(chars: np.ndarray, words: np.ndarray) -> np.ndarray:
+    t, h, w = chars.shape
+    out = np.full(t, h - 2, np.int64)
+    hp = np.zeros(h, np.bool_)  # whether each row holds 'HP:', as of frame seen[row]
+    seen = np.full(h, -2, np.int64)
+    for i in range(t):
+        for r in range(h - 1, 0, -1):
+            same = seen[r] == i - 1  # read in the frame before (rows above an early find are not)
+            if same:
+                for c in range(words.shape[2]):
+                    if words[i, r, c] != words[i - 1, r, c]:
+                        same = False
+                        break
+            seen[r] = i
+            if not same:
+                hp[r] = False
+                for c in range(w - 2):
+                    if chars[i, r, c] == 72 and chars[i, r, c + 1] == 80 and chars[i, r, c + 2] == 58:
+                        hp[r] = True
+                        break
+            if hp[r]:
+                out[i] = r - 1
+                break
+    return out
+
+
+def status_rows_of(chars: np.ndarray) -> np.ndarray:
+    """screen.status_rows of screens [T, H, W] larger than 24x80: the row above the lowest row
+    (of rows 1..) holding 'HP:', else H - 2. Rows are searched from the bottom, and a row equal to
+    the frame before's is not searched again."""
+    chars = np.ascontiguousarray(chars, np.uint8)
+    return _status_rows_kernel(chars, _words(chars))

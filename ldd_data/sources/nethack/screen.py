@@ -15,7 +15,8 @@ import pyarrow as pa
 
 from ...format.schema import FieldSpec
 from ..tty import COLS, MESSAGE_ROW, ROWS, STATUS_ROW
-from .kernels import SPACE, decode_texts, distinct, message_texts, status_texts, window_candidates
+from .kernels import (SPACE, decode_texts, distinct, message_texts, status_rows_of, status_texts,
+                      window_candidates, window_edges)
 from .status import BOTTOM_KEYS, STAT_FIELDS, parse_distinct, parse_status
 
 __all__ = ["NETHACK_TTY_FIELDS", "STAT_FIELDS", "language_fields", "message_line", "nethack_tty_fields",
@@ -118,9 +119,7 @@ def status_rows(chars: np.ndarray) -> np.ndarray:
     t, h, w = chars.shape
     if (h, w) == (ROWS, COLS):
         return np.full(t, STATUS_ROW, np.int64)
-    hp = ((chars[:, 1:, :-2] == 72) & (chars[:, 1:, 1:-1] == 80) & (chars[:, 1:, 2:] == 58)).any(axis=2)
-    lowest = h - 1 - np.argmax(hp[:, ::-1], axis=1)
-    return np.where(hp.any(axis=1), lowest - 1, h - 2).astype(np.int64)
+    return status_rows_of(np.ascontiguousarray(chars, np.uint8))  # compiled: searched from the bottom
 
 
 def _status_blocks(chars: np.ndarray) -> np.ndarray:
@@ -169,42 +168,53 @@ def language_fields(chars: np.ndarray, arrays: bool = False) -> dict[str, Any]:
     chars = np.ascontiguousarray(chars)
     out: dict[str, Any] = {}
 
-    def per_step(values: list, inv: np.ndarray):
+    def per_step(values: list, inv: np.ndarray, take=None):
         if arrays:
-            return pa.array(values, pa.string()).take(pa.array(inv))
+            return pa.array(values, pa.string()).take(take if take is not None else pa.array(inv))
         return [values[i] for i in inv.tolist()]
 
-    first, inv = distinct(chars[:, MESSAGE_ROW])
-    message = per_step(decode_texts(*message_texts(chars[first, MESSAGE_ROW], SPACE)), inv)
+    first, message_inv = distinct(chars[:, MESSAGE_ROW])
+    messages = decode_texts(*message_texts(chars[first, MESSAGE_ROW], SPACE))
     status = _status_blocks(chars)
     first, inv = distinct(status)
+    take = pa.array(inv) if arrays else None
     blocks = np.ascontiguousarray(status[first])
     buf, off, last = status_texts(blocks, SPACE)
     texts = decode_texts(buf, off)
-    out["status"] = per_step(texts, inv)
+    out["status"] = per_step(texts, inv, take)
     vals, known, hunger, enc, cond, general = parse_distinct(blocks, last, texts, arrays)
+    if arrays:  # one gather of every stat, then a column each
+        vals_t, unknown_t = vals[inv].T.copy(), ~known[inv].T
     for j, k in enumerate(BOTTOM_KEYS):
         if arrays:
-            out[k] = pa.array(vals[inv, j], pa.int64(), mask=~known[inv, j])
+            out[k] = pa.array(vals_t[j], pa.int64(), mask=unknown_t[j])
         else:
             col = [v if ok else None for v, ok in zip(vals[:, j].tolist(), known[:, j].tolist())]
             for i, p in general.items():
                 col[i] = p[k]
             out[k] = [col[i] for i in inv.tolist()]
-    out["hunger"], out["encumbrance"] = per_step(hunger, inv), per_step(enc, inv)
-    out["condition"] = per_step(cond, inv)
-    overlay: list = [None] * n
-    windows = {}  # frame -> the left column of the window over it (few frames have one)
-    for i in np.flatnonzero(window_candidates(chars)).tolist():
-        edge = window_edge(chars[i])
-        if edge is not None:
-            overlay[i] = _overlay(chars[i], edge)
-            windows[i] = edge[1]
-    if windows:  # the message stops where the window starts
-        if arrays:
-            message = message.to_pylist()
-        for i, left in windows.items():
-            message[i] = _message(chars[i, MESSAGE_ROW], left)
-    out["message"] = pa.array(message, pa.string()) if arrays and windows else message
-    out["overlay"] = pa.array(overlay, pa.string()) if arrays else overlay
+    out["hunger"], out["encumbrance"] = per_step(hunger, inv, take), per_step(enc, inv, take)
+    out["condition"] = per_step(cond, inv, take)
+    # Windows: their edges found by a compiled twin of window_edge over the candidate frames; the
+    # text of each distinct window read once. The message stops where the window starts.
+    cand = np.flatnonzero(window_candidates(chars))
+    edge_rows, edge_cols = window_edges(np.ascontiguousarray(chars, np.uint8), cand)
+    has = edge_rows >= 0
+    frames, edge_rows, edge_cols = cand[has].tolist(), edge_rows[has].tolist(), edge_cols[has].tolist()
+    overlays: list = [None]
+    overlay_inv = np.zeros(n, np.int64)
+    if frames:
+        message_inv = message_inv.copy()
+    seen: dict = {}
+    for i, r, col in zip(frames, edge_rows, edge_cols):
+        key = (r, col, chars[i, :r, col:].tobytes())  # all that the window's text is read from
+        j = seen.get(key)
+        if j is None:
+            j = seen[key] = len(overlays)
+            overlays.append(_overlay(chars[i], (r, col)))
+        overlay_inv[i] = j
+        message_inv[i] = len(messages)
+        messages.append(_message(chars[i, MESSAGE_ROW], col))
+    out["message"] = per_step(messages, message_inv)
+    out["overlay"] = per_step(overlays, overlay_inv)
     return {k: out[k] for k in ("message", "status") + STAT_FIELDS + ("overlay",)}
