@@ -110,8 +110,8 @@ def test_table_numbers_are_rliables(runs, tmp_path):
 
 
 def test_points_over_training(runs, tmp_path):
-    """--points N (what the removed pipelines/rl_table.py printed): the IQM [CI] at N evaluations spread from the
-    first to the last any method has; a method not evaluated at one of them has '-' there."""
+    """--points N (what the removed pipelines/rl_table.py printed): the IQM [CI] at N evaluations spread
+    from the first to the last any method has; a method not evaluated at one of them has '-' there."""
     rep = compare(CompareConfig(runs=[str(runs)], out=str(tmp_path / "p"), points=3, reps=300, band_reps=50,
                                 seed=1, plots=False))
     pts = rep["sections"]["rl"]["groups"]["rl"]["eval_win_rate"]["points"]
