@@ -16,7 +16,8 @@ recordings that ship in the nle wheel (read in place). Figures, frames per secon
   ingest_1_worker_one_thread   ingest_1_worker with every helper thread off (no prefetch,
                       convert.AHEAD = 0, shard_write.THREADS = 0): all in one thread, as NLE's decode
   ingest_1_worker_baseline     with --baseline DIR: ingest_1_worker of the code in DIR (another
-                      checkout), timed the same way in a subprocess, in the same rounds
+                      checkout) and of this checkout, each in a fresh subprocess after one untimed
+                      ingest there, in the same rounds (their ratio is the speed-up)
 The headline is time against time for the same files: ingest_1_worker's seconds against NLE's decode
 (target >= 1.5). Frames/s ratios are printed too, but the engines count frames differently on NLE's
 own v2/v3 files (NLE: one frame per keypress; ours: one per terminal-output record, more of them).
@@ -36,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+ROOT = Path(__file__).resolve().parents[1]
 NLE_TESTS = Path(__import__("nle").__file__).parent / "tests"
 PUBLIC = sorted(NLE_TESTS.glob("20*.ttyrec.bz2"))
 
@@ -139,7 +141,7 @@ def main():
     shutil.rmtree(warm, ignore_errors=True)
     # Rounds interleave every measurement and each keeps its best round, so load from other
     # processes on the machine skews no side more than another.
-    t_nle = t_dec = t_base = float("inf")
+    t_nle = t_dec = t_base = t_here = float("inf")
     cpu = {"nle": float("inf"), 1: float("inf"), "1-one-thread": float("inf")}
     runs: dict = {}
     for _ in range(max(1, args.repeat)):
@@ -159,8 +161,9 @@ def main():
             assert s["failed"] == 0, [e for e in r["sources"] if e["status"] == "failed"]
             if workers not in runs or s["seconds"] < runs[workers]["seconds"]:
                 runs[workers] = s
-        if args.baseline:
+        if args.baseline:  # both checkouts the same way: a fresh process each, one warm-up ingest
             t_base = min(t_base, baseline_seconds(args.baseline, [corpus] + PUBLIC, out / "ds-baseline"))
+            t_here = min(t_here, baseline_seconds(str(ROOT), [corpus] + PUBLIC, out / "ds-here"))
     res = {
         "files": len(files), "frames_nle": n_nle, "frames_ours": n_dec,
         "nle_decode_fps": n_nle / t_nle, "ours_decode_fps": n_dec / t_dec,
@@ -187,8 +190,9 @@ def main():
     res["time_ratio_ingest_1_one_thread_vs_nle_decode"] = t_nle / runs["1-one-thread"]["seconds"]
     if args.baseline:
         res["ingest_1_worker_baseline_seconds"] = t_base
+        res["ingest_1_worker_subprocess_seconds"] = t_here
         res["time_ratio_ingest_1_baseline_vs_nle_decode"] = t_nle / t_base
-        res["speedup_ingest_1_vs_baseline"] = t_base / runs[1]["seconds"]
+        res["speedup_ingest_1_vs_baseline"] = t_base / t_here
     print(f"frames: NLE {n_nle} (it drops each file's last record), ours {n_dec}")
     for k in ("nle_decode_fps", "ours_decode_fps", "ingest_1_worker_fps", "ingest_2_workers_fps",
               "ingest_1_worker_one_thread_fps"):
@@ -204,9 +208,9 @@ def main():
           f"{cpu['nle']:.3f} s, ingest 1 worker {cpu[1]:.3f} s (one thread: {cpu['1-one-thread']:.3f} s), "
           f"ratio {res['cpu_ratio_ingest_1_vs_nle_decode']:.2f}")
     if args.baseline:
-        print(f"baseline ({args.baseline}): ingest 1 worker {t_base:.3f} s, time ratio "
-              f"{res['time_ratio_ingest_1_baseline_vs_nle_decode']:.2f}; this code is "
-              f"{res['speedup_ingest_1_vs_baseline']:.2f}x as fast")
+        print(f"baseline ({args.baseline}): ingest 1 worker {t_base:.3f} s (time ratio "
+              f"{res['time_ratio_ingest_1_baseline_vs_nle_decode']:.2f}), this checkout timed the same way "
+              f"{t_here:.3f} s: {res['speedup_ingest_1_vs_baseline']:.2f}x as fast")
     print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in res.items()}))
 
 

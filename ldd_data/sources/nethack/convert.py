@@ -34,7 +34,7 @@ CONVERTER = "ldd.ttyrec"
 CONVERTER_VERSION = "1"
 LICENCE = "NetHack General Public License"
 BATCH = 1024  # frames decoded, parsed and appended at a time
-AHEAD = 2  # batches a second thread decodes ahead of the one being converted (0: decode in this one)
+AHEAD = 3  # batches a second thread decodes and reads ahead of the one being written (0: all in this one)
 STEPS = ("record", "keypress")
 log = logging.getLogger(__name__)
 
@@ -98,8 +98,9 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
         infos: list = []
         geometries: list = []
         # native: the language is read off the whole terminal of a wide game, the grids cropped
-        batches = decoded_ahead(decode(game.parts, batch_size=BATCH, info_out=infos, geometry_out=geometries,
-                                       native=True, screen=screen), AHEAD)
+        batches = decode(game.parts, batch_size=BATCH, info_out=infos, geometry_out=geometries, native=True,
+                         screen=screen)
+        batches = decoded_ahead(_with_steps(batches, infos, game.parts[0], steps), AHEAD)
         first = next(batches, None)  # opens the first part: its format is known from here on
         head = _episode_header(game, key, shas, salt, infos[0] if infos else None)
         head["meta"]["steps"] = steps
@@ -111,17 +112,9 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
             h = w.begin_episode("ttyrec", split, task="play NetHack",
                                 provenance=Provenance(rel[0], key, CONVERTER, CONVERTER_VERSION, LICENCE),
                                 metadata=head["meta"])
-            last_score = None
             clock = _Clock()
-            for batch in itertools.chain([first] if first is not None else [], batches):
+            for batch, rows in itertools.chain([first] if first is not None else [], batches):
                 clock.check(batch.timestamp)
-                if steps == "keypress":
-                    rows, last_score = _keypress_steps(batch, last_score)
-                else:
-                    rows = _steps(batch, head["version"], last_score)
-                    if len(batch.score):
-                        logged = batch.score[batch.score >= 0]
-                        last_score = int(logged[-1]) if len(logged) else last_score
                 if len(rows["timestamp"]):
                     h.append(rows)
                 frames += len(rows["timestamp"])
@@ -146,6 +139,27 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
                              "frame timestamps (stored as recorded)")]
         log.warning("%s", done["warnings"][0])
     return done
+
+
+def _with_steps(batches: Iterator, infos: list, first_part, steps: str) -> Iterator[tuple]:
+    """(batch, its steps for the writer) for each decoded batch: the language read and the
+    columns made where the batch is decoded (``decoded_ahead``'s thread). The steps of a v1 file
+    asked for keypresses are None: convert_game refuses it before it reads them."""
+    version = last_score = None
+    for batch in batches:
+        if version is None:  # the decoder has opened the first part: its TtyrecInfo is in infos
+            version = (infos[0] if infos else detect(first_part)).version
+        if steps == "keypress":
+            if version < 2:
+                yield batch, None
+                return
+            rows, last_score = _keypress_steps(batch, last_score)
+        else:
+            rows = _steps(batch, version, last_score)
+            if len(batch.score):
+                logged = batch.score[batch.score >= 0]
+                last_score = int(logged[-1]) if len(logged) else last_score
+        yield batch, rows
 
 
 def decoded_ahead(batches: Iterator, depth: int) -> Iterator:
