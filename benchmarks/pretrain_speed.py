@@ -2,6 +2,7 @@
 upstream design's head, and ours with torch.compile, channels-last and bfloat16 autocast, each on/off.
 
     python benchmarks/pretrain_speed.py [--dataset DIR] [--batch-size 4] [--seq-len 8] [--rounds 3]
+                                        [--compile-timeout 300] [--no-compile]
 
 Every variant trains from the same initial weights on the same batches (real NLE games: recorded
 and ingested into a temporary dataset unless --dataset is given), one training step (forward,
@@ -10,6 +11,13 @@ alike. ``upstream`` is our encoder with the upstream LDD dynamics head, ``Linear
 on a 512-d projection of the representation (252M parameters). A variant is *correct* when its loss
 on the first batch matches the plain float32 model's (within 2% for bfloat16, 1e-4 otherwise) and
 *as accurate* when its held-out-batch cell accuracy after the timed steps is within 0.002 of plain.
+
+torch.compile runs in a child process of its own with a time limit (``--compile-timeout``): its
+compilation can take many minutes on a loaded CPU, or never end. The child times the plain model
+and the compiled one in interleaved rounds of its own (same weights, same batches), so its ratio is
+measured within one process; the compile time (the first training step, and the first evaluation,
+which compiles an inference graph) is reported apart from the steady-state frames/s. A child that
+runs out of time is killed and the variant reads "did not finish in N s".
 Last line: one JSON object.
 """
 from __future__ import annotations
@@ -17,7 +25,10 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import os
+import signal
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -110,6 +121,63 @@ def score(model, batch, target, autocast: bool) -> dict:
     return {"loss": float(t["loss"]), "cell_acc": float(t["cell_acc"]), "copy_acc": float(t["copy_acc"])}
 
 
+def compile_child(args) -> dict:
+    """The torch.compile variant, timed against the plain model in this process (see the docstring)."""
+    import torch._inductor.config as inductor
+    from ldd_train.models import DynamicsModel
+    from ldd_train.optimisation import make_optimizer
+    inductor.compile_threads = 1  # no pool of compile workers on a small, shared machine
+    encoder, target, infos, data, held = batches(args.dataset, args)
+    torch.manual_seed(0)
+    plain = DynamicsModel(encoder, infos, target)
+    model = copy.deepcopy(plain)
+    run = torch.compile(model)
+    out = {}
+    t = time.perf_counter()
+    train_steps(run, make_optimizer(model, 0.0, 0.0), data[:1], target, False)  # lr 0: weights unchanged
+    out["compile_s"] = round(time.perf_counter() - t, 2)
+    t = time.perf_counter()
+    out["first_loss"] = score(run, data[0], target, False)["loss"]
+    out["eval_compile_s"] = round(time.perf_counter() - t, 2)
+    out["plain_first_loss"] = score(plain, data[0], target, False)["loss"]
+    opts = {"plain": (plain, make_optimizer(plain, 3e-4, 0.0)),
+            "compiled": (run, make_optimizer(model, 3e-4, 0.0))}
+    rates: dict[str, list[float]] = {n: [] for n in opts}
+    for _ in range(args.rounds):
+        for name, (m, opt) in opts.items():
+            dt, frames = train_steps(m, opt, data, target, False)
+            rates[name].append(frames / dt)
+    out["frames_per_s"] = round(statistics.median(rates["compiled"]), 2)
+    out["plain_frames_per_s"] = round(statistics.median(rates["plain"]), 2)
+    out["ratio_to_ours"] = round(out["frames_per_s"] / out["plain_frames_per_s"], 3)
+    out["held_out_batch"] = score(run, held, target, False)
+    out["plain_held_out_batch"] = score(plain, held, target, False)
+    return out
+
+
+def run_compile_child(args, path: str) -> dict:
+    """compile_child in a subprocess, killed after args.compile_timeout seconds."""
+    cmd = [sys.executable, __file__, "--compile-child", "--dataset", path,
+           "--batch-size", str(args.batch_size), "--seq-len", str(args.seq_len), "--steps", str(args.steps),
+           "--rounds", str(args.rounds), "--threads", str(args.threads)]
+    t = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        stdout, stderr = proc.communicate(timeout=args.compile_timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)  # the child and any compile workers it started
+        proc.communicate()
+        return {"error": f"did not finish in {args.compile_timeout} s (compiling, then "
+                         f"{args.rounds} rounds of {args.steps} steps)"}
+    if proc.returncode != 0:  # no compiler, or inductor refuses the model: say so, go on
+        last = (stderr.strip().splitlines() or ["no output"])[-1]
+        return {"error": f"exit {proc.returncode}: {last[:200]}"}
+    out = json.loads(stdout.strip().splitlines()[-1])
+    out["child_s"] = round(time.perf_counter() - t, 1)
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", default="", help="a NetHack dataset (default: record and ingest --games)")
@@ -121,18 +189,23 @@ def main():
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--no-upstream", action="store_true", help="skip the 252M-parameter upstream head")
     ap.add_argument("--no-compile", action="store_true", help="skip torch.compile (needs a C++ compiler)")
+    ap.add_argument("--compile-timeout", type=int, default=300,
+                    help="seconds the torch.compile child may take in all (compiling and its rounds)")
+    ap.add_argument("--compile-child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.compile_child:
+        print(json.dumps(compile_child(args)))
+        return
     from ldd_train.models import DynamicsModel
     from ldd_train.optimisation import make_optimizer
-    encoder, target, infos, data, held = batches(dataset(args), args)
+    path = dataset(args)
+    encoder, target, infos, data, held = batches(path, args)
     torch.manual_seed(0)
     plain = DynamicsModel(encoder, infos, target)
     first = score(plain, data[0], target, False)
     variants = {"ours": {}, "ours+channels_last": {"channels_last": True},
                 "ours+bf16_autocast": {"autocast": True}}
-    if not args.no_compile:
-        variants["ours+compile"] = {"compile": True}
     if not args.no_upstream:
         variants["upstream_head"] = {"upstream": True}
     runs, report = {}, {}
@@ -141,15 +214,6 @@ def main():
         if opts.get("channels_last"):
             model = model.to(memory_format=torch.channels_last)
         run = model
-        if opts.get("compile"):
-            try:
-                run = torch.compile(model)
-                t = time.perf_counter()
-                train_steps(run, make_optimizer(model, 0.0, 0.0), data[:1], target, False)
-                report.setdefault(name, {})["compile_s"] = round(time.perf_counter() - t, 1)
-            except Exception as e:  # no compiler, or inductor refuses the model: say so, go on
-                report[name] = {"error": f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"}
-                continue
         runs[name] = (model, run, make_optimizer(model, 3e-4, 0.0), opts)
         first_loss = score(run, data[0], target, opts.get("autocast", False))["loss"]
         report.setdefault(name, {})["first_loss"] = first_loss
@@ -173,8 +237,24 @@ def main():
         if name != "upstream_head":
             report[name]["as_accurate"] = report[name]["held_out_batch"]["cell_acc"] >= plain_acc - 0.002
     good = [n for n in runs if n != "upstream_head" and report[n]["correct"] and report[n]["as_accurate"]]
-    fastest = max(good, key=lambda n: report[n]["frames_per_s"])
+    if not args.no_compile:  # after the others: its child has the machine to itself
+        print(f"ours+compile: a child process, at most {args.compile_timeout} s ...", flush=True)
+        c = report["ours+compile"] = run_compile_child(args, path)
+        if "error" not in c:
+            tol = 1e-4 * max(1.0, abs(c["plain_first_loss"]))
+            c["correct"] = abs(c["first_loss"] - c["plain_first_loss"]) <= tol
+            c["as_accurate"] = (c["held_out_batch"]["cell_acc"]
+                                >= c["plain_held_out_batch"]["cell_acc"] - 0.002)
+            print(f"ours+compile: compile {c['compile_s']} s (+ {c['eval_compile_s']} s for evaluation), "
+                  f"then {c['frames_per_s']} frames/s against {c['plain_frames_per_s']} plain in the same "
+                  f"process (ratio {c['ratio_to_ours']})", flush=True)
+            if c["correct"] and c["as_accurate"]:
+                good.append("ours+compile")  # its ratio is to the plain model timed beside it
+        else:
+            print(f"ours+compile: {c['error']}", flush=True)
+    fastest = max(good, key=lambda n: report[n]["ratio_to_ours"])
     params = {n: sum(p.numel() for p in m.parameters()) for n, (m, _, _, _) in runs.items()}
+    params["ours+compile"] = params["ours"]
     for name in report:
         print(f"{name:20s} {json.dumps(report[name])}")
     print(json.dumps({"benchmark": "pretrain_speed", "batch_size": args.batch_size, "seq_len": args.seq_len,
