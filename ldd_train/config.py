@@ -49,7 +49,10 @@ class PretrainConfig:
                             "paper's SIR sizes); the same as --model-args size=NAME", default="")
     model_args: dict = _help("encoder settings, KEY=VALUE (JSON values), e.g. hidden=128",
                              default_factory=dict)
-    head_args: dict = _help("dynamics decoder settings, KEY=VALUE (hidden, coarse, stride)",
+    head_args: dict = _help("dynamics decoder settings, KEY=VALUE (hidden, coarse, stride; "
+                            "decoder=gate|copy: "
+                            "the keep/change gate, nethack's default, or the copy prior; keep: the "
+                            "gate's initial keep probability, 0.99)",
                             default_factory=dict)
     target: str = _help("field to predict at the next step (default: tty_chars, else the first grid of ids, "
                         "else 'observation')", default="")

@@ -10,12 +10,12 @@ import torch.distributed as dist
 from .data import WindowStream
 from .models import DynamicsModel
 from .objectives import dynamics_terms, valid_transitions
-from .objectives.dynamics import accuracies
+from .objectives.dynamics import accuracies, counted_cells
 
 # the sums behind a summary besides the tallies: the loss weighted by cells, frames and seconds
 BASE_SUMS = ("loss_sum", "cells", "right", "copy_right", "changed", "changed_right", "kept", "kept_right",
              "frames", "data_s", "total_s")
-REGION_TALLIES = ("cells", "right", "copy_right", "changed", "changed_right")
+REGION_TALLIES = ("cells", "right", "copy_right", "changed", "changed_right", "nll")
 
 
 def new_sums(regions=()) -> dict[str, float]:
@@ -40,6 +40,11 @@ def batch_terms(model, batch: dict, target: str, inputs: tuple[str, ...], loss_s
     nxt, prev = batch[target][:, 1:], batch[target][:, :-1]
     if loss_steps:
         nxt, prev, valid = nxt[:, -loss_steps:], prev[:, -loss_steps:], valid[:, -loss_steps:]
+    if model.training and getattr(getattr(model, "module", model), "scores_sparsely", False):
+        # the gated decoder scores each cell without every cell's logits (same loss, faster)
+        counted = counted_cells(nxt, valid, ignore)
+        scored, _ = model(obs, None, done, last=loss_steps, target=nxt, counted=counted)
+        return dynamics_terms(None, nxt, prev, valid, ignore_index=ignore, regions=regions, scored=scored)
     logits, _ = model(obs, None, done, last=loss_steps)
     return dynamics_terms(logits, nxt, prev, valid, ignore_index=ignore, regions=regions)
 

@@ -47,7 +47,7 @@ HELD_OUT_PREFIXES = ("dev", "val", "eval", "test")
 RESUMABLE_CHANGES = {"steps", "eval_every", "checkpoint_every", "log_every", "progress", "threads",
                      "prefetch", "device", "keep_checkpoints", "select"}
 REGION_COLUMNS = [f"{r}_{a}" for r in ("map", "message", "status")
-                  for a in ("acc", "copy_acc", "changed_acc")]
+                  for a in ("acc", "copy_acc", "changed_acc", "loss")]
 METRIC_COLUMNS = ["loss", "cell_acc", "changed_acc", "kept_acc", "copy_acc", *REGION_COLUMNS, "cells",
                   "changed", "lr", "frames_per_s", "data_wait_frac", "elapsed_s"]
 
@@ -216,6 +216,18 @@ def distributed() -> tuple[int, int]:
     return (dist.get_rank(), dist.get_world_size()) if world > 1 else (0, 1)
 
 
+def metric_columns(run: RunDir, resume: bool) -> list[str]:
+    """The columns of this run's metrics.csv: a resumed run keeps its file's where they are a subset
+    of this version's (a run from before the region losses has no ``*_loss`` columns)."""
+    f = run.path / "metrics.csv"
+    if resume and f.is_file():
+        with open(f, newline="") as fh:
+            head = fh.readline().strip().split(",")[2:]
+        if set(head) <= set(METRIC_COLUMNS):
+            return head
+    return METRIC_COLUMNS
+
+
 def resolve_config(cfg: PretrainConfig, changed: set[str], resume: bool
                    ) -> tuple[PretrainConfig, RunDir, int | None]:
     name = Path(cfg.dataset.rstrip("/")).name or "dataset"
@@ -312,7 +324,7 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
                         "episode_text": episode_text,
                         "train": selection_summary(train_sel), "eval": selection_summary(eval_sel)},
             "world_size": world}, train_sel, eval_sel)
-        metrics = open_metrics(run, METRIC_COLUMNS, start, resume)
+        metrics = open_metrics(run, metric_columns(run, resume), start, resume)
     if start is not None and rank == 0:
         log.info("resuming %s from step %d", run.path, start)
 

@@ -31,10 +31,8 @@ class CellDecoder(nn.Module):
         # training starts from the copy-last-frame baseline and spends itself on what changes.
         self.copy_gain = nn.Parameter(torch.full((classes,), math.log(classes) + 2.0)) if copy_prior else None
 
-    def forward(self, rep: torch.Tensor, cells: torch.Tensor | None,
-                current: torch.Tensor | None = None) -> torch.Tensor:
-        """rep [N, D], cells [N, F, *grid], current ids [N, *grid, depth] (-1 = unknown) ->
-        logits [N, *grid, depth, classes] (classes last: no transposed copy of the largest tensor)."""
+    def features(self, rep: torch.Tensor, cells: torch.Tensor | None) -> torch.Tensor:
+        """The input of ``mlp`` at each cell: [N, *grid, F + coarse]."""
         N = rep.shape[0]
         coarse = self.from_rep(rep).view(N, self.coarse, *self.coarse_shape)
         coarse = F.interpolate(coarse, size=self.grid, mode="nearest")
@@ -43,8 +41,14 @@ class CellDecoder(nn.Module):
             gamma, beta = self.film(rep).chunk(2, -1)
             shape = (N, -1) + (1,) * len(self.grid)
             parts.insert(0, F.relu(cells * (1 + gamma.view(shape)) + beta.view(shape)))
-        z = torch.cat(parts, 1).movedim(1, -1)                               # [N, *grid, F + coarse]
-        logits = self.mlp(z).view(N, *self.grid, self.depth, self.classes)
+        return torch.cat(parts, 1).movedim(1, -1)
+
+    def forward(self, rep: torch.Tensor, cells: torch.Tensor | None,
+                current: torch.Tensor | None = None) -> torch.Tensor:
+        """rep [N, D], cells [N, F, *grid], current ids [N, *grid, depth] (-1 = unknown) ->
+        logits [N, *grid, depth, classes] (classes last: no transposed copy of the largest tensor)."""
+        N = rep.shape[0]
+        logits = self.mlp(self.features(rep, cells)).view(N, *self.grid, self.depth, self.classes)
         if current is not None and self.copy_gain is not None:
             known = (current >= 0) & (current < self.classes)
             idx = current.clamp(0, self.classes - 1).long().unsqueeze(-1)

@@ -22,6 +22,9 @@ COLOR_CLASSES = 64   # NLE colours 0..15, +8 bright, +16 reverse; int8 values cl
 
 class NetHackEncoder(Encoder):
     name = "nethack"
+    # the dynamics decoder it gets by default (models/dynamics.py): a per-cell keep/change gate, which
+    # learns the map's changes (the hero's and the pet's old squares) that the copy bonus never left
+    decoder = "gate"
 
     def __init__(self, fields: dict[str, FieldInfo], emb: int = 32, hidden: int = 256, crop: int = 9,
                  channels: int = 32, text_emb: int = 32, text_hidden: int = 64, recurrent: bool = True,

@@ -208,11 +208,17 @@ def test_nethack_beats_copying_on_held_out_games(tmp_path):
     assert ev["cell_acc"] > ev["copy_acc"], ev
     assert ev["changed_acc"] > 0.1, ev
     # against its prior (copying, and a cleared message row), the untrained model's scores at step 0:
-    # on held-out games the loss falls well below it and no accuracy is lost (at this size and 120
-    # steps the arg-max predictions do not yet move past the prior: measured, see docs/training.md)
+    # on held-out games the loss falls well below it and no accuracy is lost
     prior = next(r for r in read_metrics(tmp_path / "run") if r["split"] == "eval" and r["step"] == 0)
     assert prior["map_acc"] == pytest.approx(prior["map_copy_acc"]), prior
     assert ev["loss"] < 0.5 * prior["loss"], (ev, prior)
+    # the map rows, where the game's dynamics are: the keep/change gate learns which cells change
+    # there (the hero's and the pet's old squares), so the map-row loss falls below a third of the
+    # copying prior's (measured 0.0049 vs 0.0156), below what any context-free guess can score (0.0108,
+    # about 2/3 of the prior's: the best change rate and new-id distribution, fitted to 12 walking
+    # games). Its arg-max leaves copying on the map only later (at this size 0 changed map cells right
+    # at 120 steps, 0.046 at 300: docs/training.md), so that is not asserted here.
+    assert ev["map_loss"] < 0.4 * prior["map_loss"], (ev, prior)
     # training keeps what the prior gets right (within 0.1% of the cells: at this size a few cells of
     # the held-out games flip either way between runs; 1e-4 failed by 1e-6 on a loaded machine)
     assert ev["cell_acc"] >= prior["cell_acc"] - 1e-3, (ev, prior)

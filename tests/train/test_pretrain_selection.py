@@ -50,14 +50,19 @@ def test_schedule_warms_up_then_decays_to_the_final_fraction():
 
 def test_weight_decay_spares_biases_embeddings_and_the_copy_prior():
     fields = {"tty_chars": FieldInfo("grid", "uint8", (24, 80), classes=256)}
-    model = DynamicsModel("nethack", fields, "tty_chars", {"hidden": 32, "channels": 8}, {"hidden": 16})
-    decayed, kept = (set(map(id, g["params"])) for g in parameter_groups(model, 0.1))
-    names = {id(p): n for n, p in model.named_parameters()}
-    assert not decayed & kept and len(decayed | kept) == len(names)
-    assert id(model.dynamics.copy_gain) in kept
-    assert id(model.encoder.char_emb.weight) in kept
-    assert id(model.encoder.screen_conv.weight) in decayed and id(model.encoder.screen_conv.bias) in kept
-    assert id(model.dynamics.mlp[0].weight) in decayed
+    for decoder in ("copy", "gate"):
+        model = DynamicsModel("nethack", fields, "tty_chars", {"hidden": 32, "channels": 8},
+                              {"hidden": 16, "decoder": decoder})
+        decayed, kept = (set(map(id, g["params"])) for g in parameter_groups(model, 0.1))
+        names = {id(p): n for n, p in model.named_parameters()}
+        assert not decayed & kept and len(decayed | kept) == len(names)
+        assert id(model.encoder.char_emb.weight) in kept
+        assert id(model.encoder.screen_conv.weight) in decayed and id(model.encoder.screen_conv.bias) in kept
+        if decoder == "copy":
+            assert id(model.dynamics.copy_gain) in kept and id(model.dynamics.mlp[0].weight) in decayed
+        else:   # the keep gate's bias (its "keep" prior) is not decayed
+            assert id(model.dynamics.keep.bias) in kept and id(model.dynamics.keep.weight) in decayed
+            assert id(model.dynamics.base.mlp[0].weight) in decayed
 
 
 def test_region_scores_count_the_rows_they_name():
@@ -232,3 +237,41 @@ def test_ablation_table_means_over_seeds(tmp_path):
     rows = json.loads(out[-1])["rows"]
     assert set(rows) == {"full", "no-msg"} and rows["full"]["map_acc"]["mean"] == pytest.approx(0.992)
     assert rows["full"]["steps"] == 80 and rows["full"]["frames_per_s"] == 10.0
+
+
+def test_the_gate_scores_sparsely_as_its_dense_log_probabilities():
+    """The gated decoder's training path (z only where a cell changes or leans to a change) gives the
+    loss, gradients and arg-max of its dense log-probabilities, which are normalised; a spec without a
+    decoder (a file from before the gate) builds the copy decoder."""
+    from ldd_train.models.dynamics import GatedCellDecoder
+    from ldd_train.objectives.dynamics import counted_cells
+    torch.manual_seed(0)
+    fields = {"tty_chars": FieldInfo("grid", "uint8", (24, 80), classes=256),
+              "tty_cursor": FieldInfo("scalar", "uint8", (2,))}
+    model = DynamicsModel("nethack", fields, "tty_chars", {"hidden": 32, "channels": 8}, {"hidden": 16})
+    assert isinstance(model.dynamics, GatedCellDecoder) and model.spec()["head"]["decoder"] == "gate"
+    with torch.no_grad():   # some cells lean to a change, so both branches are met
+        model.dynamics.keep.bias.fill_(0.3)
+        model.dynamics.keep.weight.normal_(0, 0.5)
+    obs = {"tty_chars": torch.randint(30, 60, (2, 3, 24, 80)).to(torch.uint8),
+           "tty_cursor": torch.randint(0, 20, (2, 3, 2))}
+    nxt = obs["tty_chars"].clone()
+    flip = torch.rand(nxt.shape) < 0.2
+    nxt[flip] = torch.randint(30, 60, (int(flip.sum()),)).to(torch.uint8)
+    valid = torch.ones(2, 3, dtype=torch.bool)
+    valid[1, 2] = False
+    logits, _ = model(obs)
+    assert torch.allclose(logits.exp().sum(-1), torch.ones(()), atol=1e-5)
+    dense = dynamics_terms(logits, nxt, obs["tty_chars"], valid)
+    dense["loss"].backward()
+    grads = [p.grad.clone() for p in model.parameters()]
+    model.zero_grad()
+    scored, _ = model(obs, target=nxt, counted=counted_cells(nxt, valid))
+    sparse = dynamics_terms(None, nxt, obs["tty_chars"], valid, scored=scored)
+    sparse["loss"].backward()
+    assert float(sparse["loss"].detach()) == pytest.approx(float(dense["loss"].detach()), rel=1e-5)
+    assert 0 < float(dense["changed_right"]) and float(sparse["right"]) == float(dense["right"])
+    assert float(sparse["changed_right"]) == float(dense["changed_right"])
+    assert all(torch.allclose(a, p.grad, atol=1e-6) for a, p in zip(grads, model.parameters()))
+    old = {**model.spec(), "head": {"hidden": 16}}
+    assert type(DynamicsModel.from_spec(old).dynamics).__name__ == "CellDecoder"
