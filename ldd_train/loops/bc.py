@@ -5,9 +5,10 @@
 the end (greedy and sampled win rates in ``eval.json``), and takes the environment's action count.
 
 Reads top to bottom: the dataset (with its label set), the held-out episodes (pretraining's rule),
-random windows from the stream, the agent (recurrent, from a zero state at each window's start), the
-loop (logits at each step -> cross-entropy on the steps whose action is known -> AdamW), held-out
-action accuracy, checkpoints (resume exactly with ``--resume``), and at the end ``agent.pt``.
+random windows from the stream, the agent (recurrent, from a zero state at each window's start; its
+policy layer starts from the training actions' log-frequencies, see ``start_policy``), the loop
+(logits at each step -> cross-entropy on the steps whose action is known -> AdamW), held-out action
+accuracy, checkpoints (resume exactly with ``--resume``), and at the end ``agent.pt``.
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ from .configs import BcConfig
 from .harness import (action_row, action_sums, add_action_terms, due, open_metrics, optimise,
                       progress_bar, resolve_run, resume_from, save_checkpoint, selection_summary,
                       training_device, write_run_files)
-from .idm import dataset_actions, input_fields
+from .idm import dataset_actions, input_fields, majority_action
 from .pretrain import episode_sets, field_infos, stream_selection
 
 log = logging.getLogger(__name__)
@@ -39,6 +40,7 @@ RESUMABLE_CHANGES = {"steps", "checkpoint_every", "log_every", "progress", "thre
                      "keep_checkpoints", "env_episodes"}
 METRIC_COLUMNS = ["loss", "acc", "count", "frames_per_s", "elapsed_s"]
 ACTION_COLUMNS = ("action", "action_confidence")
+PRIOR_EPISODES = 5000   # training episodes whose actions set the policy's starting bias
 
 
 def time_major(batch: dict[str, torch.Tensor], names) -> dict[str, torch.Tensor]:
@@ -51,6 +53,27 @@ def clone_terms(agent: Agent, batch: dict[str, torch.Tensor], min_confidence: fl
     out = agent(time_major(batch, agent.inputs), None, batch["done"].transpose(0, 1))
     action, valid = step_targets(batch, min_confidence)
     return action_terms(out.logits, action.transpose(0, 1), valid.transpose(0, 1))
+
+
+def start_policy(agent: Agent, counts: dict[int, int]) -> list[float]:
+    """Set the policy layer for cloning: default-scale weights (not RL's near-uniform 0.01 start) and the
+    bias at the log-frequency of each training action (add-one smoothed); returns those frequencies.
+
+    Why: from a uniform start the first thing the loss can lower is the action marginal (a game's expert
+    never waits, say: ln 5 -> ln 4), and Adam reached it fastest by driving the recurrent core into
+    saturation, a constant ``rep`` of +-1 with no gradient left to the encoder. On RTFM s1 the clone then
+    stayed at ln 4 and chance accuracy however long it ran. With the marginal already in the bias there
+    is nothing to gain that way, and the core stays responsive."""
+    n = agent.n_actions
+    freq = torch.ones(n, dtype=torch.float64)
+    for a, c in counts.items():
+        if 0 <= a < n:
+            freq[a] += c
+    freq /= freq.sum()
+    with torch.no_grad():
+        agent.policy.fc.reset_parameters()
+        agent.policy.fc.bias.copy_(freq.log().to(agent.policy.fc.bias.dtype))
+    return [round(float(f), 6) for f in freq]
 
 
 def play(agent: Agent, vocabs, cfg: BcConfig) -> dict[str, Any]:
@@ -99,6 +122,8 @@ def train_bc(cfg: BcConfig, resume: bool = False, changed: set[str] | None = Non
     infos = {n: f for n, f in field_infos(train, episode_text).items() if n not in ACTION_COLUMNS}
     torch.manual_seed(cfg.seed)
     agent = Agent.for_fields(infos, n_actions, encoder, cfg.model_args).to(device)
+    _, counts = majority_action(ds, train_sel["episodes"][:PRIOR_EPISODES])
+    prior = start_policy(agent, counts)
     opt = torch.optim.AdamW(agent.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, acc = 0, action_sums()
     if start is not None:
@@ -108,11 +133,12 @@ def train_bc(cfg: BcConfig, resume: bool = False, changed: set[str] | None = Non
         "config": to_dict(cfg), "agent": agent.spec(),
         "parameters": sum(p.numel() for p in agent.parameters()),
         "dataset": {"source": source, "name": ds.name, "fields": step_fields, "episode_text": episode_text,
-                    "labels": labels_info, "train": selection_summary(train_sel),
+                    "labels": labels_info, "action_prior": prior, "train": selection_summary(train_sel),
                     "eval": selection_summary(eval_sel)}}, train_sel, eval_sel)
     metrics = open_metrics(run, METRIC_COLUMNS, start, resume)
     bar = progress_bar(cfg, step, "bc")
     it, t0 = iter(train), time.perf_counter()
+    t_row = t0
     while step < cfg.steps:
         batch = {k: v.to(device) for k, v in next(it).items()}
         terms = clone_terms(agent, batch, cfg.min_confidence)
@@ -120,7 +146,9 @@ def train_bc(cfg: BcConfig, resume: bool = False, changed: set[str] | None = Non
         step += 1
         add_action_terms(acc, terms, batch["mask"].sum())
         if due(step, cfg.log_every, cfg.steps):
-            row = action_row(acc, time.perf_counter() - t0)
+            now = time.perf_counter()
+            row = action_row(acc, now - t0, now - t_row)
+            t_row = now
             metrics.log(step, "train", row)
             bar.set_postfix(loss=f"{row['loss']:.3f}", acc=f"{row['acc']:.3f}")
             acc = action_sums()

@@ -143,8 +143,10 @@ def add_action_terms(acc: dict, terms: dict[str, torch.Tensor], frames: torch.Te
     acc["frames"] += float(frames)
 
 
-def action_row(acc: dict, seconds: float, **more: float) -> dict[str, float]:
-    """Mean loss, accuracy over the known actions, their count (then ``more``) and the speed."""
+def action_row(acc: dict, seconds: float, interval: float | None = None, **more: float) -> dict[str, float]:
+    """Mean loss, accuracy over the known actions, their count (then ``more``) and the speed: the sums'
+    frames over ``interval`` (the seconds since the last row; ``seconds`` is the whole run's)."""
     return {"loss": acc["loss"] / max(acc["n"], 1), "acc": acc["right"] / max(acc["count"], 1),
-            "count": acc["count"], **more, "frames_per_s": acc["frames"] / max(seconds, 1e-9),
+            "count": acc["count"], **more,
+            "frames_per_s": acc["frames"] / max(seconds if interval is None else interval, 1e-9),
             "elapsed_s": seconds}

@@ -120,7 +120,14 @@ def evaluate_episodes(model: InverseModel, ds, episode_ids, vocabs, majority: in
         ok = (act >= 0) & (act < model.n_actions)
         conf += confusion(pred[ok], act[ok], model.n_actions)
     model.train(was)
-    return confusion_summary(conf, majority)
+    return confusion_summary(conf, majority, action_names(ds, model.n_actions))
+
+
+def action_names(ds, n_actions: int) -> list[str] | None:
+    """Per-class names of ``eval.json``: NetHack keys as ``ldd-data show`` names them (``'h'``, ``CR``),
+    else None (the action numbers)."""
+    from ldd_data.show import key_name, keypress_actions
+    return [key_name(i) for i in range(n_actions)] if keypress_actions(ds) else None
 
 
 def majority_action(ds, episode_ids) -> tuple[int, dict[int, int]]:
@@ -176,6 +183,7 @@ def train_idm(cfg: IdmConfig, resume: bool = False, changed: set[str] | None = N
     vocabs = train.vocabs
     bar = progress_bar(cfg, step, "idm")
     it, t0 = iter(train), time.perf_counter()
+    t_row = t0
     while step < cfg.steps:
         batch = {k: v.to(device) for k, v in next(it).items()}
         action, valid = pair_targets(batch)
@@ -185,7 +193,9 @@ def train_idm(cfg: IdmConfig, resume: bool = False, changed: set[str] | None = N
         add_action_terms(acc, terms, batch["mask"].sum())
         acc["major"] += float(((action == majority) & valid).sum())
         if due(step, cfg.log_every, cfg.steps):
-            row = action_row(acc, time.perf_counter() - t0, majority_acc=acc["major"] / max(acc["count"], 1))
+            now = time.perf_counter()
+            row = action_row(acc, now - t0, now - t_row, majority_acc=acc["major"] / max(acc["count"], 1))
+            t_row = now
             metrics.log(step, "train", row)
             bar.set_postfix(loss=f"{row['loss']:.3f}", acc=f"{row['acc']:.3f}")
             acc = action_sums("major")

@@ -1,5 +1,7 @@
 """``ldd-train bc`` from perfect labels reaches the expert's win rate on ``two-exits-v0``'s held-out
-phrasings, and its ``agent.pt`` starts ``ldd-train rl --init`` there (the agent, not a fresh one)."""
+phrasings with the recurrent agent, and its ``agent.pt`` starts ``ldd-train rl --init`` there (the
+agent, not a fresh one). Before the policy's bias started at the actions' log-frequencies
+(``start_policy``) this clone's loss stayed at ln 2 and it won 0.54 (its core saturated)."""
 from __future__ import annotations
 
 import numpy as np
@@ -10,13 +12,15 @@ import ldd_data
 import ldd_envs
 from ldd_data.label import label_dataset
 from ldd_envs.rollouts import ingest_rollouts
-from ldd_train.loops.bc import train_bc
+from ldd_train.loops.bc import start_policy, train_bc
 from ldd_train.loops.configs import BcConfig
+from ldd_train.models.agent import Agent
+from ldd_train.models.base import FieldInfo
 from ldd_train.rl.config import RLConfig
 from ldd_train.rl.envs import make_env
 from ldd_train.rl.learners import train
 
-MODEL = {"recurrent": False, "layers": 2, "hidden": 32, "channels": 16, "emb": 16, "text_emb": 16,
+MODEL = {"recurrent": True, "layers": 2, "hidden": 32, "channels": 16, "emb": 16, "text_emb": 16,
          "text_hidden": 16}
 
 
@@ -83,3 +87,11 @@ def test_rl_init_from_the_clone(clone, tmp_path):
     fresh = train(RLConfig(**{**cfg.__dict__, "init": "none", "out": str(tmp_path / "fresh"),
                               "model_args": dict(MODEL)}))
     assert fresh["eval"]["greedy"]["win_rate"] < 0.8                         # a fresh agent does not
+
+
+def test_start_policy_puts_the_action_prior_in_the_bias():
+    agent = Agent("grid_text", {"grid": FieldInfo("grid", "uint8", (3, 3), classes=4)}, 4, {"hidden": 8})
+    freq = start_policy(agent, {1: 5, 2: 3, 7: 100, -1: 9})      # out-of-range actions are not counted
+    assert freq == pytest.approx([1 / 12, 6 / 12, 4 / 12, 1 / 12], abs=1e-6)
+    assert torch.allclose(agent.policy.fc.bias, torch.tensor(freq).log(), atol=1e-5)
+    assert float(agent.policy.fc.weight.abs().max()) > 0.05      # not RL's 0.01-scaled start
