@@ -18,22 +18,25 @@ SPACE = np.array([chr(i).isspace() for i in range(256)], np.bool_)
 
 
 @njit
-def _row_marker(row: np.ndarray) -> bool:
-    """Whether one screen row holds '(end)', '--More--' or ' of '. Keyed on the byte of each
-    marker that maps rarely show (')', 'M', 'f'), not on '-' or '(' (walls and items)."""
-    w = row.shape[0]
+def _row_marker(chars: np.ndarray, t: int, r: int) -> bool:
+    """Whether row ``r`` of screen ``t`` holds '(end)', '--More--' or ' of '. Keyed on the byte of
+    each marker that maps rarely show (')', 'M', 'f'), not on '-' or '(' (walls and items). Indexed
+    in place: a view of the row per call costs more than the search (reference counting)."""
+    w = chars.shape[2]
     for c in range(1, w):
-        ch = row[c]
+        ch = chars[t, r, c]
         if ch == 41:  # (end)
-            if (c >= 4 and row[c - 4] == 40 and row[c - 3] == 101 and row[c - 2] == 110
-                    and row[c - 1] == 100):
+            if (c >= 4 and chars[t, r, c - 4] == 40 and chars[t, r, c - 3] == 101
+                    and chars[t, r, c - 2] == 110 and chars[t, r, c - 1] == 100):
                 return True
         elif ch == 77:  # --More--
-            if (c >= 2 and c + 5 < w and row[c - 2] == 45 and row[c - 1] == 45 and row[c + 1] == 111
-                    and row[c + 2] == 114 and row[c + 3] == 101 and row[c + 4] == 45 and row[c + 5] == 45):
+            if (c >= 2 and c + 5 < w and chars[t, r, c - 2] == 45 and chars[t, r, c - 1] == 45
+                    and chars[t, r, c + 1] == 111 and chars[t, r, c + 2] == 114 and chars[t, r, c + 3] == 101
+                    and chars[t, r, c + 4] == 45 and chars[t, r, c + 5] == 45):
                 return True
         elif ch == 102:  # noqa: SIM102 - ' of ' as in (2 of 3); one branch per marker, as above
-            if c >= 2 and c + 1 < w and row[c - 2] == 32 and row[c - 1] == 111 and row[c + 1] == 32:
+            if c >= 2 and c + 1 < w and chars[t, r, c - 2] == 32 and chars[t, r, c - 1] == 111 \
+                    and chars[t, r, c + 1] == 32:
                 return True
     return False
 
@@ -65,7 +68,7 @@ def _window_kernel(chars: np.ndarray, words: np.ndarray) -> np.ndarray:
                 if same:
                     found |= rows[r]
                     continue
-            rows[r] = _row_marker(chars[t, r])
+            rows[r] = _row_marker(chars, t, r)
             found |= rows[r]
         out[t] = found
     return out
