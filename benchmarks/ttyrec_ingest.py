@@ -69,23 +69,27 @@ def ours_decode(files: list[Path]) -> int:
 
 # Run in a subprocess on the code of another checkout (--baseline): one untimed ingest, then one timed.
 BASELINE_RUN = """
-import json, shutil, sys
+import json, shutil, sys, time
 from pathlib import Path
 from ldd_data.sources.nethack.recordings import ingest_ttyrec
 srcs, out = [Path(p) for p in json.loads(sys.argv[1])], Path(sys.argv[2])
 for _ in range(2):
     shutil.rmtree(out, ignore_errors=True)
+    cpu = time.process_time()
     r = ingest_ttyrec(srcs, out, progress=False)
+    cpu = time.process_time() - cpu
 assert r["summary"]["failed"] == 0
-print(r["summary"]["seconds"])
+print(r["summary"]["seconds"], cpu)
 """
 
 
-def baseline_seconds(code: str, sources: list[Path], out: Path) -> float:
+def baseline_seconds(code: str, sources: list[Path], out: Path) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of all its threads) of one ingest by the checkout at ``code``."""
     env = {**os.environ, "PYTHONPATH": code}
     res = subprocess.run([sys.executable, "-c", BASELINE_RUN, json.dumps([str(p) for p in sources]),
                           str(out)], env=env, capture_output=True, text=True, check=True)
-    return float(res.stdout.split()[-1])
+    wall, cpu = res.stdout.split()[-2:]
+    return float(wall), float(cpu)
 
 
 def one_thread(run):
@@ -141,8 +145,9 @@ def main():
     shutil.rmtree(warm, ignore_errors=True)
     # Rounds interleave every measurement and each keeps its best round, so load from other
     # processes on the machine skews no side more than another.
-    t_nle = t_dec = t_base = t_here = float("inf")
-    cpu = {"nle": float("inf"), 1: float("inf"), "1-one-thread": float("inf")}
+    t_nle = t_dec = float("inf")
+    sub = {"baseline": float("inf"), "here": float("inf")}
+    cpu = {k: float("inf") for k in ("nle", 1, "1-one-thread", "baseline", "here")}
     runs: dict = {}
     for _ in range(max(1, args.repeat)):
         t, n_nle, c = timed(lambda: nle_decode(versions))
@@ -162,8 +167,10 @@ def main():
             if workers not in runs or s["seconds"] < runs[workers]["seconds"]:
                 runs[workers] = s
         if args.baseline:  # both checkouts the same way: a fresh process each, one warm-up ingest
-            t_base = min(t_base, baseline_seconds(args.baseline, [corpus] + PUBLIC, out / "ds-baseline"))
-            t_here = min(t_here, baseline_seconds(str(ROOT), [corpus] + PUBLIC, out / "ds-here"))
+            for key, code in (("baseline", args.baseline), ("here", str(ROOT))):
+                wall, c = baseline_seconds(code, [corpus] + PUBLIC, out / f"ds-{key}")
+                sub[key] = min(sub[key], wall)
+                cpu[key] = min(cpu[key], c)
     res = {
         "files": len(files), "frames_nle": n_nle, "frames_ours": n_dec,
         "nle_decode_fps": n_nle / t_nle, "ours_decode_fps": n_dec / t_dec,
@@ -189,10 +196,14 @@ def main():
     res["ingest_1_worker_one_thread_seconds"] = runs["1-one-thread"]["seconds"]
     res["time_ratio_ingest_1_one_thread_vs_nle_decode"] = t_nle / runs["1-one-thread"]["seconds"]
     if args.baseline:
+        t_base, t_here = sub["baseline"], sub["here"]
         res["ingest_1_worker_baseline_seconds"] = t_base
         res["ingest_1_worker_subprocess_seconds"] = t_here
+        res["ingest_1_worker_baseline_cpu_seconds"] = cpu["baseline"]
+        res["ingest_1_worker_subprocess_cpu_seconds"] = cpu["here"]
         res["time_ratio_ingest_1_baseline_vs_nle_decode"] = t_nle / t_base
         res["speedup_ingest_1_vs_baseline"] = t_base / t_here
+        res["cpu_speedup_ingest_1_vs_baseline"] = cpu["baseline"] / cpu["here"]
     print(f"frames: NLE {n_nle} (it drops each file's last record), ours {n_dec}")
     for k in ("nle_decode_fps", "ours_decode_fps", "ingest_1_worker_fps", "ingest_2_workers_fps",
               "ingest_1_worker_one_thread_fps"):
@@ -210,7 +221,9 @@ def main():
     if args.baseline:
         print(f"baseline ({args.baseline}): ingest 1 worker {t_base:.3f} s (time ratio "
               f"{res['time_ratio_ingest_1_baseline_vs_nle_decode']:.2f}), this checkout timed the same way "
-              f"{t_here:.3f} s: {res['speedup_ingest_1_vs_baseline']:.2f}x as fast")
+              f"{t_here:.3f} s: {res['speedup_ingest_1_vs_baseline']:.2f}x as fast; CPU time "
+              f"{cpu['baseline']:.3f} s against {cpu['here']:.3f} s "
+              f"({res['cpu_speedup_ingest_1_vs_baseline']:.2f}x)")
     print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in res.items()}))
 
 
