@@ -13,6 +13,7 @@ from typing import Any, NamedTuple
 
 import torch
 
+from ..config import ConfigError, InputError
 from ..runs import UnsafeFileError, load_plain
 from .agent import Agent
 
@@ -75,14 +76,14 @@ def load_init(path: str | Path, n_actions: int) -> Init:
     if p.is_dir():
         p = p / "agent.pt" if (p / "agent.pt").is_file() else p / "teacher.pt"
     if not p.is_file():
-        raise FileNotFoundError(f"--init {path}: no agent.pt or teacher.pt there (expected a run directory "
+        raise InputError(f"--init {path}: no agent.pt or teacher.pt there (expected a run directory "
                                 f"of ldd-train bc or pretrain, or the file itself)")
     blob = load_plain(p, what="initialisation")
     info = {"path": str(p.resolve())}
     if isinstance(blob, dict) and blob.get("kind") == "agent":
         agent, extra = load_agent(p)
         if agent.n_actions != int(n_actions):
-            raise ValueError(f"--init {path}: the agent has {agent.n_actions} actions, the environment "
+            raise ConfigError(f"--init {path}: the agent has {agent.n_actions} actions, the environment "
                              f"{n_actions}")
         return Init(agent, None, extra.get("vocabs", {}), {**info, "kind": "agent", "spec": agent.spec()})
     model, extra = load_teacher(p)
@@ -98,6 +99,6 @@ def init_agent(init: Init, fields: dict, n_actions: int) -> Agent:
     else:
         agent = Agent.from_teacher(init.teacher, n_actions, init=True)
     if set(agent.inputs) - set(fields):
-        raise ValueError(f"--init {init.info['path']}: the agent reads {sorted(agent.inputs)}, the "
+        raise ConfigError(f"--init {init.info['path']}: the agent reads {sorted(agent.inputs)}, the "
                          f"observations give {sorted(fields)} (a --teacher of another shape?)")
     return agent

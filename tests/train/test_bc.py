@@ -95,3 +95,20 @@ def test_start_policy_puts_the_action_prior_in_the_bias():
     assert freq == pytest.approx([1 / 12, 6 / 12, 4 / 12, 1 / 12], abs=1e-6)
     assert torch.allclose(agent.policy.fc.bias, torch.tensor(freq).log(), atol=1e-5)
     assert float(agent.policy.fc.weight.abs().max()) > 0.05      # not RL's 0.01-scaled start
+
+
+
+def test_rl_init_of_another_game_ends_as_one_error_line(clone, tmp_path):
+    from click.testing import CliRunner
+
+    from ldd_train.cli import main
+    from ldd_train.config import ConfigError, InputError
+    from ldd_train.models.agent_file import load_init
+    d, _ = clone
+    with pytest.raises(ConfigError, match="the agent has 5 actions, the environment 81"):
+        load_init(d / "run" / "agent.pt", 81)      # a usage error: the CLI's one Error: line, exit 2
+    with pytest.raises(InputError, match="no agent.pt or teacher.pt there"):
+        load_init(tmp_path, 5)
+    r = CliRunner().invoke(main, ["rl", "--env", "rtfm-simple-v0", "--init", str(d / "run" / "agent.pt"),
+                                  "--out", str(tmp_path / "rl"), "--frames", "16", "--no-progress"])
+    assert r.exit_code == 1 and r.output.startswith("Error:") and "other shapes for symbols" in r.output
