@@ -61,11 +61,18 @@ class Estimate:
 def _estimates(scores: np.ndarray, func, reps: int, confidence: float, seed: int):
     from rliable import library as rly
     logging.getLogger("absl").setLevel(logging.WARNING)  # rliable logs a line per estimate at INFO
-    with warnings.catch_warnings():  # arch's notice that RandomState will give way to Generator
-        warnings.simplefilter("ignore", FutureWarning)
-        point, interval = rly.get_interval_estimates({"x": scores}, func, reps=reps,
-                                                     confidence_interval_size=confidence,
-                                                     random_state=np.random.RandomState(seed))
+    # rliable's bootstraps draw their resamples from the global np.random (its random_state reaches arch
+    # only), so the global generator is seeded for the call and given back as it was
+    saved = np.random.get_state()
+    try:
+        with warnings.catch_warnings():  # arch's notice that RandomState will give way to Generator
+            warnings.simplefilter("ignore", FutureWarning)
+            np.random.seed(seed)
+            point, interval = rly.get_interval_estimates({"x": scores}, func, reps=reps,
+                                                         confidence_interval_size=confidence,
+                                                         random_state=np.random.RandomState(seed))
+    finally:
+        np.random.set_state(saved)
     return point["x"], interval["x"]
 
 

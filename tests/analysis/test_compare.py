@@ -67,6 +67,7 @@ def runs(tmp_path):
 
 def rliable_iqm(values, reps, seed):
     scores = np.array(values, dtype=float).reshape(-1, 1)
+    np.random.seed(seed)  # rliable resamples with the global generator, whatever random_state says
     point, interval = rly.get_interval_estimates(
         {"m": scores}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=reps,
         random_state=np.random.RandomState(seed))
