@@ -77,14 +77,14 @@ def load_init(path: str | Path, n_actions: int) -> Init:
         p = p / "agent.pt" if (p / "agent.pt").is_file() else p / "teacher.pt"
     if not p.is_file():
         raise InputError(f"--init {path}: no agent.pt or teacher.pt there (expected a run directory "
-                                f"of ldd-train bc or pretrain, or the file itself)")
+                         f"of ldd-train bc or pretrain, or the file itself)")
     blob = load_plain(p, what="initialisation")
     info = {"path": str(p.resolve())}
     if isinstance(blob, dict) and blob.get("kind") == "agent":
         agent, extra = load_agent(p)
         if agent.n_actions != int(n_actions):
             raise ConfigError(f"--init {path}: the agent has {agent.n_actions} actions, the environment "
-                             f"{n_actions}")
+                              f"{n_actions}")
         return Init(agent, None, extra.get("vocabs", {}), {**info, "kind": "agent", "spec": agent.spec()})
     model, extra = load_teacher(p)
     return Init(None, model, extra.get("vocabs", {}), {**info, "kind": "teacher", "spec": model.spec(),
@@ -100,5 +100,5 @@ def init_agent(init: Init, fields: dict, n_actions: int) -> Agent:
         agent = Agent.from_teacher(init.teacher, n_actions, init=True)
     if set(agent.inputs) - set(fields):
         raise ConfigError(f"--init {init.info['path']}: the agent reads {sorted(agent.inputs)}, the "
-                         f"observations give {sorted(fields)} (a --teacher of another shape?)")
+                          f"observations give {sorted(fields)} (a --teacher of another shape?)")
     return agent
