@@ -115,6 +115,7 @@ def pretrain_vae(cfg: PretrainConfig, run: RunDir, start: int | None, world: int
 
     bar = progress_bar(cfg, step, "pretrain vae")
     it, t0 = iter(train), time.perf_counter()
+    t_row = t0   # the sums hold one log interval's frames: their speed is over that interval
     last_eval: dict[str, float] = {}
     while step < cfg.steps:
         b = {k: v.to(device) for k, v in next(it).items()}
@@ -125,9 +126,10 @@ def pretrain_vae(cfg: PretrainConfig, run: RunDir, start: int | None, world: int
         _add(acc, terms)
         acc["frames"] += float(b["mask"].sum())
         if due(step, cfg.log_every, cfg.steps):
-            dt = time.perf_counter() - t0
-            metrics.log(step, "train", {**_row(acc), "frames_per_s": acc["frames"] / max(dt, 1e-9),
-                                        "elapsed_s": dt})
+            now = time.perf_counter()
+            metrics.log(step, "train", {**_row(acc), "frames_per_s": acc["frames"] / max(now - t_row, 1e-9),
+                                        "elapsed_s": now - t0})
+            t_row = now
             acc = _sums()
         if due(step, cfg.eval_every, cfg.steps):
             last_eval = evaluate()
