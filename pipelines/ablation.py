@@ -33,7 +33,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from paper import ldd_data, ldd_train, run  # noqa: E402  (the same stage runner as paper.py)
+from paper import ldd_data, ldd_train, resume, run  # noqa: E402  (the same stage runner as paper.py)
+
+from ldd_train.registry import data_root  # noqa: E402  (where ldd-train looks for registry datasets)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -43,7 +45,6 @@ class Ablation:
     name: str                          # the JSON line's "ablation"
     conditions: dict[str, str]         # row name -> --drop fields ("" for the full model)
     columns: list[tuple[str, str]]     # result.json eval key -> column heading
-    held_out: str                      # what the held-out episodes are, for the heading
 
 
 ABLATIONS = {
@@ -52,10 +53,10 @@ ABLATIONS = {
                         [("cell_acc", "cells"), ("copy_acc", "copy"), ("map_acc", "map rows"),
                          ("map_copy_acc", "map copy"), ("map_changed_acc", "map changed"),
                          ("changed_acc", "changed cells"), ("message_acc", "message row"),
-                         ("status_acc", "status rows")], "held-out games"),
+                         ("status_acc", "status rows")]),
     "touchdown": Ablation("touchdown-language", {"full": "", "no-desc": "caption"},
                           [("cell_acc", "cells"), ("copy_acc", "copy"), ("changed_acc", "changed cells"),
-                           ("kept_acc", "kept cells")], "held-out routes"),
+                           ("kept_acc", "kept cells")]),
 }
 
 
@@ -98,21 +99,17 @@ def print_table(rows: dict, env: str) -> None:
     print(json.dumps({"ablation": ABLATIONS[env].name, "rows": rows}))
 
 
-def data_root() -> Path:
-    """Where datasets go: the registry's data root, as pipelines/lib.sh sets it."""
-    return Path(os.environ.get("LDD_DATA_ROOT") or REPO / "data")
-
-
 def nethack_data(a: argparse.Namespace, logs: Path) -> Path:
     rec = data_root() / "recordings" / f"nethack-ablation-{a.games}"
     ds = Path(a.dataset) if a.dataset else data_root() / f"nethack-ablation-{a.games}"
+    if (ds / "manifest.json").is_file():   # made already: its recordings are not needed again
+        return ds
     if not (rec / ".done").is_file():
         print(f"recording {a.games} NetHack games ({a.max_steps} steps at most)", flush=True)
         run(ldd_data("record", "nethack", "--episodes", a.games, "--max-steps", a.max_steps, "--out", rec),
             logs / "record.log")
         (rec / ".done").touch()
-    if not (ds / "manifest.json").is_file():
-        run(ldd_data("ingest", "ttyrec", rec, "--out", ds), logs / "ingest.log")
+    run(ldd_data("ingest", "ttyrec", rec, "--out", ds), logs / "ingest.log")
     return ds
 
 
@@ -154,12 +151,13 @@ def touchdown_inputs(a: argparse.Namespace) -> tuple[list[Path], Path, Path]:
 
 
 def touchdown_data(a: argparse.Namespace, logs: Path) -> Path:
-    routes, graph, seg = touchdown_inputs(a)
     ds = Path(a.dataset) if a.dataset else data_root() / "touchdown-ablation"
-    if not (ds / "manifest.json").is_file():
-        print(f"ingesting {len(routes)} route file(s) with their segmentation views", flush=True)
-        run(ldd_data("ingest", "touchdown", *routes, "--graph", graph, "--segmentation", seg, "--out", ds),
-            logs / "ingest.log")
+    if (ds / "manifest.json").is_file():   # made already: the maps, routes and graph are not needed again
+        return ds
+    routes, graph, seg = touchdown_inputs(a)
+    print(f"ingesting {len(routes)} route file(s) with their segmentation views", flush=True)
+    run(ldd_data("ingest", "touchdown", *routes, "--graph", graph, "--segmentation", seg, "--out", ds),
+        logs / "ingest.log")
     return ds
 
 
@@ -180,7 +178,7 @@ def ablation(a: argparse.Namespace, extra: list[str]) -> dict:
             run(ldd_train("pretrain", "--dataset", ds, "--out", d, "--seed", seed, *target,
                           *(["--steps", a.steps] if a.steps else []), "--no-progress",
                           *(["--drop", drop] if drop else []), *extra,
-                          *(["--resume"] if (d / "config.json").exists() else [])), logs / f"{d.name}.log")
+                          *resume(d)), logs / f"{d.name}.log")
     rows = table(runs, a.env)
     print_table(rows, a.env)
     return rows

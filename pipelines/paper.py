@@ -107,7 +107,8 @@ def ldd_train(*args) -> list[str]:
 
 
 def run(cmd: list[str], log: Path) -> None:
-    """Run one stage's command, its output appended to ``log``; a failure ends the pipeline there."""
+    """Run one stage's command, its output appended to ``log``; a failure ends the pipeline there (named
+    after the script that runs it: paper.py, ablation.py)."""
     log.parent.mkdir(parents=True, exist_ok=True)
     shown = " ".join(cmd[2:] if cmd[1] == "-m" else cmd)
     print(f"  $ {shown}", flush=True)
@@ -118,7 +119,8 @@ def run(cmd: list[str], log: Path) -> None:
         done = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
     if done.returncode:
         tail = log.read_text().splitlines()[-5:]
-        raise SystemExit(f"paper.py: stage failed (exit {done.returncode}); see {log}:\n" + "\n".join(tail))
+        raise SystemExit(f"{Path(sys.argv[0]).name}: stage failed (exit {done.returncode}); see {log}:\n"
+                         + "\n".join(tail))
 
 
 def available_methods() -> set[str]:
@@ -134,11 +136,14 @@ def dataset_episodes(path: Path) -> int:
 
 
 def labelled(dataset: Path, name: str) -> bool:
-    """Whether label set ``name`` of ``dataset`` covers every shard of its steps."""
+    """Whether label set ``name`` covers every shard of ``dataset`` as its manifest is now (the same check
+    the reader makes: shard list and step hashes)."""
+    from ldd_data.format.files import DatasetError
+    from ldd_data.label import label_set_summary
     try:
-        m = json.loads((dataset / "labels" / name / "labels.json").read_text())
-        return len(m["shards"]) >= int(m["dataset"]["shards"])
-    except (OSError, ValueError, KeyError, TypeError):
+        manifest = json.loads((dataset / "manifest.json").read_text())
+        return label_set_summary(dataset, name, manifest)["complete"]
+    except (DatasetError, OSError, ValueError, KeyError, TypeError):   # not labelled yet, or half
         return False
 
 
