@@ -17,7 +17,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from .files import WriterError, fsync_dir, read_json, sha256_bytes, write_bytes_durable
+from .files import WriterError, read_json, sha256_bytes, write_bytes_durable
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
 from .recovery import STAGING
 from .schema import FieldSpec, normalise_fields
@@ -121,8 +121,7 @@ def _absorb_shard(w: Any, src: Path, m: dict, sh: dict, id_base: int, step_base:
         checks[f"{SHARDS}/{name}/{rel}"] = {"sha256": sha256_bytes(data), "bytes": len(data)}
     stats = read_json(staging / "stats.json")
     (w.root / SHARDS).mkdir(exist_ok=True)
-    os.replace(staging, w.root / SHARDS / name)
-    fsync_dir(w.root / SHARDS)
+    os.replace(staging, w.root / SHARDS / name)   # made durable by the commit's one fsync of shards/
     rows = eps.select(["episode_id", "split", "source", "length"]).to_pylist()
     w._pending.append({"id": sid, "start": start, "steps": sh["steps"], "episodes": len(rows),
                           "files": checks, "stats": stats, "rows": rows})
