@@ -10,11 +10,11 @@ recordings that ship in the nle wheel (read in place). Figures, frames per secon
   ingest_1_worker     `ldd-data ingest ttyrec` end to end: hashing, decoding, language fields, writing,
                       commits.
                       One worker process uses helper threads where the work releases the GIL: the next
-                      game's decompression, decoding a few batches ahead, compressing / counting the
-                      dense arrays and encoding Parquet while the text statistics are computed
+                      game's decompression, compressing / counting the dense arrays and encoding
+                      Parquet while the text statistics are computed
   ingest_2_workers    the same with --workers 2 (includes the merge)
-  ingest_1_worker_one_thread   ingest_1_worker with every helper thread off (no prefetch,
-                      convert.AHEAD = 0, shard_write.THREADS = 0): all in one thread, as NLE's decode
+  ingest_1_worker_one_thread   ingest_1_worker with its helper threads off (threads=False,
+                      `--no-threads`): all in one thread, as NLE's decode
   ingest_1_worker_baseline     with --baseline DIR: ingest_1_worker of the code in DIR (another
                       checkout) and of this checkout, each in a fresh subprocess after one untimed
                       ingest there, in the same rounds (their ratio is the speed-up)
@@ -86,22 +86,12 @@ print(r["summary"]["seconds"], cpu)
 def baseline_seconds(code: str, sources: list[Path], out: Path) -> tuple[float, float]:
     """(wall seconds, CPU seconds of all its threads) of one ingest by the checkout at ``code``."""
     env = {**os.environ, "PYTHONPATH": code}
-    res = subprocess.run([sys.executable, "-c", BASELINE_RUN, json.dumps([str(p) for p in sources]),
+    # -P: `python -c` would put the working directory first on sys.path, ahead of PYTHONPATH, and
+    # so import this checkout's package when the benchmark runs from its root (as documented)
+    res = subprocess.run([sys.executable, "-P", "-c", BASELINE_RUN, json.dumps([str(p) for p in sources]),
                           str(out)], env=env, capture_output=True, text=True, check=True)
     wall, cpu = res.stdout.split()[-2:]
     return float(wall), float(cpu)
-
-
-def one_thread(run):
-    """``run()`` with every helper thread of an ingest off."""
-    from ldd_data.format import shard_write
-    from ldd_data.sources.nethack import convert
-    saved = convert.AHEAD, shard_write.THREADS
-    convert.AHEAD, shard_write.THREADS = 0, 0
-    try:
-        return run()
-    finally:
-        convert.AHEAD, shard_write.THREADS = saved
 
 
 def main():
@@ -157,9 +147,9 @@ def main():
         for workers, threads in ((1, True), (2, True), ("1-one-thread", False)):
             d = out / f"ds-{workers}"
             shutil.rmtree(d, ignore_errors=True)
-            run = functools.partial(ingest_ttyrec, [corpus] + PUBLIC, d, progress=False, prefetch=threads,
+            run = functools.partial(ingest_ttyrec, [corpus] + PUBLIC, d, progress=False, threads=threads,
                                     workers=1 if workers == "1-one-thread" else workers)
-            _, r, c = timed(run if threads else functools.partial(one_thread, run))
+            _, r, c = timed(run)
             if workers in cpu:  # this process's CPU time, all its threads (a 2-worker run's is elsewhere)
                 cpu[workers] = min(cpu[workers], c)
             s = r["summary"]

@@ -299,9 +299,10 @@ def ingest():
 @click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True)
 @click.option("--split", default="train", show_default=True, callback=check_split)
 @click.option("--salt", default="ldd", show_default=True, help="Salt of the player-name pseudonyms.")
-@click.option("--prefetch/--no-prefetch", default=True, show_default=True,
-              help="Each worker decompresses its next game on a second thread while converting the "
-                   "current one.")
+@click.option("--threads/--no-threads", default=True, show_default=True,
+              help="Helper threads in each worker, for work that releases the GIL: decompressing the "
+                   "next game, compressing and encoding each shard's files. The dataset is the same "
+                   "either way.")
 @click.option("--steps", type=click.Choice(["record", "keypress"]), default="record", show_default=True,
               help="One step per terminal-output record, or per logged key (the screen shown when it "
                    "was pressed, NLE's convention; v2/v3 files).")
@@ -311,7 +312,7 @@ def ingest():
                    "terminal either way.")
 @inputs_options
 @codec_option
-def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, steps, screen, allow_empty,
+def ingest_ttyrec(sources, out, workers, engine, split, salt, threads, steps, screen, allow_empty,
                   follow_symlinks, codec):
     """NetHack recordings (files or directories: public-server, NLE, loose) into a dataset.
 
@@ -320,7 +321,7 @@ def ingest_ttyrec(sources, out, workers, engine, split, salt, prefetch, steps, s
     """
     from .sources.nethack import recordings
     report = recordings.ingest_ttyrec(sources, out, workers=workers, engine=engine, split=split, salt=salt,
-                                      progress=True, prefetch=prefetch, codec=codec,
+                                      progress=True, threads=threads, codec=codec,
                                       follow_symlinks=follow_symlinks, allow_empty=allow_empty, steps=steps,
                                       screen=screen)
     report_and_exit(report, out)

@@ -112,17 +112,17 @@ def test_ingest_commands_pass_the_codec(tmp_path, monkeypatch, command):
         assert r.exit_code == 2 and bad in r.output
 
 
-def test_ingest_ttyrec_prefetch_flag_reaches_the_ingester(tmp_path, monkeypatch):
+def test_ingest_ttyrec_threads_flag_reaches_the_ingester(tmp_path, monkeypatch):
     import ldd_data.sources.nethack.recordings as rec
     seen = []
 
     def fake(*a, **kw):
-        seen.append(kw["prefetch"])
+        seen.append(kw["threads"])
         return IngestReport({"games": 0}, "frames")
     monkeypatch.setattr(rec, "ingest_ttyrec", fake)
     src = tmp_path / "src"
     src.mkdir()
-    for extra, want in (([], True), (["--no-prefetch"], False), (["--prefetch"], True)):
+    for extra, want in (([], True), (["--no-threads"], False), (["--threads"], True)):
         r = run("ingest", "ttyrec", src, "--out", tmp_path / "ds", *extra)
         assert r.exit_code == 0, r.output
         assert seen[-1] is want

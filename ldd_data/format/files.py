@@ -51,10 +51,31 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     fsync_dir(path.parent)
 
 
+def readable_json(obj: Any) -> str:
+    """``obj`` as JSON a person can read: each entry of the top level, and of each object or list
+    under it (a manifest's files, shards, sources), on a line of its own, anything deeper compact.
+    Python's encoder indents only in Python (its C encoder ignores ``indent``), ~5x as slow, and a
+    manifest is written again at every commit."""
+    def dumps(v: Any) -> str:
+        return json.dumps(v, ensure_ascii=False)
+
+    def block(v: Any, pad: str) -> str:
+        if isinstance(v, dict) and v:
+            inner = f",\n{pad} ".join(f"{dumps(k)}: {dumps(x)}" for k, x in v.items())
+            return f"{{\n{pad} {inner}\n{pad}}}"
+        if isinstance(v, list) and v:
+            return f"[\n{pad} " + f",\n{pad} ".join(dumps(x) for x in v) + f"\n{pad}]"
+        return dumps(v)
+
+    if not isinstance(obj, dict) or not obj:
+        return dumps(obj)
+    return "{\n" + ",\n".join(f" {dumps(k)}: {block(v, ' ')}" for k, v in obj.items()) + "\n}"
+
+
 def atomic_write_json(path: Path, obj: Any, compact: bool = False) -> None:
-    """``compact`` for machine-only files (shard statistics): no indentation, no spaces."""
-    text = json.dumps(obj, ensure_ascii=False, separators=(",", ":")) if compact else \
-        json.dumps(obj, indent=1, ensure_ascii=False)
+    """``compact`` for machine-only files (shard statistics): no indentation, no spaces; otherwise
+    ``readable_json``."""
+    text = json.dumps(obj, ensure_ascii=False, separators=(",", ":")) if compact else readable_json(obj)
     atomic_write_bytes(path, (text + "\n").encode())
 
 

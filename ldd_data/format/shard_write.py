@@ -32,7 +32,7 @@ from .schema import EPISODE_LANGUAGE, FieldSpec, episode_schema
 from .zarr_write import write_array, write_group
 
 CHUNK_BYTES = 128 * 1024  # uncompressed bytes per Zarr chunk: a few windows per read
-THREADS = 3  # the two screen grids and the step table each have one; 0: all in the caller's thread
+THREADS = 3  # the two screen grids and the step table each have one
 _pool: list = [None, None]  # [pid, executor]: a forked worker makes its own
 
 
@@ -42,9 +42,9 @@ def chunk_frames(spec: FieldSpec) -> int:
     return max(1, min(1 << 16, CHUNK_BYTES // max(frame, 1)))
 
 
-def _submit(fn, *args) -> Future:
-    """``fn(*args)`` in the pool's threads (here and now when THREADS is 0)."""
-    if THREADS <= 0:
+def _submit(threads: bool, fn, *args) -> Future:
+    """``fn(*args)`` in the pool's threads (here and now without ``threads``)."""
+    if not threads:
         done: Future = Future()
         try:
             done.set_result(fn(*args))
@@ -76,12 +76,14 @@ def _steps_file(path: Path, table: pa.Table, level: int) -> dict[str, Any]:
 
 
 def write_shard(root: Path, sid: int, start: int, batches: list[dict[str, Any]], rows: list[dict[str, Any]],
-                fields: list[FieldSpec], schema: pa.Schema, codec: str, level: int) -> dict[str, Any]:
+                fields: list[FieldSpec], schema: pa.Schema, codec: str, level: int,
+                threads: bool = True) -> dict[str, Any]:
     """Write shard ``sid`` (its first step is global step ``start``) from step ``batches`` and
     episode ``rows``: staged, checksummed, then renamed into ``shards/`` in one step. Each data
     file is fsynced (the small ``zarr.json`` files are not); ``shards/`` itself is fsynced by the
-    commit that lists the shard, once for all its shards. Returns the record the next commit
-    lists it from (id, start, steps, episodes, files, stats, rows)."""
+    commit that lists the shard, once for all its shards. ``threads``: compressing, counting and
+    encoding run in the pool's threads (the files are the same either way). Returns the record the
+    next commit lists it from (id, start, steps, episodes, files, stats, rows)."""
     columns = [f for f in fields if not f.dense]
     dense = [f for f in fields if f.dense]
     name = shard_dir_name(sid)
@@ -98,8 +100,8 @@ def write_shard(root: Path, sid: int, start: int, batches: list[dict[str, Any]],
             for rel, c in write_group(staging / "arrays.zarr", {"steps": n}).items():
                 checks[f"arrays.zarr/{rel}"] = c
             for f in sorted(dense, key=lambda f: -int(np.prod(f.shape)) * f.np_dtype.itemsize):
-                jobs[f.name] = _submit(_dense, staging / "arrays.zarr", f, [b[f.name] for b in batches],
-                                           codec, level)
+                jobs[f.name] = _submit(threads, _dense, staging / "arrays.zarr", f,
+                                       [b[f.name] for b in batches], codec, level)
         cols: dict[str, Any] = {}
         for fld in schema:
             parts = [b[fld.name] for b in batches]
@@ -108,7 +110,7 @@ def write_shard(root: Path, sid: int, start: int, batches: list[dict[str, Any]],
             else:
                 cols[fld.name] = pa.concat_arrays(parts) if parts else pa.array([], fld.type)
         steps_table = pa.Table.from_pydict(cols, schema=schema)
-        jobs["steps.parquet"] = _submit(_steps_file, staging / "steps.parquet", steps_table, level)
+        jobs["steps.parquet"] = _submit(threads, _steps_file, staging / "steps.parquet", steps_table, level)
         for f in columns:
             st.update_field_stats(stats["steps"][f.name], f, steps_table[f.name].combine_chunks())
         ep_table = pa.Table.from_pylist(rows, schema=episode_schema())

@@ -105,8 +105,11 @@ class TrajectoryWriter:
 
     def __init__(self, path: str | os.PathLike, fields=None, name: str | None = None,
                  shard_bytes: int = 64 << 20, commit_interval: float = 60.0, compression_level: int = 3,
-                 codec: str = DEFAULT_CODEC):
+                 codec: str = DEFAULT_CODEC, threads: bool = True):
         self.set_codec(codec)
+        # helper threads compress and encode each shard's files (shard_write); the files are the
+        # same either way. An attribute, so ingesters can set it on the writers workers open.
+        self.threads = bool(threads)
         self.root = Path(path)
         self.shard_bytes = int(shard_bytes)
         self.commit_interval = float(commit_interval)
@@ -420,7 +423,7 @@ class TrajectoryWriter:
         sid = self.manifest["next_shard"] + len(self._pending)
         start = self.manifest["counts"]["steps"] + sum(p["steps"] for p in self._pending)
         shard = write_shard(self.root, sid, start, batches, rows, self.fields, self._step_schema,
-                            self.codec, self.compression_level)
+                            self.codec, self.compression_level, self.threads)
         if self.dense and shard["steps"] and self.codec in CODEC_SINCE:
             self._need_version(CODEC_SINCE[self.codec])
         self._pending.append(shard)

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from ldd_data.format import shard_write, statistics as st, zarr_write
+from ldd_data.format import statistics as st, zarr_write
 from ldd_data.format.schema import FieldSpec
 from ldd_data.format.writer import TrajectoryWriter
 
@@ -41,13 +41,13 @@ def test_dense_statistics_of_parts_equal_those_of_the_whole():
         assert json.dumps(a) == json.dumps(b)
 
 
-def test_writer_output_is_the_same_with_and_without_helper_threads(tmp_path, monkeypatch):
+def test_writer_output_is_the_same_with_and_without_helper_threads(tmp_path):
     fields = [FieldSpec("chars", "uint8", (6, 10), "grid"), FieldSpec("colors", "int8", (6, 10), "grid"),
               FieldSpec("cursor", "uint8", (2,), "scalar"), FieldSpec("message", "string", (), "text")]
     rng = np.random.default_rng(4)
 
-    def write(root):
-        with TrajectoryWriter(root, fields=fields, name="same", shard_bytes=4000) as w:
+    def write(root, threads):
+        with TrajectoryWriter(root, fields=fields, name="same", shard_bytes=4000, threads=threads) as w:
             for _ in range(5):
                 n = int(rng.integers(20, 90))
                 steps = {"chars": rng.integers(32, 40, (n, 6, 10), dtype=np.uint8),
@@ -61,10 +61,9 @@ def test_writer_output_is_the_same_with_and_without_helper_threads(tmp_path, mon
         return _files(root)
 
     rng = np.random.default_rng(4)
-    threaded = write(tmp_path / "a")
-    monkeypatch.setattr(shard_write, "THREADS", 0)
+    threaded = write(tmp_path / "a", True)
     rng = np.random.default_rng(4)
-    inline = write(tmp_path / "b")
+    inline = write(tmp_path / "b", False)
     assert sum(k.endswith("stats.json") for k in threaded) > 3  # several shards of several batches
     a, b = (json.loads(m.pop("manifest.json")) for m in (threaded, inline))
     assert {**a, "created_at": 0, "updated_at": 0} == {**b, "created_at": 0, "updated_at": 0}

@@ -191,9 +191,10 @@ def test_interrupted_parallel_run_is_recovered(recorded, tmp_path):
     assert validate(out).ok and not (out / WORKERS_DIR).exists()
 
 
-def test_prefetching_the_next_game_gives_the_same_dataset(recorded, tmp_path):
+def test_helper_threads_give_the_same_dataset(recorded, tmp_path):
+    """Prefetching the next game and writing a shard's files in threads change no byte."""
     import json as _json
-    ingest_ttyrec([recorded], tmp_path / "ahead", progress=False, prefetch=True)
-    ingest_ttyrec([recorded], tmp_path / "plain", progress=False, prefetch=False)
+    ingest_ttyrec([recorded], tmp_path / "ahead", progress=False, threads=True)
+    ingest_ttyrec([recorded], tmp_path / "plain", progress=False, threads=False)
     ma, mb = (_json.loads((tmp_path / d / "manifest.json").read_text()) for d in ("ahead", "plain"))
     assert ma["files"] == mb["files"] and ma["stats"] == mb["stats"]  # byte for byte, by checksum

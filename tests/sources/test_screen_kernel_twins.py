@@ -1,11 +1,9 @@
 """The compiled twins of the per-frame screen readers (window edges, native status rows) give what
-the readers give, and language_fields' shortcuts (one read per distinct window, decoding in a
-second thread) change nothing."""
+the readers give, and language_fields' shortcuts (one read per distinct window) change nothing."""
 import numpy as np
 import pytest
 
 from ldd_data.sources.nethack import kernels as k
-from ldd_data.sources.nethack.convert import decoded_ahead
 from ldd_data.sources.nethack.screen import language_fields, message_line, overlay_text, window_edge
 
 MARKERS = ("(end)", "--More--", "(1 of 2)", "(12 of 345)", "(end", "(a of 2)", "( of 2)", "(1 of )",
@@ -77,35 +75,3 @@ def test_language_fields_reads_each_window_once_with_the_same_result():
     assert out["overlay"].to_pylist() == lists["overlay"] == [overlay_text(f) for f in frames]
     assert out["message"].to_pylist() == lists["message"] == [message_line(f) for f in frames]
     assert sum(o == "Weapons\na - a dagger" for o in lists["overlay"]) == 30
-
-
-def test_decoded_ahead_keeps_order_errors_and_stops_its_thread():
-    assert list(decoded_ahead(iter(range(50)), 2)) == list(range(50))
-    assert list(decoded_ahead(iter(range(5)), 0)) == list(range(5))
-
-    def failing():
-        yield from range(3)
-        raise ValueError("damaged")
-
-    got = []
-    with pytest.raises(ValueError, match="damaged"):
-        for x in decoded_ahead(failing(), 2):
-            got.append(x)
-    assert got == [0, 1, 2]  # every item before the error first
-    closed = []
-
-    def endless():
-        try:
-            i = 0
-            while True:
-                yield i
-                i += 1
-        finally:
-            closed.append(True)
-
-    for x in decoded_ahead(endless(), 2):
-        if x == 10:
-            break  # the consumer stops: the producer is stopped and its generator closed
-    import gc
-    gc.collect()
-    assert closed == [True]

@@ -10,8 +10,6 @@ from __future__ import annotations
 import hashlib
 import itertools
 import logging
-import queue
-import threading
 import time
 import traceback
 from collections.abc import Iterator
@@ -33,8 +31,8 @@ from .xlogfile import episode_metadata
 CONVERTER = "ldd.ttyrec"
 CONVERTER_VERSION = "1"
 LICENCE = "NetHack General Public License"
-BATCH = 1024  # frames decoded, parsed and appended at a time
-AHEAD = 3  # batches a second thread decodes and reads ahead of the one being written (0: all in this one)
+BATCH = 8192  # frames decoded, parsed and appended at a time
+AHEAD = 0  # batches a second thread decodes and reads ahead of the one being written (0: all in this one)
 STEPS = ("record", "keypress")
 log = logging.getLogger(__name__)
 
@@ -100,7 +98,7 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
         # native: the language is read off the whole terminal of a wide game, the grids cropped
         batches = decode(game.parts, batch_size=BATCH, info_out=infos, geometry_out=geometries, native=True,
                          screen=screen)
-        batches = decoded_ahead(_with_steps(batches, infos, game.parts[0], steps), AHEAD)
+        batches = _with_steps(batches, infos, game.parts[0], steps)
         first = next(batches, None)  # opens the first part: its format is known from here on
         head = _episode_header(game, key, shas, salt, infos[0] if infos else None)
         head["meta"]["steps"] = steps
@@ -142,9 +140,8 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
 
 
 def _with_steps(batches: Iterator, infos: list, first_part, steps: str) -> Iterator[tuple]:
-    """(batch, its steps for the writer) for each decoded batch: the language read and the
-    columns made where the batch is decoded (``decoded_ahead``'s thread). The steps of a v1 file
-    asked for keypresses are None: convert_game refuses it before it reads them."""
+    """(batch, its steps for the writer) for each decoded batch. The steps of a v1 file asked for
+    keypresses are None: convert_game refuses it before it reads them."""
     version = last_score = None
     for batch in batches:
         if version is None:  # the decoder has opened the first part: its TtyrecInfo is in infos
@@ -160,54 +157,6 @@ def _with_steps(batches: Iterator, infos: list, first_part, steps: str) -> Itera
                 logged = batch.score[batch.score >= 0]
                 last_score = int(logged[-1]) if len(logged) else last_score
         yield batch, rows
-
-
-def decoded_ahead(batches: Iterator, depth: int) -> Iterator:
-    """``batches`` as they come, produced by a thread of their own up to ``depth`` ahead (0: here):
-    the decoder's kernels and decompression run without the GIL, so decoding the next batches
-    overlaps reading the language off this one and writing it. An error comes after the batches
-    before it, as from ``batches``; when the consumer stops early, the thread stops and closes it."""
-    if depth <= 0:
-        yield from batches
-        return
-    q: queue.Queue = queue.Queue(depth)
-    stop = threading.Event()
-
-    def put(item) -> bool:
-        while not stop.is_set():
-            try:
-                q.put(item, timeout=0.05)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def produce() -> None:
-        try:
-            for b in batches:
-                if not put((b, None)):
-                    return
-            put((None, None))
-        except BaseException as e:  # noqa: BLE001 - handed to the consumer, raised there
-            put((None, e))
-        finally:
-            close = getattr(batches, "close", None)
-            if close is not None:
-                close()
-
-    thread = threading.Thread(target=produce, name="ttyrec-decode", daemon=True)
-    thread.start()
-    try:
-        while True:
-            b, err = q.get()
-            if err is not None:
-                raise err
-            if b is None:
-                return
-            yield b
-    finally:
-        stop.set()
-        thread.join()
 
 
 class _Clock:

@@ -61,10 +61,11 @@ def native_size(games: list[GameFiles], out: Path) -> tuple[int, int]:
 
 def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known: frozenset[str],
              following: dict | None = None, codec: str = "blosc", steps: str = "record",
-             screen: tuple[int, int] = (ROWS, COLS)) -> dict[str, Any]:
+             screen: tuple[int, int] = (ROWS, COLS), threads: bool = True) -> dict[str, Any]:
     """``following``: parts of a game -> the parts of the game its worker converts next, whose
     decompression starts in a background thread while this one is converted."""
     w.set_codec(codec)  # the writer is the worker's own (parallel.run makes it)
+    w.threads = threads
     nxt = following.get(tuple(game.parts)) if following else None
     if nxt:
         container.prefetch(nxt)
@@ -76,7 +77,7 @@ def _convert(w: TrajectoryWriter, game: GameFiles, split: str, salt: str, known:
 
 def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, workers: int = 1,
                   engine: str = "local", split: str = "train", salt: str = "ldd",
-                  progress: bool = True, prefetch: bool = True, codec: str = "blosc",
+                  progress: bool = True, threads: bool = True, codec: str = "blosc",
                   follow_symlinks: bool = False, allow_empty: bool = False,
                   steps: str = "record", inputs: Inputs | None = None, screen: str = "24x80",
                   details: dict[str, Any] | None = None) -> IngestReport:
@@ -89,8 +90,10 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     read off the whole of it) or "native" (grids as large as the largest terminal of these games,
     or of the dataset's when it has native screens already, each game's blank-padded).
 
-    ``prefetch``: each worker decompresses its next game in a second thread while it converts the
-    current one (bz2 releases the GIL); the dataset is the same either way.
+    ``threads``: each worker's helper threads, for work that releases the GIL: decompressing its
+    next game while it converts the current one, and compressing, counting and encoding each
+    shard's files; off, all of it runs in the worker's own thread. The dataset is the same either
+    way.
 
     Every file under ``sources`` that looks like a recording gets a report entry; what is no game
     (FIFOs, symlinks out of a directory unless ``follow_symlinks``, ...) is ``ignored`` with the
@@ -130,7 +133,7 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     try:
         job = parallel.open_run(out, nethack_tty_fields(*size))  # holds out's writer lock until the run ends
         recovered, known = job.recovered, job.known
-        _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take, steps,
+        _run(job, engine, games, out, workers, split, salt, known, codec, threads, problems, take, steps,
              size)
     except (OSError, parallel.ParallelError) as e:  # disk full, a worker's failure: the report says so,
         raise stopped(out, make_report(), e) from None  # nothing staged is left behind
@@ -139,15 +142,15 @@ def ingest_ttyrec(sources: Iterable[str | os.PathLike], out: str | os.PathLike, 
     return make_report().write(out)
 
 
-def _run(job, engine, games, out, workers, split, salt, known, codec, prefetch, problems, take,
+def _run(job, engine, games, out, workers, split, salt, known, codec, threads, problems, take,
          steps, size) -> None:
     sizes = [sum(p.stat().st_size for p in g.parts if p.exists()) for g in games]
     chunks = parallel.split_by_size(games, sizes, max(1, workers))
     # prefetching the next game is a local worker's (a Ray task's games are its own)
     following = ({tuple(a.parts): b.parts for c in chunks for a, b in itertools.pairwise(c)}
-                 if prefetch and engine == "local" else None)
+                 if threads and engine == "local" else None)
     convert = functools.partial(_convert, split=split, salt=salt, known=known, following=following,
-                                codec=codec, steps=steps, screen=size)
+                                codec=codec, steps=steps, screen=size, threads=threads)
     try:
         for e in job.run(chunks, convert, problems, engine=engine):
             take(e)

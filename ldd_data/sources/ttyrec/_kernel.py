@@ -657,7 +657,7 @@ def _esc_byte(scr, st, b):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def feed(scr, st, data, lo, hi, tb):
     """Apply output bytes data[lo:hi] to the terminal state."""
     H, W = scr.shape[2], scr.shape[3]
@@ -823,7 +823,7 @@ def feed(scr, st, data, lo, hi, tb):
                     i += 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run(scr, st, data, starts, ends, tb, out_ch, out_fg, out_bg, out_cur, k0, want_bg, out_nat):
     """Feed records data[starts[j]:ends[j]] and snapshot a frame after each one into the
     output arrays at k0 + j (their top-left crop, blank-padded where the screen is smaller; cursor
@@ -871,7 +871,7 @@ def _i32(buf, p):
     return v - (1 << 32) if v >= (1 << 31) else v
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def parse_records(buf, pos, nle, max_record, cap, sec, usec, ch, start, end):
     """The compiled twin of container._parse_py (same outputs, same problem codes)."""
     hs = 13 if nle else 12

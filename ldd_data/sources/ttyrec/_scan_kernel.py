@@ -45,7 +45,7 @@ def _start_run(sc, kind, col):
     sc[SC_RUNWIDTH] = 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def scan_records(data, starts, ends, sc):
     for j in range(starts.shape[0]):
         _scan(data, starts[j], ends[j], sc)
@@ -190,7 +190,7 @@ def _esc_final(sc, f):
         _start_run(sc, 1, sc[SC_P0] if sc[SC_P0ANY] else 1)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def scan_finish(sc):
     if sc[SC_RUNKIND] >= 10:
         sc[SC_RUNKIND] -= 10

@@ -99,7 +99,8 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
     ``native``: batches of a part emulated wider or taller than 24x80 also carry the characters of
     the whole terminal (``FrameBatch.native``), what the language fields are read from; a batch
     holds frames of one terminal size (``FrameBatch.terminal``; one ends early where a part of
-    another size starts).
+    another size starts), and a batch of a larger terminal holds proportionally fewer frames, so
+    that it takes the memory of ``batch_size`` frames of ``screen``'s size.
     ``screen`` (rows, cols): the size of the frames handed back (default NLE's 24x80): the
     terminal's top-left corner, blank-padded (colour 0, default background) where it is smaller.
     Raises TtyrecError (after yielding every frame decoded before the damage).
@@ -177,6 +178,12 @@ def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make,
     if batch_size < 1:
         raise ValueError("batch_size must be >= 1")
     B = int(batch_size)
+
+    def frames_for(term) -> int:
+        # a batch keeping a terminal larger than the screen holds fewer frames: the same memory
+        cells = term[0] * term[1] if native and term is not None else 0
+        return max(1, B * screen[0] * screen[1] // cells) if cells > screen[0] * screen[1] else B
+
     bt = Batch(0, B, background, None, native, screen)
     eng = None
     frames = 0          # frames decoded so far (global index of the next one)
@@ -191,9 +198,9 @@ def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make,
             if term != bt.terminal:  # one terminal size per batch
                 if bt.n:
                     yield bt.result()
-                    bt = Batch(frames, B, background, term, native, screen)
+                    bt = Batch(frames, frames_for(term), background, term, native, screen)
                 else:  # nothing in it yet but events before the first frame: they move over
-                    nxt = Batch(frames, B, background, term, native, screen)
+                    nxt = Batch(frames, frames_for(term), background, term, native, screen)
                     nxt.keys, nxt.scores = bt.keys, bt.scores
                     bt = nxt
             for blk in blocks:
@@ -240,7 +247,7 @@ def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make,
                     kev = None
                 pos = 0
                 while True:
-                    take = min(B - bt.n, nf - pos)
+                    take = min(bt.B - bt.n, nf - pos)
                     if take > 0:
                         sel = recs[pos:pos + take]
                         i0 = bt.n
@@ -274,7 +281,7 @@ def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make,
                             bt.scores.append(sev[m])
                     if pos < nf:  # more frames in this block: the batch is full
                         yield bt.result()
-                        bt = Batch(frames, B, background, bt.terminal, native, screen)
+                        bt = Batch(frames, bt.B, background, bt.terminal, native, screen)
                         continue
                     break
     except TtyrecError as e:

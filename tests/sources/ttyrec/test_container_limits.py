@@ -41,14 +41,14 @@ CHILD = textwrap.dedent("""
     job, args = sys.argv[1], json.loads(sys.argv[2])
     from ldd_data.sources.ttyrec import TtyrecError, container, iter_blocks
     from ldd_data.sources.nethack.recordings import ingest_ttyrec
-    ingest_ttyrec([args["good"], args["good2"]], args["out"] + "-warm", progress=False, prefetch=True)
+    ingest_ttyrec([args["good"], args["good2"]], args["out"] + "-warm", progress=False, threads=True)
     vm = next(int(l.split()[1]) * 1024 for l in open("/proc/self/status") if l.startswith("VmSize:"))
     resource.setrlimit(resource.RLIMIT_AS, (vm + args["headroom"], vm + args["headroom"]))
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     res = {}
     if job == "ingest":
         for i, bomb in enumerate(args["bombs"]):
-            rep = ingest_ttyrec([args["good"], bomb], args["out"] + str(i), progress=False, prefetch=True)
+            rep = ingest_ttyrec([args["good"], bomb], args["out"] + str(i), progress=False, threads=True)
             res[bomb] = [(e["status"], e.get("error")) for e in rep["sources"]]
     else:
         for bomb in args["bombs"]:
