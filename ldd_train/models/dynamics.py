@@ -149,8 +149,12 @@ class DynamicsModel(nn.Module):
 
     @property
     def scores_sparsely(self) -> bool:
-        """Whether training may score with :meth:`GatedCellDecoder.scores` (``forward(target=...)``)."""
-        return isinstance(self.dynamics, GatedCellDecoder) and not self.has_depth
+        """Whether training may score with :meth:`GatedCellDecoder.scores` (``forward(target=...)``):
+        a gated, depth-1 target that the encoder reads, since the sparse path starts from the current ids
+        (``copy_source``; without them ``forward`` gives logits, and ``evaluation.batch_terms`` must take
+        the dense path)."""
+        return isinstance(self.dynamics, GatedCellDecoder) and not self.has_depth and \
+            self.target in self.inputs
 
     def forward(self, obs: dict, state=None, done=None, last: int = 0, target=None, counted=None):
         """Encode ``obs`` ([B, T, ...]) and predict the next observation for each step (only the last
