@@ -308,7 +308,7 @@ class CheckpointPolicy(Policy):
             for n, spec in self.sidecar["text"].items():
                 src = spec.get("field", n)   # rows of a command list read beside it: their field
                 text = obs[src] if isinstance(obs.get(src), str) else (env.episode_values() or {}).get(src)
-                inputs[n] = torch.from_numpy(_token_ids(text, spec)).unsqueeze(0)
+                inputs[n] = torch.from_numpy(_token_ids(text, spec, n, self.path)).unsqueeze(0)
             if self.sidecar.get("episode_start"):
                 inputs["episode_start"] = torch.tensor([self._start])
             self._start = False
@@ -334,18 +334,40 @@ def _sidecar(path: Path) -> dict | None:
         d = json.loads(side.read_text())
         if d.get("format") != "ldd-policy" or not isinstance(d.get("inputs"), dict):
             raise ValueError("not an ldd-policy sidecar")
-        d["text"] = {n: {"index": {t: i for i, t in enumerate(v["tokens"])}, "max_len": int(v["max_len"]),
-                         "rows": int(v.get("rows", 0)), "field": str(v.get("field", n))}
-                     for n, v in (d.get("text") or {}).items()}
+        text = d.get("text") or {}
+        if not isinstance(text, dict):
+            raise ValueError(f"'text' is a {type(text).__name__}, not an object of text inputs")
     except (ValueError, KeyError, TypeError, AttributeError) as e:
         raise UnsafeCheckpointError(side, f"not a policy sidecar ({type(e).__name__}: {e})") from None
+    d["text"] = {}
+    for n, v in text.items():
+        try:   # each text input's spec on its own, so an error names the input it is about
+            spec = {"index": {t: i for i, t in enumerate(v["tokens"])}, "max_len": int(v["max_len"]),
+                    "rows": int(v.get("rows", 0)), "field": str(v.get("field", n))}
+            if spec["max_len"] < 1 or spec["rows"] < 0:
+                raise ValueError(f"max_len {spec['max_len']} and rows {spec['rows']}: max_len must be "
+                                 f">= 1, rows >= 0")
+        except (ValueError, KeyError, TypeError, AttributeError) as e:
+            raise UnsafeCheckpointError(side, f"text input {str(n)[:60]!r}: not a usable spec "
+                                        f"({type(e).__name__}: {e})") from None
+        d["text"][n] = spec
     return d
 
 
-def _token_ids(text: str | None, spec: dict) -> np.ndarray:
+def _token_ids(text: str | None, spec: dict, name: str = "", path: Path | None = None) -> np.ndarray:
+    """Ids of text input ``name`` (of the policy ``path``, for errors) as its sidecar ``spec`` says."""
     if spec.get("rows"):   # a command list (a JSON array): [rows, max_len], one command a row
+        try:
+            commands = json.loads(text or "[]")
+            if not isinstance(commands, list):
+                raise ValueError(f"a JSON {type(commands).__name__}")
+        except (ValueError, TypeError) as e:
+            where = f"policy {path}: " if path is not None else ""
+            field = spec.get("field", name)
+            raise ValueError(f"{where}text input {name!r} wants observation field {field!r} as a JSON list "
+                             f"of commands; it is not one ({e}): {str(text)[:80]!r}") from None
         out = np.zeros((spec["rows"], spec["max_len"]), np.int64)
-        for k, c in enumerate(json.loads(text or "[]")[:spec["rows"]]):
+        for k, c in enumerate(commands[:spec["rows"]]):
             out[k] = _token_ids(str(c), {**spec, "rows": 0})
         return out
     ids = [spec["index"].get(w, 1) for w in re.findall(r"\w+", text.lower())] if text else []
