@@ -164,7 +164,9 @@ def remove_skeleton(root: Path) -> None:
 
 
 def load_stats(root: Path, manifest: dict[str, Any], fields: list[FieldSpec]) -> dict[str, Any]:
-    """The running statistics of a resumed dataset: its shards' ``stats.json`` merged."""
+    """The running statistics of a resumed dataset: its shards' ``stats.json`` merged. A shard's
+    numeric entries from before the stable moments (only ``sum``, ``sumsq``) are read as they are:
+    the merge derives their moments (``statistics.moments``)."""
     total = st.empty_dataset_stats(fields)
     for sh in manifest["shards"]:
         shard_stats = read_json(root / SHARDS / shard_dir_name(sh["id"]) / "stats.json")

@@ -1,13 +1,15 @@
 """Summary statistics computed while writing, so `stats` never rescans a dataset.
 
 Each shard stores the full statistics of its own steps (``shards/<id>/stats.json``); the manifest
-holds their sum, summarised. Statistics are plain JSON-able dicts so they merge by addition.
+holds their merge, summarised. Statistics are plain JSON-able dicts; they merge by addition, but
+for the numeric moments (mean and m2, merged by Chan et al.'s pairwise update).
 """
 from __future__ import annotations
 
 import heapq
 import math
 import re
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -50,7 +52,53 @@ def _chunk_tokens(chunk: str) -> list[str]:
 
 
 def _new_numeric() -> dict[str, Any]:
-    return {"count": 0, "nulls": 0, "min": None, "max": None, "sum": 0.0, "sumsq": 0.0}
+    # mean (in two parts) and m2 (the sum of squared deviations from it) are the moments used; the
+    # sums of values and squares are still added up, so that an ldd from before them resumes a dataset
+    return {"count": 0, "nulls": 0, "min": None, "max": None, "sum": 0.0, "sumsq": 0.0,
+            "mean": 0.0, "mean_lo": 0.0, "m2": 0.0}
+
+
+Moments = tuple[int, float, float, float]  # count, mean, mean_lo (what the mean is beyond mean), m2
+
+
+def _two_sum(a: float, b: float) -> tuple[float, float]:
+    """a + b as the float nearest it and the rounding error (Knuth's TwoSum: exact)."""
+    s = a + b
+    bb = s - a
+    return s, (a - (s - bb)) + (b - bb)
+
+
+def moments(d: dict) -> Moments:
+    """The moments of a numeric entry. One written before they were kept has only the sums of
+    values and squares: its moments are derived from them (as inexact as its std was then)."""
+    n = d["count"]
+    if "m2" in d:
+        return n, d["mean"], d.get("mean_lo", 0.0), d["m2"]
+    if not n:
+        return 0, 0.0, 0.0, 0.0
+    mean = d["sum"] / n
+    return n, mean, 0.0, max(d["sumsq"] - d["sum"] * mean, 0.0)
+
+
+def combine_moments(a: Moments, b: Moments) -> Moments:
+    """The moments of two sets together, from theirs (Chan, Golub and LeVeque's pairwise update).
+    Only the difference of the means is squared, and the means carry twice float64's digits (a
+    time stamp's float mean is good to 1e-7 s only), so a large common offset costs no precision."""
+    na, ha, la, qa = a
+    nb, hb, lb, qb = b
+    if not nb:
+        return a
+    if not na:
+        return b
+    n = na + nb
+    delta = (hb - ha) + (lb - la)
+    hi, lo = _two_sum(ha, la + delta * (nb / n))
+    return n, hi, lo, qa + qb + delta * delta * (na * (nb / n))
+
+
+def _add_moments(d: dict, batch: Moments) -> None:
+    """Count a batch's moments into entry ``d``."""
+    d["count"], d["mean"], d["mean_lo"], d["m2"] = combine_moments(moments(d), batch)
 
 
 def _new_text() -> dict[str, Any]:
@@ -72,11 +120,17 @@ def _update_numeric(d: dict, values: np.ndarray, nulls: int = 0) -> None:
         return
     v = values.astype(np.float64, copy=False) if values.dtype != np.float64 else values
     lo, hi = float(v.min()), float(v.max())
-    d["count"] += int(values.size)
     d["min"] = lo if d["min"] is None else min(d["min"], lo)
     d["max"] = hi if d["max"] is None else max(d["max"], hi)
     d["sum"] += float(v.sum())
     d["sumsq"] += float(np.square(v).sum())
+    # m2 about the batch's mean, in two passes (the second corrects the first's rounding of it)
+    n = int(values.size)
+    m0 = float(v.mean())
+    dev = v - m0
+    s1 = float(dev.sum())
+    np.square(dev, out=dev)
+    _add_moments(d, (n, *_two_sum(m0, s1 / n), max(float(dev.sum()) - s1 * s1 / n, 0.0)))
 
 
 BLOCK = 1 << 16  # elements per bincount call: keeps its widened copy in cache
@@ -208,12 +262,20 @@ def _update_from_histogram(d: dict, hist: dict[int, int], nulls: int) -> None:
         return
     keys = np.fromiter(hist.keys(), np.float64, len(hist))
     cnts = np.fromiter(hist.values(), np.float64, len(hist))
-    d["count"] += int(cnts.sum())
     lo, hi = float(keys.min()), float(keys.max())
     d["min"] = lo if d["min"] is None else min(d["min"], lo)
     d["max"] = hi if d["max"] is None else max(d["max"], hi)
     d["sum"] += float((keys * cnts).sum())
     d["sumsq"] += float((keys * keys * cnts).sum())
+    # the batch's moments in integers, exact up to their rounding: n m2 = n sum(k^2 c) - sum(k c)^2
+    n = t = q = 0
+    for k, c in hist.items():
+        k, c = int(k), int(c)
+        n += c
+        t += k * c
+        q += k * k * c
+    mean = t / n
+    _add_moments(d, (n, mean, float(Fraction(t, n) - Fraction(mean)), (q * n - t * t) / n))
 
 
 def _update_text(d: dict, arr: pa.Array) -> None:
@@ -300,6 +362,7 @@ def merge_field_stats(a: dict, b: dict) -> dict:
         maxs = [x for x in (a["max"], b["max"]) if x is not None]
         out["min"] = min(mins) if mins else None
         out["max"] = max(maxs) if maxs else None
+        _, out["mean"], out["mean_lo"], out["m2"] = combine_moments(moments(a), moments(b))
     for key in ("histogram", "token_counts"):
         if key in a:
             m = dict(a[key])
@@ -317,9 +380,9 @@ def summarise(d: dict, top: int = TOP_TOKENS) -> dict[str, Any]:
         return {"type": "text", "count": d["count"], "nulls": d["nulls"], "nonempty": d["nonempty"],
                 "nonempty_fraction": d["nonempty"] / d["count"] if d["count"] else 0.0,
                 "tokens": d["tokens"], "vocab_size": len(tc), "top_tokens": top_tokens}
-    n = d["count"]
-    mean = d["sum"] / n if n else None
-    std = math.sqrt(max(d["sumsq"] / n - mean * mean, 0.0)) if n else None
+    n, mean, _, m2 = moments(d)  # mean is the float nearest the two-part mean
+    std = math.sqrt(m2 / n) if n else None
+    mean = mean if n else None
     out = {"type": "numeric", "count": n, "nulls": d["nulls"], "min": d["min"], "max": d["max"],
            "mean": mean, "std": std}
     if "histogram" in d:
