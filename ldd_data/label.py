@@ -154,9 +154,9 @@ def label_dataset(path: str | Path, name: str, labeller: Labeller, progress: boo
                                    f"label the dataset under a new name")
         for p in d.glob(".*.tmp-*"):  # a killed run's half-written file
             p.unlink(missing_ok=True)
+        todo = todo if stop_after is None else todo[:max(0, stop_after)]
         bar = tqdm(total=sum(s["steps"] for s in todo), unit="step", desc=f"label {name}",
                    disable=not progress)
-        todo = todo if stop_after is None else todo[:max(0, stop_after)]
         by_id = {s["id"]: s for s in todo}
         if engine == "ray":
             from .parallel import ray_map
