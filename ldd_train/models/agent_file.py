@@ -4,7 +4,8 @@ and read with ``weights_only=True`` (``runs.load_plain``).
 
 ``ldd-train rl --init PATH`` starts from one (:func:`load_init`): an agent file gives the whole agent
 (encoder, policy and value heads); a teacher file (``ldd-train pretrain``, ``--objective vae``
-included) gives its encoder, the heads fresh, as ``--teacher PATH --init teacher`` does.
+included) gives its encoder, the heads fresh (on ALFWorld the command scorer), as ``--teacher PATH
+--init teacher`` does.
 """
 from __future__ import annotations
 
@@ -91,13 +92,19 @@ def load_init(path: str | Path, n_actions: int) -> Init:
                                                        "objective": extra.get("objective", "dynamics")})
 
 
-def init_agent(init: Init, fields: dict, n_actions: int) -> Agent:
-    """A fresh agent from ``init`` (a copy each call), reading ``fields`` (the observation converter's)."""
+def init_agent(init: Init, fields: dict, n_actions: int, settings: dict | None = None) -> Agent:
+    """A fresh agent from ``init`` (a copy each call), reading ``fields`` (the observation converter's).
+
+    An agent file's agent is copied whole: its policy head is the one it was trained with. A teacher
+    file gives the encoder, and ``settings`` (the converter's ``encoder_settings``) add what the
+    observations lay out for it: the command scorer where the environment lists its actions as text
+    (ALFWorld), so the policy there scores commands as with ``--teacher PATH --init teacher``, not a
+    head over slots whose meaning changes every step (docs/alfworld.md)."""
     if init.agent is not None:
         agent = Agent.from_spec(init.agent.spec())
         agent.load_state_dict(init.agent.state_dict())
     else:
-        agent = Agent.from_teacher(init.teacher, n_actions, init=True)
+        agent = Agent.from_teacher(init.teacher, n_actions, init=True, settings=settings)
     if set(agent.inputs) - set(fields):
         raise ConfigError(f"--init {init.info['path']}: the agent reads {sorted(agent.inputs)}, the "
                           f"observations give {sorted(fields)} (a --teacher of another shape?)")

@@ -68,10 +68,14 @@ class RLConfig:
                                 "resets cost ~0.7 s each, so a few do for a handful of games", default=200,
                                 low=1)
     command_scorer: str = _help("where the environment lists its actions as text (ALFWorld's admissible "
-                                "commands) and the encoder can score them (text): on = the policy's logits "
-                                "are the encoder's scores of each command's words, off = a head over the "
-                                "action slots; auto = on without a teacher or --init file (theirs read the "
-                                "list as one text)", default="auto", choices=("auto", "on", "off"))
+                                "commands): on = the policy's logits are the text encoder's scores of each "
+                                "command's words (refused where the encoder scores no command list), off = "
+                                "a head over the action slots; auto = on wherever the encoder can score the "
+                                "list, with or without --teacher or an --init teacher file (their encoder "
+                                "reads it as one text, the scored rows come beside it), else off. An --init "
+                                "agent file keeps its trained head: auto follows it (off for ldd-train bc's "
+                                "slot head, so no rows are made), on is refused for a slot head and off for "
+                                "a scorer", default="auto", choices=("auto", "on", "off"))
     command_len: int = _help("tokens kept per command when commands are scored", default=12, low=1)
     env_args: dict = _help("environment arguments, KEY=VALUE (JSON values), e.g. max_steps=8",
                            default_factory=dict)

@@ -187,19 +187,23 @@ def _attach_agent(setup: Setup, probe) -> None:
                               f"file ({given.encoder_name}); leave --model out")
     shaped = setup.teacher_model if setup.teacher_model is not None or init is None else \
         (init.agent if init.agent is not None else init.teacher)
+    # an agent file's policy is made: it decides whether commands are scored (no rows for a slot head);
+    # a teacher file gives an encoder only, so the scorer is added as for --teacher --init teacher
+    scorer = cfg.command_scorer if init is None or init.agent is None else \
+        observations.agent_command_scorer(init.agent, cfg.command_scorer)
     conv = observations.for_agent(probe, obs, teacher=shaped,
                                   vocabs=setup.teacher_extra.get("vocabs") if setup.teacher_model is not None
                                   else (init.vocabs if init is not None else None),
                                   text_len=cfg.text_len or 32, episode_text_len=cfg.episode_text_len or 128,
                                   encoder=cfg.model or None, seed=cfg.seed, vocab_episodes=cfg.vocab_episodes,
-                                  command_scorer=cfg.command_scorer, command_len=cfg.command_len)
+                                  command_scorer=scorer, command_len=cfg.command_len)
     setup.convert = conv
     teacher, n = setup.teacher_model, setup.n_actions
 
     def factory():
         torch.manual_seed(cfg.seed)
         if init is not None:
-            return init_agent(init, conv.fields, n)
+            return init_agent(init, conv.fields, n, settings=conv.encoder_settings)
         if teacher is not None:
             return Agent.from_teacher(teacher, n, init=cfg.init == "teacher", settings=conv.encoder_settings)
         settings = {**({"size": cfg.model_size} if cfg.model_size else {}), **conv.encoder_settings,
@@ -341,7 +345,14 @@ class LoopState:
                                  f"learner processes; resume it with the same number (this run has "
                                  f"{setup.world})")
             mine = ck["ranks"][setup.rank] if setup.world > 1 else ck
-            learner.agent.load_state_dict(ck["model"])
+            try:
+                learner.agent.load_state_dict(ck["model"])
+            except RuntimeError as e:   # e.g. a run saved when this code built another policy head
+                want, got = set(learner.agent.state_dict()), set(ck["model"])
+                why = (f"missing {sorted(want - got)[:4]}, unexpected {sorted(got - want)[:4]}" if want != got
+                       else " ".join(str(e).split())[:300])
+                raise ConfigError(f"{setup.run.path}: checkpoint {setup.start} does not fit the agent this "
+                                  f"code builds for its config ({why}); start it afresh") from None
             learner.opt.load_state_dict(ck["optimizer"])
             learner.gen.set_state(mine["generator"])
             set_rng_state(mine["rng"])

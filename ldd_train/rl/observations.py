@@ -42,6 +42,7 @@ from ldd_data.format.schema import EPISODE_LANGUAGE
 from ..config import InputError
 from ..data.vocab import Vocab, tokenize
 from ..models import ENCODERS, FieldInfo, default_encoder
+from ..models.agent import Agent
 from ..models.grid_text import add_word_tokens
 
 log = logging.getLogger(__name__)
@@ -284,11 +285,19 @@ def for_agent(env, obs: dict[str, Any] | None = None, teacher=None, vocabs: dict
     actions); with one, whose encoder read the list as one text in pretraining, the field stays so and
     the rows come beside it as ``<field>_rows`` (read from the same observation field). Either way
     ``encoder_settings`` tells the agent's encoder (``command_scorer``, ``command_rows``). ``auto`` and
-    ``on`` differ only in that ``on`` refuses an environment or encoder with nothing to score."""
+    ``on`` differ only in that ``on`` refuses an environment or encoder with nothing to score.
+
+    ``teacher`` may also be a whole :class:`Agent` (an agent file of ``--init``, or bc's clone): its
+    policy is already made, so its own layout decides (:func:`agent_command_scorer`): rows only where
+    it scores commands, under the key it reads them from; ``on`` for a slot head, or ``off`` for a
+    scorer, is an ``InputError``; ``encoder_settings`` stays empty."""
     if command_scorer not in ("auto", "on", "off"):
         raise ValueError(f"command_scorer must be auto, on or off, not {command_scorer!r}")
     if obs is None:
         obs, _ = env.reset(seed=seed)
+    whole = isinstance(teacher, Agent)
+    if whole:
+        command_scorer = agent_command_scorer(teacher, command_scorer)
     if teacher is not None:
         fields = dict(teacher.fields)
         constants = check_teacher_fields(env, obs, fields)
@@ -302,16 +311,19 @@ def for_agent(env, obs: dict[str, Any] | None = None, teacher=None, vocabs: dict
         flat = {n: f.kind for n, f in fields.items() if len(f.shape) == 1}
         name = getattr(teacher, "encoder_name", "")
         scored = scored_commands(name, flat) if name in ENCODERS and command_scorer != "off" else []
-        if scored and not getattr(teacher, "settings", {}).get("command_scorer"):
+        own = getattr(teacher, "settings", {})
+        beside = own.get("command_rows", "") if own.get("command_scorer") else ""
+        if scored and (beside or not own.get("command_scorer")):
             # the teacher reads the list as one text, as its dataset stores it; the agent scores the same
-            # list as rows, under a key of their own
+            # list as rows, under a key of their own (the key a made encoder reads them from, if it has one)
             n = scored[0]
-            key = f"{n}_rows"
+            key = beside or f"{n}_rows"
             fields[key] = FieldInfo("text", "int64", (int(env.action_space.n), int(command_len)),
                                     vocab_size=len(given[n]))
-            vocabs_for[key], rows[key], settings = given[n], n, {"command_scorer": True, "command_rows": key}
+            vocabs_for[key], rows[key] = given[n], n
+            settings = {} if beside else {"command_scorer": True, "command_rows": key}
         conv = ObservationConverter(fields, vocabs_for, constants, rows)
-        conv.encoder_settings = settings
+        conv.encoder_settings = {} if whole else settings
         if command_scorer == "on" and not conv.command_fields():
             raise InputError(f"--command-scorer on: the teacher's encoder ({name or 'unknown'}) scores no "
                              f"command list of {env.env_id} (only the text encoder scores ALFWorld's "
@@ -342,6 +354,23 @@ def for_agent(env, obs: dict[str, Any] | None = None, teacher=None, vocabs: dict
     if rows:
         conv.encoder_settings = {"command_scorer": True}
     return conv
+
+
+def agent_command_scorer(agent: Agent, requested: str) -> str:
+    """The ``command_scorer`` a converter for a made ``agent`` (an ``--init`` agent file) must use: "auto"
+    where its policy scores commands, "off" where it is a head over the action slots, so no command rows
+    are laid out for a policy that never reads them. A trained policy keeps its head, so ``requested``
+    "on" for a slot head, or "off" for a scorer, is an ``InputError`` saying so."""
+    scores = agent.scored is not None
+    if requested == "on" and not scores:
+        raise InputError("--command-scorer on: the --init agent's policy is a head over the action slots "
+                         "(as ldd-train bc makes it), and a trained policy keeps its head; leave "
+                         "--command-scorer at auto (with an agent file it follows the agent: off here)")
+    if requested == "off" and scores:
+        raise InputError(f"--command-scorer off: the --init agent's policy scores the commands of "
+                         f"{agent.scored!r}, and a trained policy keeps its head; leave --command-scorer "
+                         f"at auto (with an agent file it follows the agent: on here)")
+    return "auto" if scores else "off"
 
 
 def scored_commands(encoder: str, kinds: dict[str, str]) -> list[str]:

@@ -293,3 +293,66 @@ def test_pretrain_then_ldd_on_recorded_games(game, tmp_path):
     pol.reset(env)
     assert pol.act(obs, env) == int(logits.argmax()) < len(commands(obs))
     env.close()
+
+
+@needs_extra
+def test_rl_init_files_on_the_constructed_game(game, tmp_path):
+    """`ldd-train rl --init` on ALFWorld: a teacher file's encoder gets the command scorer (rows beside its
+    one-text list), as `--teacher PATH --init teacher` does, not a head over the changing slots; an agent
+    file with a slot head (what bc writes) gets no command rows, and `--command-scorer on` with it ends
+    in one Error line."""
+    import json
+
+    import torch
+    from click.testing import CliRunner
+
+    from ldd_train.cli import main
+    from ldd_train.models import DynamicsModel
+    from ldd_train.models.agent import Agent
+    from ldd_train.models.agent_file import save_agent
+    from ldd_train.models.teacher import save_teacher
+    from ldd_train.rl import observations
+    from ldd_train.rl.acting import time_major
+    from ldd_train.rl.config import RLConfig
+    from ldd_train.rl.experiment import prepare
+    env_args = {"games": [str(game)], "max_steps": 4, "max_commands": 16}
+    env = AlfworldEnv(**env_args)
+    flat = observations.for_agent(env, vocab_episodes=1, command_scorer="off")   # a dataset's layout
+    assert len(flat.fields["admissible"].shape) == 1
+    vocabs = {n: v.to_json() for n, v in flat.vocabs.items()}
+    small = {"emb": 8, "text_hidden": 8, "hidden": 16, "recurrent": False}
+    torch.manual_seed(0)
+    teacher = DynamicsModel("text", flat.fields, "observation", small)
+    save_teacher(teacher, tmp_path / "teacher.pt", extra={"vocabs": vocabs})
+    save_agent(Agent.from_teacher(teacher, 16), tmp_path / "agent.pt", extra={"vocabs": vocabs})
+    obs, _ = env.reset(seed=3)
+    n = len(commands(obs))
+
+    def setup(init: str):
+        cfg = RLConfig(env="alfworld-v0", init=str(tmp_path / init), env_args=env_args,
+                       out=str(tmp_path / f"run-{init}"), progress=False)
+        return prepare(cfg, changed={"env", "init", "env_args", "out", "progress"})
+
+    s = setup("teacher.pt")
+    agent, batch = s.new_agent(), s.convert([obs])
+    assert agent.policy is None and agent.scored == "admissible_rows"
+    assert batch["admissible_rows"].shape == (1, 16, 12) and batch["admissible"].shape == (1, 32)
+    assert all(torch.equal(v, teacher.encoder.state_dict()[k]) for k, v in agent.encoder.state_dict().items()
+               if not k.startswith("command_query."))
+    with torch.no_grad():
+        logits = agent(time_major(batch)).logits[0, 0]
+    assert torch.isfinite(logits[:n]).all() and (logits[n:] < -1e8).all()
+
+    s = setup("agent.pt")
+    batch = s.convert([obs])
+    assert s.new_agent().policy is not None and s.convert.command_fields() == {}
+    assert "admissible_rows" not in batch and set(batch) == set(s.new_agent().inputs) | {"action_mask"}
+    res = CliRunner().invoke(main, ["rl", "--env", "alfworld-v0", "--init", str(tmp_path / "agent.pt"),
+                                    "--env-args", f"games={json.dumps([str(game)])}", "--env-args",
+                                    "max_commands=16", "--command-scorer", "on", "--out",
+                                    str(tmp_path / "no"), "--no-progress"])
+    assert res.exit_code == 1
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: --command-scorer on: the --init agent's policy "
+                                                   "is a head over the action slots"), res.output
+    env.close()

@@ -162,3 +162,67 @@ def test_a_teachers_agent_scores_the_rows_beside_the_teachers_text():
     with pytest.raises(InputError, match="the teacher's encoder \\(grid_text\\) scores no command list"):
         other = SimpleNamespace(fields=flat, encoder_name="grid_text", settings={})   # reads no commands
         observations.for_agent(env, o, teacher=other, vocabs=base.vocabs, command_scorer="on")
+
+
+def test_an_init_file_decides_whether_commands_are_scored(tmp_path):
+    """``--init``: a teacher file gives its encoder, and on an ALFWorld-shaped environment the agent gets
+    the command scorer on rows beside the teacher's one-text list (as with --teacher, not a slot head); an
+    agent file keeps its trained head, so a slot head gets no command rows at all (none are tokenised,
+    none reach the batch) and ``on`` is refused, as ``off`` is for an agent that scores."""
+    from ldd_train.models import DynamicsModel
+    from ldd_train.models.agent_file import init_agent, load_init, save_agent
+    from ldd_train.models.teacher import save_teacher
+    base = converter()
+    flat = {**base.fields, "admissible": FieldInfo("text", "int64", (16,), vocab_size=len(WORDS) + 2)}
+    vocabs = {n: v.to_json() for n, v in base.vocabs.items()}
+    small = {"emb": 8, "text_hidden": 8, "hidden": 16}
+    torch.manual_seed(2)
+    teacher = DynamicsModel("text", flat, "observation", small)
+    save_teacher(teacher, tmp_path / "teacher.pt", extra={"vocabs": vocabs})
+    env, o = OfflineAlfworld(), obs(CMDS)
+
+    init = load_init(tmp_path / "teacher.pt", K)
+    conv = observations.for_agent(env, o, teacher=init.teacher, vocabs=init.vocabs, command_scorer="auto",
+                                  command_len=LC)
+    agent = init_agent(init, conv.fields, K, settings=conv.encoder_settings)
+    assert agent.scored == "admissible_rows" and agent.policy is None
+    assert all(torch.equal(v, teacher.encoder.state_dict()[k]) for k, v in agent.encoder.state_dict().items()
+               if not k.startswith("command_query."))
+    x = time_major(conv([o]))
+    with torch.no_grad():
+        out = agent(x)
+    assert (out.logits[0, 0, 4:] == MASKED_LOGIT).all() and torch.isfinite(out.logits[0, 0, :4]).all()
+    off = observations.for_agent(env, o, teacher=init.teacher, vocabs=init.vocabs, command_scorer="off")
+    assert init_agent(init, off.fields, K, settings=off.encoder_settings).policy is not None
+
+    # an agent file with a slot head (what ldd-train bc writes): no rows
+    torch.manual_seed(3)
+    save_agent(Agent("text", flat, K, small), tmp_path / "slots.pt", extra={"vocabs": vocabs})
+    init = load_init(tmp_path / "slots.pt", K)
+    conv = observations.for_agent(env, o, teacher=init.agent, vocabs=init.vocabs, command_scorer="auto",
+                                  command_len=LC)
+    assert conv.command_fields() == {} and conv.encoder_settings == {}
+    assert "admissible_rows" not in conv.fields
+    batch = conv([o, obs(CMDS[:2])])
+    assert set(batch) == {"observation", "goal", "admissible", "action_mask"} and not conv._rows
+    assert batch["admissible"].shape == (2, 16)   # the list as one text, as the agent was trained
+    agent = init_agent(init, conv.fields, K, settings=conv.encoder_settings)
+    assert agent.policy is not None and agent(time_major(batch)).logits.shape == (1, 2, K)
+    with pytest.raises(InputError, match=r"^--command-scorer on: the --init agent's policy is a head over "
+                                         r"the action slots .* leave --command-scorer at auto"):
+        observations.for_agent(env, o, teacher=init.agent, vocabs=init.vocabs, command_scorer="on")
+
+    # an agent file that scores commands (rows beside the text): its rows, under the key it reads
+    beside = {"command_scorer": True, "command_rows": "admissible_rows"}
+    scorer = Agent.from_teacher(teacher, K, settings=beside)
+    save_agent(scorer, tmp_path / "scorer.pt", extra={"vocabs": vocabs})
+    init = load_init(tmp_path / "scorer.pt", K)
+    conv = observations.for_agent(env, o, teacher=init.agent, vocabs=init.vocabs, command_len=LC,
+                                  command_scorer="auto")
+    assert conv.command_fields() == {"admissible_rows": K} and conv.encoder_settings == {}
+    again = init_agent(init, conv.fields, K)
+    with torch.no_grad():
+        torch.testing.assert_close(again(time_major(conv([o]))).logits, scorer(time_major(conv([o]))).logits)
+    with pytest.raises(InputError, match=r"^--command-scorer off: the --init agent's policy scores the "
+                                         r"commands of 'admissible_rows'"):
+        observations.agent_command_scorer(init.agent, "off")
