@@ -44,7 +44,8 @@ def batch_terms(model, batch: dict, target: str, inputs: tuple[str, ...], loss_s
         # the gated decoder scores each cell without every cell's logits (same loss, faster)
         counted = counted_cells(nxt, valid, ignore)
         scored, _ = model(obs, None, done, last=loss_steps, target=nxt, counted=counted)
-        return dynamics_terms(None, nxt, prev, valid, ignore_index=ignore, regions=regions, scored=scored)
+        return dynamics_terms(None, nxt, prev, valid, ignore_index=ignore, regions=regions, scored=scored,
+                              counted=counted)
     logits, _ = model(obs, None, done, last=loss_steps)
     return dynamics_terms(logits, nxt, prev, valid, ignore_index=ignore, regions=regions)
 

@@ -180,16 +180,20 @@ class Metrics:
     the group of a row (``train`` / ``eval`` for pretraining; an RL loop may use e.g. ``losses`` /
     ``charts``). ``resume_step``: keep the rows up to that step of an existing file and drop the
     rest (and TensorBoard events after it), so a resumed run's file reads as an uninterrupted one;
-    None starts the file afresh."""
+    None starts the file afresh. Resumed columns other than the file's are a ValueError, except with
+    ``fewer_ok`` where the file has some of ``columns`` (an earlier version's): it keeps its own."""
 
     def __init__(self, run: RunDir, columns: Sequence[str], resume_step: int | None = None,
-                 tensorboard: bool = True, file: str = "metrics.csv"):
+                 tensorboard: bool = True, file: str = "metrics.csv", fewer_ok: bool = False):
         self.columns = ["step", "split", *(c for c in columns if c not in ("step", "split"))]
         self.file = run.path / file
         rows = []
         if resume_step is not None and self.file.exists():
             with open(self.file, newline="") as f:
                 reader = csv.DictReader(f)
+                have = list(reader.fieldnames or [])
+                if fewer_ok and have[:2] == self.columns[:2] and set(have) <= set(self.columns):
+                    self.columns = have
                 if reader.fieldnames is not None and list(reader.fieldnames) != self.columns:
                     raise ValueError(f"{self.file}: columns {reader.fieldnames} are not this run's "
                                      f"{self.columns}")

@@ -127,7 +127,7 @@ def train_bc(cfg: BcConfig, resume: bool = False, changed: set[str] | None = Non
     opt = torch.optim.AdamW(agent.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, acc = 0, action_sums()
     if start is not None:
-        step, acc, _ = resume_from(run, start, "bc", "a bc", CHECKPOINT_VERSION, agent, opt, train)
+        step, acc = resume_from(run, start, "bc", "a bc", CHECKPOINT_VERSION, agent, opt, train)
     labels_info = {"name": cfg.labels, "model": ds.labels.manifest["model"]} if cfg.labels else None
     write_run_files(run, {
         "config": to_dict(cfg), "agent": agent.spec(),

@@ -28,7 +28,8 @@ def resolve_run(cls, cfg, changed: set[str], resume: bool, prefix: str, resumabl
     run = RunDir(cfg.out)
     step = run.resume_step(resume)
     if resume and not (run.path / "config.json").exists():
-        raise InputError(f"{cfg.out}: --resume: no run there (no config.json); start one without --resume")
+        what = "no such directory" if not run.path.exists() else "no run there (no config.json)"
+        raise InputError(f"{cfg.out}: --resume: {what}; start one without --resume")
     if resume:
         saved = from_dict(cls, run.read_json("config.json")["config"])
         clash = {k: (getattr(saved, k), getattr(cfg, k)) for k in changed - resumable - {"out"}
@@ -74,17 +75,19 @@ def write_run_files(run: RunDir, config: dict, train_sel: dict, eval_sel: dict) 
         "eval": {**selection_summary(eval_sel), "episode_ids": eval_sel["episodes"]}})
 
 
-def open_metrics(run: RunDir, columns, start: int | None, resume: bool) -> Metrics:
+def open_metrics(run: RunDir, columns, start: int | None, resume: bool, fewer_ok: bool = False) -> Metrics:
     """metrics.csv, keeping the rows up to the resumed checkpoint (all of them on a --resume that found
-    none, so that a run stopped before its first checkpoint keeps its rows)."""
-    return Metrics(run, columns, resume_step=start if start is not None else (-1 if resume else None))
+    none, so that a run stopped before its first checkpoint keeps its rows); ``fewer_ok``: see
+    :class:`~ldd_train.runs.Metrics`."""
+    return Metrics(run, columns, resume_step=start if start is not None else (-1 if resume else None),
+                   fewer_ok=fewer_ok)
 
 
 # --------------------------------------------------------------------------- checkpoints (one process)
 def resume_from(run: RunDir, start: int, kind: str, what: str, version: int, model, opt, stream
-                ) -> tuple[int, dict, dict]:
+                ) -> tuple[int, dict]:
     """Load checkpoint ``start`` of a ``kind`` run into ``model``, ``opt``, ``stream`` and the RNGs;
-    (step, metric sums, the whole checkpoint). ``what``: the kind as the error names it ("a bc")."""
+    (step, metric sums). ``what``: the kind as the error names it ("a bc")."""
     ck = run.load(start)
     if ck.get("version") != version or ck.get("kind") != kind:
         raise InputError(f"{run.path}: checkpoint {start} is not {what} checkpoint of version {version}")
@@ -95,7 +98,7 @@ def resume_from(run: RunDir, start: int, kind: str, what: str, version: int, mod
     except ValueError as e:
         raise InputError(f"{run.path}: checkpoint {start} was read from other data ({e})") from None
     set_rng_state(ck["rng"])
-    return ck["step"], dict(ck["acc"]), ck
+    return ck["step"], dict(ck["acc"])
 
 
 def save_checkpoint(run: RunDir, step: int, kind: str, version: int, cfg, model, opt, stream, acc: dict,

@@ -172,7 +172,7 @@ def train_idm(cfg: IdmConfig, resume: bool = False, changed: set[str] | None = N
     majority, counts = majority_action(ds, train_sel["episodes"])
     step, acc = 0, action_sums("major")
     if start is not None:
-        step, acc, _ = resume_from(run, start, "idm", "an idm", CHECKPOINT_VERSION, model, opt, train)
+        step, acc = resume_from(run, start, "idm", "an idm", CHECKPOINT_VERSION, model, opt, train)
         log.info("resuming %s from step %d", run.path, start)
     write_run_files(run, {
         "config": to_dict(cfg), "model": model.spec(), "parameters": model.parameter_counts(),

@@ -9,11 +9,9 @@ one process or under ``torchrun`` (DDP; gloo on CPU). ``resume=True`` continues 
 """
 from __future__ import annotations
 
-import dataclasses
 import logging
 import os
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,7 +21,7 @@ import torch.distributed as dist
 import ldd_data
 from ldd_data.format.schema import EPISODE_LANGUAGE
 
-from ..config import ConfigError, InputError, PretrainConfig, from_dict, to_dict
+from ..config import ConfigError, InputError, PretrainConfig, to_dict
 from ..data import WindowStream
 from ..evaluation import (accumulate, batch_terms, evaluate, new_sums, progress_fields, reduce_sums,
                           select_teacher, summarise)
@@ -32,7 +30,7 @@ from ..models.grid_text import add_word_tokens
 from ..optimisation import lr_factor, make_optimizer, set_lr, warmup_steps
 from ..registry import resolve
 from ..runs import RunDir, rng_state, set_rng_state
-from .harness import (open_metrics, optimise, progress_bar, selection_summary, training_device,
+from .harness import (open_metrics, optimise, progress_bar, resolve_run, selection_summary, training_device,
                       write_run_files)
 
 log = logging.getLogger(__name__)
@@ -216,42 +214,11 @@ def distributed() -> tuple[int, int]:
     return (dist.get_rank(), dist.get_world_size()) if world > 1 else (0, 1)
 
 
-def metric_columns(run: RunDir, resume: bool) -> list[str]:
-    """The columns of this run's metrics.csv: a resumed run keeps its file's where they are a subset
-    of this version's (a run from before the region losses has no ``*_loss`` columns)."""
-    f = run.path / "metrics.csv"
-    if resume and f.is_file():
-        with open(f, newline="") as fh:
-            head = fh.readline().strip().split(",")[2:]
-        if set(head) <= set(METRIC_COLUMNS):
-            return head
-    return METRIC_COLUMNS
-
-
-def resolve_config(cfg: PretrainConfig, changed: set[str], resume: bool
-                   ) -> tuple[PretrainConfig, RunDir, int | None]:
-    name = Path(cfg.dataset.rstrip("/")).name or "dataset"
-    out = cfg.out or f"runs/pretrain-{name}"
-    cfg = dataclasses.replace(cfg, out=out)
-    run = RunDir(out)
-    step = run.resume_step(resume)
-    if resume and step is None and not (run.path / "config.json").exists():
-        what = "no such directory" if not run.path.exists() else "no run there (no config.json or checkpoint)"
-        raise InputError(f"{out}: --resume: {what}; start a run there without --resume")
-    if resume and (run.path / "config.json").exists():
-        saved = from_dict(PretrainConfig, run.read_json("config.json")["config"])
-        clash = {k: (getattr(saved, k), getattr(cfg, k)) for k in changed - RESUMABLE_CHANGES
-                 if getattr(saved, k) != getattr(cfg, k) and k != "out"}
-        if clash:
-            raise ConfigError(f"--resume: these settings differ from the saved run {out}: {clash}")
-        cfg = dataclasses.replace(saved, **{k: getattr(cfg, k) for k in changed & RESUMABLE_CHANGES})
-    return cfg, run, step if resume else None
-
-
 # --------------------------------------------------------------------------- the loop
 def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None = None) -> dict[str, Any]:
     rank, world = distributed()
-    cfg, run, start = resolve_config(cfg, set(changed or ()), resume)
+    cfg, run, start = resolve_run(PretrainConfig, cfg, set(changed or ()), resume, "pretrain",
+                                  RESUMABLE_CHANGES)
     if cfg.objective == "vae":  # the VAE baseline: its own loop, the same run directory and teacher file
         from .vae import pretrain_vae
         return pretrain_vae(cfg, run, start, world)
@@ -324,7 +291,8 @@ def pretrain(cfg: PretrainConfig, resume: bool = False, changed: set[str] | None
                         "episode_text": episode_text,
                         "train": selection_summary(train_sel), "eval": selection_summary(eval_sel)},
             "world_size": world}, train_sel, eval_sel)
-        metrics = open_metrics(run, metric_columns(run, resume), start, resume)
+        # a run from before the region losses keeps its file's columns
+        metrics = open_metrics(run, METRIC_COLUMNS, start, resume, fewer_ok=True)
     if start is not None and rank == 0:
         log.info("resuming %s from step %d", run.path, start)
 

@@ -91,7 +91,7 @@ def pretrain_vae(cfg: PretrainConfig, run: RunDir, start: int | None, world: int
     baseline = most_frequent(counts)
     step, acc = 0, _sums()
     if start is not None:
-        step, acc, _ = resume_from(run, start, "vae", "a VAE", CHECKPOINT_VERSION, model, opt, train)
+        step, acc = resume_from(run, start, "vae", "a VAE", CHECKPOINT_VERSION, model, opt, train)
     write_run_files(run, {
         "config": to_dict(cfg), "model": model.spec(), "objective": "vae",
         "dataset": {"source": source, "name": ds.name, "fields": step_fields, "episode_text": episode_text,

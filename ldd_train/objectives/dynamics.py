@@ -49,18 +49,21 @@ def counted_cells(target: torch.Tensor, valid: torch.Tensor, ignore_index: int |
 def dynamics_terms(logits: torch.Tensor | None, target: torch.Tensor, previous: torch.Tensor,
                    valid: torch.Tensor, ignore_index: int | None = None,
                    regions: dict[str, torch.Tensor] | None = None,
-                   scored: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+                   scored: tuple[torch.Tensor, torch.Tensor] | None = None,
+                   counted: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """logits [B, T, *cells, K] (classes last); target, previous [B, T, *cells] (ids); valid [B, T];
     ``regions``: name -> boolean mask over ``*cells`` (e.g. the message row of a screen). Instead of
     logits, ``scored`` = (negative log-likelihood, arg-max id) per cell, as a decoder that scores
-    without every cell's logits gives them (``GatedCellDecoder.scores``).
+    without every cell's logits gives them (``GatedCellDecoder.scores``). ``counted``: the
+    :func:`counted_cells` of ``target``, ``valid`` and ``ignore_index`` where the caller has them.
 
     Returns ``loss`` (mean cross-entropy over the counted cells, with gradient) and, detached: the
     accuracies of :func:`accuracies` and their tallies (``cells``, ``changed``, ``right``, ... and per
     region ``<region>_cells`` ...), so a caller can add batches up before dividing."""
     target = target.long()
     previous = previous.long()
-    counted = counted_cells(target, valid, ignore_index)
+    if counted is None:
+        counted = counted_cells(target, valid, ignore_index)
     if scored is None:
         K = logits.shape[-1]
         ce = F.cross_entropy(logits.reshape(-1, K), target.reshape(-1).clamp(0, K - 1),
