@@ -4,10 +4,10 @@ statistics and the checksums of every file, staged and then renamed into place w
 Split from the writer: a shard is written from the writer's buffer but needs nothing else of it,
 and ``merge`` writes the tables of absorbed shards the same way (``parquet_bytes``).
 
-Speed: what runs without the GIL (compressing and counting each dense array, Parquet's encoding,
-writing and fsyncing the files) runs in a few threads while this one builds the tables and their
-text statistics; dense arrays are written from the writer's batches as they are, never joined
-into one copy first. The files are the same byte for byte either way.
+Speed: what runs mostly without the GIL (compressing and counting each dense array, Parquet's
+encoding, tokenising text for its statistics, writing and fsyncing the files) runs in a few
+threads while this one builds the tables; dense arrays are written from the writer's batches as
+they are, never joined into one copy first. The files are the same byte for byte either way.
 """
 from __future__ import annotations
 
@@ -75,6 +75,15 @@ def _steps_file(path: Path, table: pa.Table, level: int) -> dict[str, Any]:
     return _write_file(path, parquet_bytes(table, level))
 
 
+def _episodes_file(path: Path, rows: list[dict[str, Any]], stats: dict[str, Any], level: int
+                   ) -> dict[str, Any]:
+    """The episode table's file, and the statistics of its language (into ``stats``)."""
+    table = pa.Table.from_pylist(rows, schema=episode_schema())
+    for k in EPISODE_LANGUAGE:
+        st.update_field_stats(stats[k], None, table[k].combine_chunks())
+    return _write_file(path, parquet_bytes(table, level))
+
+
 def write_shard(root: Path, sid: int, start: int, batches: list[dict[str, Any]], rows: list[dict[str, Any]],
                 fields: list[FieldSpec], schema: pa.Schema, codec: str, level: int,
                 threads: bool = True) -> dict[str, Any]:
@@ -93,15 +102,17 @@ def write_shard(root: Path, sid: int, start: int, batches: list[dict[str, Any]],
     n = sum(b["_n"] for b in batches)
     stats = st.empty_dataset_stats(fields)
     checks: dict[str, Any] = {}
-    jobs: dict[str, Future] = {}
+    dense_jobs: dict[str, Future] = {}
+    files_jobs: dict[str, Future] = {}  # file -> its checksum entry
+    stats_jobs: list[Future] = []  # text statistics, filled in place: mostly Arrow kernels, without the GIL
     try:
         if dense and n:
             # no global offsets inside a shard's files but the tables': shards stay relocatable (absorb)
             for rel, c in write_group(staging / "arrays.zarr", {"steps": n}).items():
                 checks[f"arrays.zarr/{rel}"] = c
             for f in sorted(dense, key=lambda f: -int(np.prod(f.shape)) * f.np_dtype.itemsize):
-                jobs[f.name] = _submit(threads, _dense, staging / "arrays.zarr", f,
-                                       [b[f.name] for b in batches], codec, level)
+                dense_jobs[f.name] = _submit(threads, _dense, staging / "arrays.zarr", f,
+                                             [b[f.name] for b in batches], codec, level)
         cols: dict[str, Any] = {}
         for fld in schema:
             parts = [b[fld.name] for b in batches]
@@ -110,19 +121,25 @@ def write_shard(root: Path, sid: int, start: int, batches: list[dict[str, Any]],
             else:
                 cols[fld.name] = pa.concat_arrays(parts) if parts else pa.array([], fld.type)
         steps_table = pa.Table.from_pydict(cols, schema=schema)
-        jobs["steps.parquet"] = _submit(threads, _steps_file, staging / "steps.parquet", steps_table, level)
+        files_jobs["steps.parquet"] = _submit(threads, _steps_file, staging / "steps.parquet", steps_table,
+                                              level)
         for f in columns:
-            st.update_field_stats(stats["steps"][f.name], f, steps_table[f.name].combine_chunks())
-        ep_table = pa.Table.from_pylist(rows, schema=episode_schema())
-        for k in EPISODE_LANGUAGE:
-            st.update_field_stats(stats["episodes"][k], None, ep_table[k].combine_chunks())
-        checks["episodes.parquet"] = _write_file(staging / "episodes.parquet", parquet_bytes(ep_table, level))
-        checks["steps.parquet"] = jobs.pop("steps.parquet").result()
-        for key, job in jobs.items():
+            column = steps_table[f.name].combine_chunks()
+            if f.dtype == "string":
+                stats_jobs.append(_submit(threads, st.update_field_stats, stats["steps"][f.name], f, column))
+            else:
+                st.update_field_stats(stats["steps"][f.name], f, column)
+        files_jobs["episodes.parquet"] = _submit(threads, _episodes_file, staging / "episodes.parquet", rows,
+                                                 stats["episodes"], level)
+        for rel, job in files_jobs.items():
+            checks[rel] = job.result()
+        for job in stats_jobs:
+            job.result()
+        for key, job in dense_jobs.items():
             stats["steps"][key], files = job.result()
             checks.update(files)
     finally:
-        for job in jobs.values():
+        for job in [*dense_jobs.values(), *files_jobs.values(), *stats_jobs]:
             job.exception()  # no thread is still writing into staging when this returns or raises
     # staging belongs to no dataset until it is renamed: its statistics need no atomic replace
     text = json.dumps(stats, ensure_ascii=False, separators=(",", ":")) + "\n"
