@@ -226,25 +226,16 @@ def main():
     base = statistics.median(rates["ours"])
     for name, (_, run, _, opts) in runs.items():
         fps = statistics.median(rates[name])
-        tol = 0.02 * abs(first["loss"]) if opts.get("autocast") else 1e-4 * max(1.0, abs(first["loss"]))
-        held_out = score(run, held, target, opts.get("autocast", False))
         report[name].update({"frames_per_s": round(fps, 2), "ratio_to_ours": round(fps / base, 3),
-                             "held_out_batch": held_out})
-        if not opts.get("upstream"):
-            report[name]["correct"] = abs(report[name]["first_loss"] - first["loss"]) <= tol
-    plain_acc = report["ours"]["held_out_batch"]["cell_acc"]
-    for name in runs:
-        if name != "upstream_head":
-            report[name]["as_accurate"] = report[name]["held_out_batch"]["cell_acc"] >= plain_acc - 0.002
-    good = [n for n in runs if n != "upstream_head" and report[n]["correct"] and report[n]["as_accurate"]]
+                             "held_out_batch": score(run, held, target, opts.get("autocast", False))})
+        if not opts.get("upstream"):   # another model: its loss and accuracy are not ours to match
+            judge(report[name], first["loss"], report["ours"]["held_out_batch"], opts.get("autocast", False))
+    good = [n for n in runs if report[n].get("correct") and report[n].get("as_accurate")]
     if not args.no_compile:  # after the others: its child has the machine to itself
         print(f"ours+compile: a child process, at most {args.compile_timeout} s ...", flush=True)
         c = report["ours+compile"] = run_compile_child(args, path)
         if "error" not in c:
-            tol = 1e-4 * max(1.0, abs(c["plain_first_loss"]))
-            c["correct"] = abs(c["first_loss"] - c["plain_first_loss"]) <= tol
-            c["as_accurate"] = (c["held_out_batch"]["cell_acc"]
-                                >= c["plain_held_out_batch"]["cell_acc"] - 0.002)
+            judge(c, c["plain_first_loss"], c["plain_held_out_batch"], False)
             print(f"ours+compile: compile {c['compile_s']} s (+ {c['eval_compile_s']} s for evaluation), "
                   f"then {c['frames_per_s']} frames/s against {c['plain_frames_per_s']} plain in the same "
                   f"process (ratio {c['ratio_to_ours']})", flush=True)
@@ -253,14 +244,45 @@ def main():
         else:
             print(f"ours+compile: {c['error']}", flush=True)
     fastest = max(good, key=lambda n: report[n]["ratio_to_ours"])
-    params = {n: sum(p.numel() for p in m.parameters()) for n, (m, _, _, _) in runs.items()}
-    params["ours+compile"] = params["ours"]
-    for name in report:
-        print(f"{name:20s} {json.dumps(report[name])}")
+    params = parameters({n: m for n, (m, _, _, _) in runs.items()}, report)
+    for line in table(report):
+        print(line)
     print(json.dumps({"benchmark": "pretrain_speed", "batch_size": args.batch_size, "seq_len": args.seq_len,
                       "threads": args.threads, "rounds": args.rounds, "parameters": params,
                       "variants": report, "fastest_correct": fastest,
                       "upstream_ratio": report.get("upstream_head", {}).get("ratio_to_ours")}))
+
+
+def parameters(models: dict, report: dict) -> dict[str, int]:
+    """Parameters of each variant that ran (the compiled one is the plain model's)."""
+    params = {n: sum(p.numel() for p in m.parameters()) for n, m in models.items()}
+    if "ours+compile" in report:
+        params["ours+compile"] = params["ours"]
+    return params
+
+
+def table(report: dict) -> list[str]:
+    """One line a variant: frames/s, ratio to ours, held-out cell accuracy and the verdict (the
+    JSON line holds the rest)."""
+    lines = [f"{'variant':20s} {'frames/s':>9s} {'ratio':>6s} {'held-out acc':>12s}  verdict"]
+    for name, r in report.items():
+        if "error" in r:
+            lines.append(f"{name:20s} {'-':>9s} {'-':>6s} {'-':>12s}  {r['error']}")
+            continue
+        verdict = ("another model" if "correct" not in r else
+                   ", ".join(("correct" if r["correct"] else "NOT correct",
+                              "as accurate" if r["as_accurate"] else "NOT as accurate")))
+        lines.append(f"{name:20s} {r['frames_per_s']:9.1f} {r['ratio_to_ours']:6.3f} "
+                     f"{r['held_out_batch']['cell_acc']:12.4f}  {verdict}")
+    return lines
+
+
+def judge(r: dict, plain_first_loss: float, plain_held: dict, autocast: bool) -> None:
+    """Set ``r``'s ``correct`` (its first-batch loss within 2% of the plain model's for bfloat16,
+    1e-4 otherwise) and ``as_accurate`` (held-out cell accuracy within 0.002 of plain)."""
+    tol = 0.02 * abs(plain_first_loss) if autocast else 1e-4 * max(1.0, abs(plain_first_loss))
+    r["correct"] = abs(r["first_loss"] - plain_first_loss) <= tol
+    r["as_accurate"] = r["held_out_batch"]["cell_acc"] >= plain_held["cell_acc"] - 0.002
 
 
 if __name__ == "__main__":
