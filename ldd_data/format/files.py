@@ -51,13 +51,15 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     fsync_dir(path.parent)
 
 
+_TEXT = json.JSONEncoder(ensure_ascii=False)  # one encoder: json.dumps with options makes one per call
+
+
 def readable_json(obj: Any) -> str:
     """``obj`` as JSON a person can read: each entry of the top level, and of each object or list
     under it (a manifest's files, shards, sources), on a line of its own, anything deeper compact.
     Python's encoder indents only in Python (its C encoder ignores ``indent``), ~5x as slow, and a
     manifest is written again at every commit."""
-    def dumps(v: Any) -> str:
-        return json.dumps(v, ensure_ascii=False)
+    dumps = _TEXT.encode
 
     def block(v: Any, pad: str) -> str:
         if isinstance(v, dict) and v:

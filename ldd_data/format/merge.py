@@ -73,9 +73,11 @@ def _absorb_one(w: Any, src: Path) -> dict[str, Any]:
     for sh in m["shards"]:
         _absorb_shard(w, src, m, sh, id_base, step_base)
     w._next_episode_id = id_base + m["next_episode_id"]
+    # its sources are whole in its shards: they commit with the last of them (with nothing, when it has none)
+    into = w._pending[-1]["sources"] if m["shards"] else w._done_sources
     for sha, info in m["sources"].items():
         info = dict(info)
-        w._done_sources.append({"sha256": sha, "path": info.pop("path", None),
+        into.append({"sha256": sha, "path": info.pop("path", None),
                                    "converter": info.pop("converter", None),
                                    "converter_version": info.pop("converter_version", None),
                                    "licence": info.pop("licence", None), "episodes": info.pop("episodes", 0),
@@ -124,4 +126,4 @@ def _absorb_shard(w: Any, src: Path, m: dict, sh: dict, id_base: int, step_base:
     os.replace(staging, w.root / SHARDS / name)   # made durable by the commit's one fsync of shards/
     rows = eps.select(["episode_id", "split", "source", "length"]).to_pylist()
     w._pending.append({"id": sid, "start": start, "steps": sh["steps"], "episodes": len(rows),
-                          "files": checks, "stats": stats, "rows": rows})
+                       "files": checks, "stats": stats, "rows": rows, "sources": [], "ends_group": True})

@@ -297,7 +297,9 @@ def _update_text(d: dict, arr: pa.Array) -> None:
     rank = np.empty(len(first), np.int64)
     rank[np.argsort(first)] = np.arange(len(first))
     order = keep[np.argsort(rank[group.ravel()], kind="stable")]
-    lists = pc.split_pattern(values.take(pa.array(order)), " ")
+    # ASCII whitespace never sits inside a UTF-8 character, and Arrow's splitter for it is ~2x its
+    # splitter on one blank (runs of blanks make no empty chunks)
+    lists = pc.ascii_split_whitespace(values.take(pa.array(order)))
     enc = pc.dictionary_encode(lists.flatten())  # distinct chunks, first seen first
     distinct = enc.dictionary
     weight = np.repeat(counts[order], pc.list_value_length(lists).to_numpy())
@@ -372,11 +374,20 @@ def merge_field_stats(a: dict, b: dict) -> dict:
     return out
 
 
+def _top_tokens(tc: dict[str, int], top: int) -> list[tuple[str, int]]:
+    """The ``top`` most frequent tokens, ties by token: only those at least as frequent as the
+    ``top``-th count are sorted (a vocabulary has thousands, and every commit summarises it)."""
+    if len(tc) > top > 0:
+        floor = heapq.nlargest(top, tc.values())[-1]
+        tc = {t: c for t, c in tc.items() if c >= floor}
+    return sorted(tc.items(), key=lambda kv: (-kv[1], kv[0]))[:top]
+
+
 def summarise(d: dict, top: int = TOP_TOKENS) -> dict[str, Any]:
     """The manifest's view of full statistics: derived moments, vocabulary size, top tokens."""
     if d["type"] == "text":
         tc = d["token_counts"]
-        top_tokens = heapq.nsmallest(top, tc.items(), key=lambda kv: (-kv[1], kv[0]))
+        top_tokens = _top_tokens(tc, top)
         return {"type": "text", "count": d["count"], "nulls": d["nulls"], "nonempty": d["nonempty"],
                 "nonempty_fraction": d["nonempty"] / d["count"] if d["count"] else 0.0,
                 "tokens": d["tokens"], "vocab_size": len(tc), "top_tokens": top_tokens}

@@ -7,12 +7,14 @@ that match its checksums. Shards a dead writer left unlisted are removed when th
 
 Units: an episode, or a source (a file being ingested) holding several episodes, is committed
 whole or not at all, so a failed or interrupted source leaves nothing behind and is retried on resume.
+Shards are written behind the caller (a thread of the writer's own) and committed when the next
+unit ends; a commit lists a source only with every shard that holds its steps (docs/format.md).
 
 ``TrajectoryWriter`` is the facade; its parts live beside it: ``step_batch`` (checking and
 converting incoming steps), ``shard_write`` (one shard's files), ``merge`` (absorbing worker
 datasets), ``recovery`` (the writer lock, and cleaning up after a dead writer). What stays here
 is the buffer of the open unit (marks, rollback), and the commits that list finished shards:
-one state machine over the same few fields, which is why this file stays ~450 lines.
+one state machine over the same few fields, which is why this file stays ~550 lines.
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ import os
 import shutil
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -129,7 +132,10 @@ class TrajectoryWriter:
         self._reset_buffer()
         self._episode: EpisodeHandle | None = None
         self._source: dict[str, Any] | None = None
-        self._pending: list[dict[str, Any]] = []  # flushed shards not yet in the manifest
+        # flushed shards not yet in the manifest, oldest first: each with the sources that are whole in it
+        # and the shards before it, and whether a commit may end with it (``_flush``)
+        self._pending: list[dict[str, Any]] = []
+        self._writing: ThreadPoolExecutor | None = None  # writes shards while the caller goes on
         self._min_version = str(self.manifest["format_version"])
         self.closed = False
 
@@ -190,8 +196,10 @@ class TrajectoryWriter:
                 + self._buf_steps)
 
     def has_source(self, sha256: str) -> bool:
-        """True when a source with this content hash is already committed (resume skips it)."""
-        return sha256 in self.manifest["sources"] or any(s["sha256"] == sha256 for s in self._done_sources)
+        """True when a source with this content hash is in the dataset, committed or about to be
+        (resume skips it)."""
+        return (sha256 in self.manifest["sources"] or any(s["sha256"] == sha256 for s in self._done_sources)
+                or any(s["sha256"] == sha256 for p in self._pending for s in p["sources"]))
 
     @contextmanager
     def source(self, sha256: str, path: str | None = None, converter: str | None = None,
@@ -292,6 +300,9 @@ class TrajectoryWriter:
             if skeleton:
                 remove_skeleton(self.root)
         finally:
+            if self._writing is not None:  # no shard is still being written when the lock goes
+                self._writing.shutdown(wait=True)
+                self._writing = None
             self._lock.release()
             self.closed = True
         if skeleton:
@@ -370,6 +381,7 @@ class TrajectoryWriter:
     def _rollback(self, mark: CommitMark) -> None:
         """Drop the open unit: its buffered steps and any shards it flushed (never committed)."""
         for p in self._pending[mark.pending:]:
+            self._settle(p, quiet=True)  # its write has ended (a failed one is dropped all the same)
             shutil.rmtree(self.root / SHARDS / shard_dir_name(p["id"]), ignore_errors=True)
         if len(self._pending) > mark.pending:
             # Shards flushed inside the unit started from an empty buffer (see _flush_for_space).
@@ -384,13 +396,12 @@ class TrajectoryWriter:
         unit = self._source or (self._episode and {"mark": self._episode._mark})
         mark = unit["mark"] if unit else None
         if mark and len(self._pending) == mark.pending and mark.batches > 0:
-            # Commit the finished work before the unit so that pending shards hold only the unit.
+            # The finished work before the unit goes into a shard of its own, which ends a group: so
+            # the unit's shards hold only the unit (its rollback drops them, never that one).
             head, tail = self._batches[:mark.batches], self._batches[mark.batches:]
             rows, later_rows = self._rows[:mark.rows], self._rows[mark.rows:]
             srcs, later_srcs = self._done_sources[:mark.sources], self._done_sources[mark.sources:]
-            self._write_shard(head, rows)
-            self._done_sources = srcs
-            self._commit()
+            self._write_shard(head, rows, srcs, ends_group=True)
             self._batches, self._rows, self._done_sources = tail, later_rows, later_srcs
             self._buf_steps = sum(b["_n"] for b in tail)
             self._buf_bytes = sum(b["_bytes"] for b in tail)
@@ -403,30 +414,76 @@ class TrajectoryWriter:
                 m.rows -= len(rows)
                 m.steps -= head_steps
                 m.bytes -= head_bytes
-                m.pending = 0
+                m.pending = len(self._pending)
                 m.sources -= len(srcs)
         self._flush()
 
     def _flush(self) -> None:
+        """The buffer into a shard, written in the writer's thread. Flushed with no unit open, the
+        shard ends a group: every source finished so far is whole in it and the shards before it,
+        so a commit may list them all; a unit's own shards (flushed for space) end none, since the
+        rest of the unit is still to come."""
+        closed = self._source is None and self._episode is None
         if self._batches or self._rows:
-            self._write_shard(self._batches, self._rows)
+            srcs = self._done_sources if closed else []
+            self._write_shard(self._batches, self._rows, srcs, ends_group=closed)
+            if closed:
+                self._done_sources = []
+        elif closed and self._pending and not self._pending[-1]["ends_group"]:
+            self._pending[-1]["ends_group"] = True  # the unit ended just where its last shard did
+            self._pending[-1]["sources"] += self._done_sources
+            self._done_sources = []
         self._batches, self._rows, self._buf_steps, self._buf_bytes = [], [], 0, 0
 
     def _maybe_commit(self) -> None:
-        if (self._pending or self._buf_bytes >= self.shard_bytes
+        """After a unit ends. The shards flushed before it are committed, up to the last that ends
+        a group: the writer's thread wrote them while the unit was converted, so this rarely waits.
+        The buffer becomes a shard when it is full, when the commit interval has passed, or when the
+        unit flushed shards of its own (they and the rest of it are committed together, next time)."""
+        before = len(self._pending)
+        if ((self._pending and not self._pending[-1]["ends_group"]) or self._buf_bytes >= self.shard_bytes
                 or time.monotonic() - self._last_commit >= self.commit_interval):
             self._flush()
-            self._commit()
+        upto = max((i + 1 for i, p in enumerate(self._pending[:before]) if p["ends_group"]), default=0)
+        if upto or (self._done_sources and not self._batches and not self._rows):
+            self._commit(upto)
 
     # ------------------------------------------------------------------ shards and commits
-    def _write_shard(self, batches: list[dict[str, Any]], rows: list[dict[str, Any]]) -> None:
+    def _write_shard(self, batches: list[dict[str, Any]], rows: list[dict[str, Any]],
+                     sources: list[dict[str, Any]], ends_group: bool) -> None:
+        """Shard ``batches``/``rows`` as the next pending one, written in the writer's thread (here
+        without ``threads``); ``sources``: those it completes (see ``_flush``)."""
         sid = self.manifest["next_shard"] + len(self._pending)
         start = self.manifest["counts"]["steps"] + sum(p["steps"] for p in self._pending)
-        shard = write_shard(self.root, sid, start, batches, rows, self.fields, self._step_schema,
-                            self.codec, self.compression_level, self.threads)
-        if self.dense and shard["steps"] and self.codec in CODEC_SINCE:
+        n = sum(b["_n"] for b in batches)
+        args = (self.root, sid, start, batches, rows, self.fields, self._step_schema, self.codec,
+                self.compression_level, self.threads)
+        rec = {"id": sid, "start": start, "steps": n, "episodes": len(rows), "rows": rows,
+               "sources": list(sources), "ends_group": ends_group}
+        if self.threads:
+            if self._writing is None:
+                self._writing = ThreadPoolExecutor(1, thread_name_prefix="ldd-writer")
+            rec["job"] = self._writing.submit(write_shard, *args)
+        else:
+            done = write_shard(*args)
+            rec["files"], rec["stats"] = done["files"], done["stats"]
+        if self.dense and n and self.codec in CODEC_SINCE:
             self._need_version(CODEC_SINCE[self.codec])
-        self._pending.append(shard)
+        self._pending.append(rec)
+
+    @staticmethod
+    def _settle(p: dict[str, Any], quiet: bool = False) -> None:
+        """Wait for pending shard ``p`` to be written; its files and statistics then join it. Raises
+        the write's error (``quiet``: keeps it, for a shard being dropped anyway)."""
+        job = p.get("job")
+        if job is None:
+            return
+        if quiet:
+            job.exception()
+            return
+        done = job.result()
+        del p["job"]
+        p["files"], p["stats"] = done["files"], done["stats"]
 
     def _need_version(self, v: str) -> None:
         """The next commit records at least format version ``v`` (a 1.0 dataset that gets lz4
@@ -434,14 +491,22 @@ class TrajectoryWriter:
         if version_tuple(v) > version_tuple(self._min_version):
             self._min_version = v
 
-    def _commit(self) -> None:
-        if not self._pending and not self._done_sources:
+    def _commit(self, upto: int | None = None) -> None:
+        """List the first ``upto`` pending shards (all by default; the last of them ends a group) and
+        the sources they complete in a new manifest, replaced atomically; and the finished sources
+        with nothing in the buffer (none of their steps anywhere else)."""
+        shards = self._pending if upto is None else self._pending[:upto]
+        for p in shards:
+            self._settle(p)
+        idle = not self._batches and not self._rows
+        sources = [s for p in shards for s in p["sources"]] + (self._done_sources if idle else [])
+        if not shards and not sources:
             self._last_commit = time.monotonic()
             return
         m = json.loads(json.dumps(self.manifest))  # a copy: the old one stays valid if this fails
         counts = m["counts"]
         stats = self._stats
-        for p in self._pending:
+        for p in shards:
             m["shards"].append({"id": p["id"], "start": p["start"], "steps": p["steps"],
                                 "episodes": p["episodes"]})
             m["files"].update(p["files"])
@@ -455,26 +520,30 @@ class TrajectoryWriter:
                     c["steps"] += r["length"]
                 if r["split"] not in m["splits"]:
                     m["splits"].append(r["split"])
-        for s in self._done_sources:
+        for s in sources:
             m["sources"][s["sha256"]] = {"path": s["path"], "converter": s["converter"],
                                          "converter_version": s["converter_version"], "licence": s["licence"],
                                          "episodes": s["episodes"], "steps": s["steps"], **s["info"]}
-        m["next_shard"] += len(self._pending)
+        m["next_shard"] += len(shards)
         if version_tuple(self._min_version) > version_tuple(m["format_version"]):
             m["format_version"] = self._min_version
-        if self._episode is None and self._source is None:
+        rest = self._pending[len(shards):]
+        if idle and not rest and self._episode is None and self._source is None:
             m["next_episode_id"] = self._next_episode_id
-        else:  # committing the work before an open unit: the unit's ids are not taken yet
+        else:  # work after these shards is not committed yet: its ids are not taken
             m["next_episode_id"] = max([m["next_episode_id"]]
-                                       + [r["episode_id"] + 1 for p in self._pending for r in p["rows"]])
+                                       + [r["episode_id"] + 1 for p in shards for r in p["rows"]])
         m["stats"] = st.summarise_dataset_stats(stats)
         m["commit"] += 1
         m["updated_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         m["created_by"]["last_version"] = __version__
-        if self._pending:  # the renames that put the new shards in place, before the manifest lists them
+        if shards:  # the renames that put the new shards in place, before the manifest lists them
             fsync_dir(self.root / SHARDS)
         atomic_write_json(self.root / MANIFEST, m)
-        remove_empty_staging(self.root)
+        if not rest:  # a shard still being written is staged there
+            remove_empty_staging(self.root)
         self.manifest, self._stats = m, stats
-        self._pending, self._done_sources = [], []
+        self._pending = rest
+        if idle:
+            self._done_sources = []
         self._last_commit = time.monotonic()
