@@ -20,6 +20,11 @@ def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def checksum(data: bytes) -> dict[str, Any]:
+    """A manifest's entry for a file holding ``data``: {"sha256", "bytes"}."""
+    return {"sha256": sha256_bytes(data), "bytes": len(data)}
+
+
 def sha256_file(path: str | os.PathLike, bufsize: int = 1 << 20) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

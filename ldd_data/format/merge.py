@@ -17,7 +17,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from .files import WriterError, read_json, sha256_bytes, write_bytes_durable
+from .files import WriterError, checksum, read_json, write_bytes_durable
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
 from .recovery import STAGING
 from .schema import FieldSpec, normalise_fields
@@ -120,7 +120,7 @@ def _absorb_shard(w: Any, src: Path, m: dict, sh: dict, id_base: int, step_base:
     for rel, table in (("steps.parquet", steps), ("episodes.parquet", eps)):
         data = parquet_bytes(table, w.compression_level)
         write_bytes_durable(staging / rel, data)
-        checks[f"{SHARDS}/{name}/{rel}"] = {"sha256": sha256_bytes(data), "bytes": len(data)}
+        checks[f"{SHARDS}/{name}/{rel}"] = checksum(data)
     stats = read_json(staging / "stats.json")
     (w.root / SHARDS).mkdir(exist_ok=True)
     os.replace(staging, w.root / SHARDS / name)   # made durable by the commit's one fsync of shards/

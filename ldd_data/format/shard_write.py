@@ -11,7 +11,6 @@ they are, never joined into one copy first. The files are the same byte for byte
 """
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
@@ -25,7 +24,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import statistics as st
-from .files import write_bytes_durable
+from .files import checksum, write_bytes_durable
 from .manifest import SHARDS, shard_dir_name
 from .recovery import STAGING
 from .schema import EPISODE_LANGUAGE, FieldSpec, episode_schema
@@ -59,7 +58,7 @@ def _submit(threads: bool, fn, *args) -> Future:
 def _write_file(path: Path, data: bytes) -> dict[str, Any]:
     """Write ``data`` to ``path`` durably; its checksum entry, from the bytes written."""
     write_bytes_durable(path, data)
-    return {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
+    return checksum(data)
 
 
 def _dense(arrays: Path, spec: FieldSpec, parts: list[np.ndarray], codec: str, level: int) -> tuple:

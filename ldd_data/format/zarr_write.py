@@ -17,6 +17,7 @@ import numpy as np
 from numcodecs import LZ4, Blosc, Zstd
 
 from .chunk_codecs import BLOSC_CLEVEL, BLOSC_SHUFFLE, CODECS, DEFAULT_CODEC, inner_codec
+from .files import checksum
 
 def _fill_value(dtype: np.dtype):
     return False if dtype == np.bool_ else 0.0 if dtype.kind == "f" else 0
@@ -33,7 +34,7 @@ def write_group(path: Path, attributes: dict) -> dict[str, dict]:
     path.mkdir(parents=True, exist_ok=True)
     text = json.dumps({"attributes": attributes, "zarr_format": 3, "node_type": "group"}).encode()
     (path / "zarr.json").write_bytes(text)
-    return {"zarr.json": {"sha256": hashlib.sha256(text).hexdigest(), "bytes": len(text)}}
+    return {"zarr.json": checksum(text)}
 
 
 def frame_blocks(parts: list[np.ndarray], c: int):
@@ -64,12 +65,11 @@ def frame_blocks(parts: list[np.ndarray], c: int):
 
 
 def write_array(path: Path, data: np.ndarray | list[np.ndarray], chunk_frames: int, level: int = 3,
-                attributes: dict | None = None, codec: str = DEFAULT_CODEC,
-                sync: bool = True) -> dict[str, dict]:
+                attributes: dict | None = None, codec: str = DEFAULT_CODEC) -> dict[str, dict]:
     """Write ``data`` [n, ...] as a one-shard Zarr v3 array at ``path`` (bytes -> ``codec`` -> crc32c;
     ``level`` is zstd's, unused by the others). ``data`` may be a list of arrays [n_i, ...], written as
-    their concatenation (without making it). ``sync``: the shard file is fsynced (its metadata file
-    is not: it is written again by nothing, and small). Returns the checksums of the files written,
+    their concatenation (without making it). The shard file is fsynced (its metadata file is not: it
+    is written again by nothing, and small). Returns the checksums of the files written,
     {path relative to ``path``: {"sha256", "bytes"}}, computed from the bytes written."""
     if codec not in CODECS:
         raise ValueError(f"codec {codec!r}: not one of {', '.join(CODECS)}")
@@ -108,9 +108,8 @@ def write_array(path: Path, data: np.ndarray | list[np.ndarray], chunk_frames: i
         for b in blobs:
             f.write(b)
             digest.update(b)
-        if sync:
-            f.flush()
-            os.fsync(f.fileno())
+        f.flush()
+        os.fsync(f.fileno())
     shape = [n, *frame_shape]
     meta = {
         "shape": shape, "data_type": str(dtype) if dtype != np.bool_ else "bool",
@@ -127,4 +126,4 @@ def write_array(path: Path, data: np.ndarray | list[np.ndarray], chunk_frames: i
     text = json.dumps(meta).encode()
     (path / "zarr.json").write_bytes(text)
     return {rel: {"sha256": digest.hexdigest(), "bytes": offset + len(idx) + 4},
-            "zarr.json": {"sha256": hashlib.sha256(text).hexdigest(), "bytes": len(text)}}
+            "zarr.json": checksum(text)}
