@@ -139,7 +139,7 @@ def test_screen_kernels_compiled_equal_python():
     frames[::7, 0, 79] = 0xA0  # a trailing non-breaking space: rstrip() removes it
     words = sc._words(frames)
     assert (sc._window_kernel(frames, words) == _py(sc._window_kernel)(frames, words)).all()
-    w = sc._words(frames[:, 22:].reshape(len(frames), 1, -1)).reshape(len(frames), -1)
+    w = sc._words(frames[:, 22:].reshape(len(frames), 1, -1)).reshape(len(frames), 1, -1)
     with np.errstate(over="ignore"):
         a, b = sc._distinct_kernel(w), _py(sc._distinct_kernel)(w)
     assert (a[0] == b[0]).all() and (a[1] == b[1]).all()

@@ -52,6 +52,15 @@ def _words(block: np.ndarray) -> np.ndarray:
 
 
 @njit
+def _same_row(words: np.ndarray, t: int, r: int, u: int) -> bool:
+    """Whether row ``r`` of frame ``t`` equals row ``r`` of frame ``u`` (rows as uint64 words)."""
+    for c in range(words.shape[2]):
+        if words[t, r, c] != words[u, r, c]:
+            return False
+    return True
+
+
+@njit
 def _window_kernel(chars: np.ndarray, words: np.ndarray) -> np.ndarray:
     n, h, _ = chars.shape
     out = np.zeros(n, np.bool_)
@@ -59,15 +68,9 @@ def _window_kernel(chars: np.ndarray, words: np.ndarray) -> np.ndarray:
     for t in range(n):
         found = False
         for r in range(1, h):
-            if t > 0:
-                same = True
-                for c in range(words.shape[2]):
-                    if words[t, r, c] != words[t - 1, r, c]:
-                        same = False
-                        break
-                if same:
-                    found |= rows[r]
-                    continue
+            if t > 0 and _same_row(words, t, r, t - 1):
+                found |= rows[r]
+                continue
             rows[r] = _row_marker(chars, t, r)
             found |= rows[r]
         out[t] = found
@@ -85,7 +88,7 @@ def window_candidates(chars: np.ndarray) -> np.ndarray:
 
 @njit
 def _distinct_kernel(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    n, k = words.shape
+    n, _, k = words.shape  # [T, 1, K]: one row per frame
     inverse = np.empty(n, np.int64)
     first = np.empty(n, np.int64)
     size = 16
@@ -94,18 +97,12 @@ def _distinct_kernel(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     table = np.full(size, -1, np.int64)  # open addressing: slot -> distinct id
     m = 0
     for t in range(n):
-        if t > 0:
-            same = True
-            for c in range(k):
-                if words[t, c] != words[t - 1, c]:
-                    same = False
-                    break
-            if same:
-                inverse[t] = inverse[t - 1]
-                continue
+        if t > 0 and _same_row(words, t, 0, t - 1):
+            inverse[t] = inverse[t - 1]
+            continue
         h = np.uint64(1469598103934665603)
         for c in range(k):
-            h = (h ^ words[t, c]) * np.uint64(1099511628211)
+            h = (h ^ words[t, 0, c]) * np.uint64(1099511628211)
         h ^= h >> np.uint64(29)
         slot = np.int64(h & np.uint64(size - 1))
         while True:
@@ -116,13 +113,7 @@ def _distinct_kernel(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                 inverse[t] = m
                 m += 1
                 break
-            r = first[d]
-            same = True
-            for c in range(k):
-                if words[t, c] != words[r, c]:
-                    same = False
-                    break
-            if same:
+            if _same_row(words, t, 0, first[d]):
                 inverse[t] = d
                 break
             slot = (slot + 1) & (size - 1)
@@ -136,7 +127,7 @@ def distinct(block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = len(block)
     flat = np.ascontiguousarray(block, np.uint8).reshape(n, 1, -1)
     with np.errstate(over="ignore"):  # the hash wraps (what uncompiled numpy warns about)
-        return _distinct_kernel(_words(flat).reshape(n, -1))
+        return _distinct_kernel(_words(flat).reshape(n, 1, -1))
 
 
 @njit
@@ -287,12 +278,8 @@ def _status_rows_kernel(chars: np.ndarray, words: np.ndarray) -> np.ndarray:
     seen = np.full(h, -2, np.int64)
     for i in range(t):
         for r in range(h - 1, 0, -1):
-            same = seen[r] == i - 1  # read in the frame before (rows above an early find are not)
-            if same:
-                for c in range(words.shape[2]):
-                    if words[i, r, c] != words[i - 1, r, c]:
-                        same = False
-                        break
+            # read in the frame before (rows above an early find are not) and unchanged since
+            same = seen[r] == i - 1 and _same_row(words, i, r, i - 1)
             seen[r] = i
             if not same:
                 hp[r] = False
