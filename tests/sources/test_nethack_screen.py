@@ -137,9 +137,9 @@ def test_screen_kernels_compiled_equal_python():
                       + [screen({0: (int(rng.integers(0, 5)), "é--More--  "), 7: (0, "(1 of 2)")}),
                          screen({})])
     frames[::7, 0, 79] = 0xA0  # a trailing non-breaking space: rstrip() removes it
-    words = sc._words(frames)
+    words = sc.row_words(frames)
     assert (sc._window_kernel(frames, words) == _py(sc._window_kernel)(frames, words)).all()
-    w = sc._words(frames[:, 22:].reshape(len(frames), 1, -1)).reshape(len(frames), 1, -1)
+    w = sc.row_words(frames[:, 22:].reshape(len(frames), 1, -1)).reshape(len(frames), 1, -1)
     with np.errstate(over="ignore"):
         a, b = sc._distinct_kernel(w), _py(sc._distinct_kernel)(w)
     assert (a[0] == b[0]).all() and (a[1] == b[1]).all()

@@ -57,7 +57,7 @@ def test_native_status_rows_equal_numpy():
     hp = ((c[:, 1:, :-2] == 72) & (c[:, 1:, 1:-1] == 80) & (c[:, 1:, 2:] == 58)).any(axis=2)
     want = np.where(hp.any(axis=1), h - 2 - np.argmax(hp[:, ::-1], axis=1), h - 2)
     assert (k.status_rows_of(c) == want).all()
-    assert (_py(k._status_rows_kernel)(c, k._words(c)) == want).all()
+    assert (_py(k._status_rows_kernel)(c, k.row_words(c)) == want).all()
     assert len(set(want.tolist())) > 10
 
 

@@ -65,8 +65,7 @@ def _episode_header(game: GameFiles, key: str, shas: list[str], salt: str, info=
         won, score, death = game.game.won, game.game.fields.get("points"), game.game.death
     else:
         meta["xlogfile"] = None
-    return {"meta": meta, "won": won, "score": None if score is None else float(score), "death": death,
-            "version": info.version}
+    return {"meta": meta, "won": won, "score": None if score is None else float(score), "death": death}
 
 
 def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", salt: str = "ldd",
@@ -103,9 +102,6 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
         first = next(batches, None)  # opens the first part: its format is known from here on
         head = _episode_header(game, key, shas, salt, infos[0] if infos else None)
         head["meta"]["steps"] = steps
-        if steps == "keypress" and head["version"] < 2:
-            raise ValueError(f"{game.parts[0]}: ttyrec v{head['version']} logs no keypresses, so it has no "
-                             "keypress steps (ingest it with --steps record)")
         with w.source(key, path=rel[0], converter=CONVERTER, converter_version=CONVERTER_VERSION,
                       licence=LICENCE, parts=rel):
             h = w.begin_episode("ttyrec", split, task="play NetHack",
@@ -141,16 +137,16 @@ def convert_game(w: TrajectoryWriter, game: GameFiles, split: str = "train", sal
 
 
 def _with_steps(batches: Iterator, infos: list, first_part, steps: str) -> Iterator[tuple]:
-    """(batch, its steps for the writer) for each decoded batch. The steps of a v1 file asked for
-    keypresses are None: convert_game refuses it before it reads them."""
+    """(batch, its steps for the writer) for each decoded batch. Keypress steps of a v1 file (it logs
+    no keys) are refused at its first batch, before anything is written."""
     version = last_score = None
     for batch in batches:
         if version is None:  # the decoder has opened the first part: its TtyrecInfo is in infos
             version = (infos[0] if infos else detect(first_part)).version
+            if steps == "keypress" and version < 2:
+                raise ValueError(f"{first_part}: ttyrec v{version} logs no keypresses, so it has no "
+                                 "keypress steps (ingest it with --steps record)")
         if steps == "keypress":
-            if version < 2:
-                yield batch, None
-                return
             rows, last_score = _keypress_steps(batch, last_score)
         else:
             rows = _steps(batch, version, last_score)

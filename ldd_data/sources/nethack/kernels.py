@@ -41,7 +41,7 @@ def _row_marker(chars: np.ndarray, t: int, r: int) -> bool:
     return False
 
 
-def _words(block: np.ndarray) -> np.ndarray:
+def row_words(block: np.ndarray) -> np.ndarray:
     """Blocks [T, R, W] of bytes as [T, R, ceil(W / 8)] uint64 words (zero padded), for compares."""
     block = np.ascontiguousarray(block, np.uint8)
     w = block.shape[-1]
@@ -77,13 +77,13 @@ def _window_kernel(chars: np.ndarray, words: np.ndarray) -> np.ndarray:
     return out
 
 
-def window_candidates(chars: np.ndarray) -> np.ndarray:
+def window_candidates(chars: np.ndarray, words: np.ndarray | None = None) -> np.ndarray:
     """Frames [T, 24, 80] whose rows 1.. hold '(end)', '--More--' or ' of ' (a window's last line).
 
     A row's answer depends on the row alone, and most rows repeat from the frame before, so only
     the rows that changed are searched."""
     chars = np.ascontiguousarray(chars, np.uint8)
-    return _window_kernel(chars, _words(chars))
+    return _window_kernel(chars, row_words(chars) if words is None else words)
 
 
 @njit
@@ -127,7 +127,7 @@ def distinct(block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = len(block)
     flat = np.ascontiguousarray(block, np.uint8).reshape(n, 1, -1)
     with np.errstate(over="ignore"):  # the hash wraps (what uncompiled numpy warns about)
-        return _distinct_kernel(_words(flat).reshape(n, 1, -1))
+        return _distinct_kernel(row_words(flat).reshape(n, 1, -1))
 
 
 @njit
@@ -293,9 +293,9 @@ def _status_rows_kernel(chars: np.ndarray, words: np.ndarray) -> np.ndarray:
     return out
 
 
-def status_rows_of(chars: np.ndarray) -> np.ndarray:
+def status_rows_of(chars: np.ndarray, words: np.ndarray | None = None) -> np.ndarray:
     """screen.status_rows of screens [T, H, W] larger than 24x80: the row above the lowest row
     (of rows 1..) holding 'HP:', else H - 2. Rows are searched from the bottom, and a row equal to
     the frame before's is not searched again."""
     chars = np.ascontiguousarray(chars, np.uint8)
-    return _status_rows_kernel(chars, _words(chars))
+    return _status_rows_kernel(chars, row_words(chars) if words is None else words)

@@ -15,7 +15,7 @@ import pyarrow as pa
 
 from ...format.schema import FieldSpec
 from ..tty import COLS, MESSAGE_ROW, ROWS, STATUS_ROW
-from .kernels import (SPACE, decode_texts, distinct, message_texts, status_rows_of, status_texts,
+from .kernels import (SPACE, decode_texts, distinct, message_texts, row_words, status_rows_of, status_texts,
                       window_candidates, window_edges)
 from .status import BOTTOM_KEYS, STAT_FIELDS, parse_distinct, parse_status
 
@@ -111,22 +111,22 @@ def message_line(chars: np.ndarray) -> str:
     return _message(chars[MESSAGE_ROW], None if edge is None else edge[1])
 
 
-def status_rows(chars: np.ndarray) -> np.ndarray:
+def status_rows(chars: np.ndarray, words: np.ndarray | None = None) -> np.ndarray:
     """The first of the two status rows of each screen [T, H, W]: 22 on a 24x80 screen (where
     NetHack and NLE draw them); on a larger terminal (a recording's native screen) the row above
     the lowest row showing 'HP:' (NetHack's bottom status line, wherever it was drawn for that
-    size), else the last two rows."""
+    size), else the last two rows. ``words``: ``kernels.row_words(chars)``, when the caller has them."""
     t, h, w = chars.shape
     if (h, w) == (ROWS, COLS):
         return np.full(t, STATUS_ROW, np.int64)
-    return status_rows_of(np.ascontiguousarray(chars, np.uint8))  # compiled: searched from the bottom
+    return status_rows_of(np.ascontiguousarray(chars, np.uint8), words)  # compiled, from the bottom
 
 
-def _status_blocks(chars: np.ndarray) -> np.ndarray:
+def _status_blocks(chars: np.ndarray, words: np.ndarray | None = None) -> np.ndarray:
     """The two status rows of each screen [T, H, W], as [T, 2, W]."""
     if chars.shape[1:] == (ROWS, COLS):
         return chars[:, STATUS_ROW:]
-    rows = status_rows(chars)
+    rows = status_rows(chars, words)
     return chars[np.arange(len(chars))[:, None], rows[:, None] + np.arange(2)]
 
 
@@ -175,7 +175,8 @@ def language_fields(chars: np.ndarray, arrays: bool = False) -> dict[str, Any]:
 
     first, message_inv = distinct(chars[:, MESSAGE_ROW])
     messages = decode_texts(*message_texts(chars[first, MESSAGE_ROW], SPACE))
-    status = _status_blocks(chars)
+    words = row_words(chars)  # rows as uint64 words: the window and status-row searches compare them
+    status = _status_blocks(chars, words)
     first, inv = distinct(status)
     take = pa.array(inv) if arrays else None
     blocks = np.ascontiguousarray(status[first])
@@ -197,7 +198,7 @@ def language_fields(chars: np.ndarray, arrays: bool = False) -> dict[str, Any]:
     out["condition"] = per_step(cond, inv, take)
     # Windows: their edges found by a compiled twin of window_edge over the candidate frames; the
     # text of each distinct window read once. The message stops where the window starts.
-    cand = np.flatnonzero(window_candidates(chars))
+    cand = np.flatnonzero(window_candidates(chars, words))
     edge_rows, edge_cols = window_edges(np.ascontiguousarray(chars, np.uint8), cand)
     has = edge_rows >= 0
     frames, edge_rows, edge_cols = cand[has].tolist(), edge_rows[has].tolist(), edge_cols[has].tolist()
