@@ -57,6 +57,12 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 
 _TEXT = json.JSONEncoder(ensure_ascii=False)  # one encoder: json.dumps with options makes one per call
+_COMPACT = json.JSONEncoder(ensure_ascii=False, separators=(",", ":"))
+
+
+def compact_json(obj: Any) -> str:
+    """``obj`` as JSON for machines only (shard statistics): no indentation, no spaces."""
+    return _COMPACT.encode(obj)
 
 
 def readable_json(obj: Any) -> str:
@@ -82,7 +88,7 @@ def readable_json(obj: Any) -> str:
 def atomic_write_json(path: Path, obj: Any, compact: bool = False) -> None:
     """``compact`` for machine-only files (shard statistics): no indentation, no spaces; otherwise
     ``readable_json``."""
-    text = json.dumps(obj, ensure_ascii=False, separators=(",", ":")) if compact else readable_json(obj)
+    text = compact_json(obj) if compact else readable_json(obj)
     atomic_write_bytes(path, (text + "\n").encode())
 
 

@@ -12,7 +12,6 @@ they are, never joined into one copy first. The files are the same byte for byte
 from __future__ import annotations
 
 import io
-import json
 import os
 import shutil
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -24,7 +23,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import statistics as st
-from .files import checksum, write_bytes_durable
+from .files import checksum, compact_json, write_bytes_durable
 from .manifest import SHARDS, shard_dir_name
 from .recovery import STAGING
 from .schema import EPISODE_LANGUAGE, FieldSpec, episode_schema
@@ -141,7 +140,7 @@ def write_shard(root: Path, sid: int, start: int, batches: list[dict[str, Any]],
         for job in [*dense_jobs.values(), *files_jobs.values(), *stats_jobs]:
             job.exception()  # no thread is still writing into staging when this returns or raises
     # staging belongs to no dataset until it is renamed: its statistics need no atomic replace
-    text = json.dumps(stats, ensure_ascii=False, separators=(",", ":")) + "\n"
+    text = compact_json(stats) + "\n"
     checks["stats.json"] = _write_file(staging / "stats.json", text.encode())
     # Checksums of every file in path order, then the finished shard moves into place in one rename.
     listed = {f"{SHARDS}/{name}/{rel}": checks[rel] for rel in sorted(checks, key=lambda r: r.split("/"))}
