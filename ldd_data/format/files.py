@@ -1,6 +1,7 @@
 """Small file-system helpers: checksums, atomic writes, and the errors that name a file."""
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -14,6 +15,17 @@ class DatasetError(Exception):
 
 class WriterError(DatasetError):
     """A write the writer refuses (wrong use, or a dataset it cannot add to)."""
+
+
+# OS errors that are about where we write, never about an input: they stop a run instead of failing
+# one input after the other
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS})
+
+
+class WriteFailed(OSError):
+    """Writing a shard in the writer's thread failed for another reason than a full or read-only
+    disk (those errors are raised as they are): the writer takes nothing more, and an ingest stops
+    as for a full disk. What was committed before stays as it was."""
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -72,9 +84,12 @@ def readable_json(obj: Any) -> str:
     manifest is written again at every commit."""
     dumps = _TEXT.encode
 
+    def key(k: Any) -> str:  # as json writes a key that is not a string (1 -> "1")
+        return dumps(k) if isinstance(k, str) else dumps({k: 0})[1:-4]
+
     def block(v: Any, pad: str) -> str:
         if isinstance(v, dict) and v:
-            inner = f",\n{pad} ".join(f"{dumps(k)}: {dumps(x)}" for k, x in v.items())
+            inner = f",\n{pad} ".join(f"{key(k)}: {dumps(x)}" for k, x in v.items())
             return f"{{\n{pad} {inner}\n{pad}}}"
         if isinstance(v, list) and v:
             return f"[\n{pad} " + f",\n{pad} ".join(dumps(x) for x in v) + f"\n{pad}]"
@@ -82,7 +97,7 @@ def readable_json(obj: Any) -> str:
 
     if not isinstance(obj, dict) or not obj:
         return dumps(obj)
-    return "{\n" + ",\n".join(f" {dumps(k)}: {block(v, ' ')}" for k, v in obj.items()) + "\n}"
+    return "{\n" + ",\n".join(f" {key(k)}: {block(v, ' ')}" for k, v in obj.items()) + "\n}"
 
 
 def atomic_write_json(path: Path, obj: Any, compact: bool = False) -> None:

@@ -18,6 +18,7 @@ one state machine over the same few fields, which is why this file stays ~550 li
 """
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -33,9 +34,9 @@ from ..version import __version__
 from . import merge
 from . import statistics as st
 from .chunk_codecs import CODECS, DEFAULT_CODEC
-from .files import WriterError, atomic_write_json, fsync_dir, read_json
+from .files import WRITE_ERRNOS, WriteFailed, WriterError, atomic_write_json, fsync_dir, read_json
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
-from .recovery import WriterLock, load_stats, remove_empty_staging, remove_orphans, remove_skeleton
+from .recovery import STAGING, WriterLock, load_stats, remove_empty_staging, remove_orphans, remove_skeleton
 from .schema import (EPISODE_LANGUAGE, CODEC_SINCE, Episode, FieldSpec, Provenance, fields_version,
                      normalise_fields, split_problem, step_schema, version_tuple)
 from .shard_write import write_shard
@@ -104,6 +105,11 @@ class TrajectoryWriter:
     >>> with TrajectoryWriter(path, fields=[FieldSpec("tty_chars", "uint8", (24, 80))]) as w:
     ...     with w.source(sha256, path="a.ttyrec", converter="ldd.ttyrec", licence="NGPL"):
     ...         w.add_episode(Episode(steps={...}, source="ttyrec"))
+
+    ``shard_bytes``: a shard's size, about; ``commit_interval`` (seconds): after a unit ends, the
+    buffer is flushed into a shard once this long has passed since the last commit, and that shard
+    is committed when the next unit ends (or at ``commit()``/close); ``threads``: shards are written
+    behind the caller, in a thread of the writer's own (``False``: in the caller's).
     """
 
     def __init__(self, path: str | os.PathLike, fields=None, name: str | None = None,
@@ -136,6 +142,7 @@ class TrajectoryWriter:
         # and the shards before it, and whether a commit may end with it (``_flush``)
         self._pending: list[dict[str, Any]] = []
         self._writing: ThreadPoolExecutor | None = None  # writes shards while the caller goes on
+        self.failed: OSError | None = None  # a shard that could not be written: nothing more is taken
         self._min_version = str(self.manifest["format_version"])
         self.closed = False
 
@@ -208,6 +215,8 @@ class TrajectoryWriter:
         """Everything added inside is one unit: committed together after the block, dropped on error."""
         if self._source is not None or self._episode is not None:
             raise WriterError("sources cannot nest, nor open inside an episode")
+        if self.failed is not None:
+            raise self.failed
         if self.has_source(sha256):
             raise WriterError(f"source {path or sha256} is already in the dataset (check has_source first)")
         self._source = {"sha256": sha256, "path": path, "converter": converter,
@@ -239,6 +248,8 @@ class TrajectoryWriter:
                       goal=None, provenance: Provenance | None = None, metadata=None) -> EpisodeHandle:
         if self._episode is not None:
             raise WriterError(f"episode {self._episode.episode_id} is still open")
+        if self.failed is not None:
+            raise self.failed
         if (problem := split_problem(split)) is not None:
             raise WriterError(problem)
         if not source:
@@ -276,6 +287,8 @@ class TrajectoryWriter:
         """Make everything finished so far durable (no unit may be open)."""
         if self._source is not None or self._episode is not None:
             raise WriterError("commit() with an open source or episode; finish it first")
+        if self.failed is not None:
+            raise self.failed
         self._flush()
         self._commit()
 
@@ -291,11 +304,12 @@ class TrajectoryWriter:
         (a clean close keeps an empty dataset: an empty dataset is a dataset)."""
         if self.closed:
             return
-        skeleton = False
+        skeleton = committed = False
         try:
             if self._episode is not None:
                 self._episode.abort()
             self.commit()
+            committed = True
             skeleton = failed and self._created and self.manifest["commit"] == 0
             if skeleton:
                 remove_skeleton(self.root)
@@ -303,6 +317,13 @@ class TrajectoryWriter:
             if self._writing is not None:  # no shard is still being written when the lock goes
                 self._writing.shutdown(wait=True)
                 self._writing = None
+            if not committed:  # the shards no manifest will list go now, not at the next open
+                for p in self._pending:
+                    shutil.rmtree(self.root / SHARDS / shard_dir_name(p["id"]), ignore_errors=True)
+                shutil.rmtree(self.root / STAGING, ignore_errors=True)
+                skeleton = self._created and self.manifest["commit"] == 0
+                if skeleton:
+                    remove_skeleton(self.root)
             self._lock.release()
             self.closed = True
         if skeleton:
@@ -463,6 +484,8 @@ class TrajectoryWriter:
         if self.threads:
             if self._writing is None:
                 self._writing = ThreadPoolExecutor(1, thread_name_prefix="ldd-writer")
+            if self._pending and "job" in self._pending[-1]:
+                self._pending[-1]["job"].exception()  # one shard at a time: memory stays bounded
             rec["job"] = self._writing.submit(write_shard, *args)
         else:
             done = write_shard(*args)
@@ -471,17 +494,24 @@ class TrajectoryWriter:
             self._need_version(CODEC_SINCE[self.codec])
         self._pending.append(rec)
 
-    @staticmethod
-    def _settle(p: dict[str, Any], quiet: bool = False) -> None:
-        """Wait for pending shard ``p`` to be written; its files and statistics then join it. Raises
-        the write's error (``quiet``: keeps it, for a shard being dropped anyway)."""
+    def _settle(self, p: dict[str, Any], quiet: bool = False) -> None:
+        """Wait for pending shard ``p`` to be written; its files and statistics then join it. A
+        failed write raises WriteFailed, and so does every unit begun after it (``quiet``: nothing
+        raised, for a shard being dropped anyway)."""
         job = p.get("job")
         if job is None:
             return
         if quiet:
             job.exception()
             return
-        done = job.result()
+        try:
+            done = job.result()
+        except Exception as e:
+            if self.failed is None:
+                self.failed = e if isinstance(e, OSError) and e.errno in WRITE_ERRNOS else WriteFailed(
+                    errno.EIO, f"writing shard {p['id']} failed ({e}); nothing after the last commit "
+                    "is kept", str(self.root))
+            raise self.failed from None if self.failed is e else e
         del p["job"]
         p["files"], p["stats"] = done["files"], done["stats"]
 
@@ -501,6 +531,8 @@ class TrajectoryWriter:
         idle = not self._batches and not self._rows
         sources = [s for p in shards for s in p["sources"]] + (self._done_sources if idle else [])
         if not shards and not sources:
+            if not self._pending:
+                remove_empty_staging(self.root)  # a rollback may have dropped the shards staged there
             self._last_commit = time.monotonic()
             return
         m = json.loads(json.dumps(self.manifest))  # a copy: the old one stays valid if this fails

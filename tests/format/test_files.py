@@ -19,3 +19,8 @@ def test_readable_json_round_trips_with_one_line_per_entry_of_the_first_two_leve
     assert len(lines) == 2 + 1 + 4 + 4 + 4  # braces, format, files and shards (2 entries each), the rest
     for other in ([], {}, [1, {"a": [2]}], "x", None, 3):
         assert json.loads(readable_json(other)) == other
+
+
+def test_readable_json_writes_keys_that_are_not_strings_as_json_does():
+    obj = {"a": {1: 2, 2.5: True, None: 3}, 7: "x"}
+    assert json.loads(readable_json(obj)) == json.loads(json.dumps(obj))

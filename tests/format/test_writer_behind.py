@@ -12,6 +12,8 @@ import pytest
 import ldd_data
 from ldd_data import Episode, FieldSpec, TrajectoryWriter
 from ldd_data.format import writer as writer_module
+from ldd_data.format.files import WriteFailed
+from ldd_data.sources.report import is_write_error
 from ldd_data.validate import validate
 
 FIELDS = [FieldSpec("tty_chars", "uint8", (6, 10)), FieldSpec("message", "string", (), "text")]
@@ -108,14 +110,18 @@ def test_a_failed_write_behind_loses_nothing_committed_and_resumes(tmp_path, mon
         return real(root, sid, *args)
     monkeypatch.setattr(writer_module, "write_shard", full_disk)
     path = tmp_path / "ds"
-    with pytest.raises(OSError, match="No space"):
+    with pytest.raises(OSError, match="No space") as err:  # a full disk: its own error, as it is
         with TrajectoryWriter(path, fields=FIELDS, shard_bytes=20_000) as w:
             for i in range(14):
                 add_source(w, i)
+    assert is_write_error(err.value)  # an ingest stops there, as for a full disk
     before = committed_view(path)  # what was committed is whole, and only whole sources
     assert 0 < len(before) < 14
     m = json.loads((path / "manifest.json").read_text())
     assert max(s["id"] for s in m["shards"]) < 3
+    listed = {f"{s['id']:06d}" for s in m["shards"]}  # the shards no manifest lists went with the writer
+    assert {p.name.split("-")[-1] for p in (path / "shards").iterdir()} == listed
+    assert not (path / "_staging").exists()
     failing["on"] = False
     with TrajectoryWriter(path, fields=FIELDS, shard_bytes=20_000) as w:  # resume: the rest, once each
         for i in range(14):
@@ -124,3 +130,44 @@ def test_a_failed_write_behind_loses_nothing_committed_and_resumes(tmp_path, mon
     assert sorted(committed_view(path)) == list(range(14))
     rep = validate(path)
     assert rep.ok and not rep.warnings, (rep.problems, rep.warnings)
+
+
+def test_after_a_failed_write_no_unit_is_taken_and_a_first_run_leaves_nothing(tmp_path, monkeypatch):
+    real = writer_module.write_shard
+
+    def broken(root, sid, *args):
+        if sid == 0:
+            raise OSError(errno.EIO, "Input/output error")
+        return real(root, sid, *args)
+    monkeypatch.setattr(writer_module, "write_shard", broken)
+    path = tmp_path / "first"
+    w = TrajectoryWriter(path, fields=FIELDS, shard_bytes=20_000, commit_interval=0)
+    raised_at = None
+    for i in range(14):
+        try:
+            add_source(w, i)
+        except WriteFailed as e:
+            raised_at = i
+            assert "writing shard 0 failed" in str(e) and "Input/output" in str(e)
+            break
+    assert raised_at is not None
+    with pytest.raises(WriteFailed):  # every unit after it is refused with the same error
+        w.begin_episode("test")
+    with pytest.raises(WriteFailed):
+        w.close(failed=True)
+    # a first run that never committed leaves no dataset, no shard and nothing staged
+    assert not (path / "manifest.json").exists() and not (path / "shards").exists()
+    assert not (path / "_staging").exists()
+
+
+def test_a_long_source_keeps_at_most_one_shard_waiting(tmp_path, slow_writes):
+    """A source many shards long: each flush waits for the shard before it, so memory stays that of
+    about two shards however slow the disk."""
+    waiting = []
+    with TrajectoryWriter(tmp_path / "long", fields=FIELDS, shard_bytes=5_000) as w:
+        with w.source(key(99), path="src/99"):
+            for p in range(30):
+                w.add_episode(Episode(steps={"tty_chars": np.full((90, 6, 10), p, np.uint8),
+                                             "message": [f"{p}:{t}" for t in range(90)]}, source="test"))
+                waiting.append(sum("job" in q and not q["job"].done() for q in w._pending))
+    assert max(waiting) == 1 and len(ldd_data.open(tmp_path / "long").episode_ids()) == 30

@@ -144,8 +144,9 @@ def test_screen_native_keeps_the_whole_terminal_and_round_trips(tmp_path):
 
 def test_batches_of_a_wider_terminal_hold_fewer_frames_and_the_same_frames(tmp_path):
     """With ``native``, a batch also keeps the whole terminal of each frame: a 100x30 terminal's
-    batches hold 1920/3000 as many frames, so a batch takes the memory of 24x80 frames; the frames
-    themselves are the same however they are batched."""
+    batches hold 3840/(3840 + 3000) as many frames (24x80 characters and colours, and the whole
+    terminal), so a batch takes the memory of 24x80 frames; the frames are the same however they
+    are batched."""
     import numpy as np
 
     from ldd_data.sources.ttyrec import decode
@@ -155,9 +156,12 @@ def test_batches_of_a_wider_terminal_hold_fewer_frames_and_the_same_frames(tmp_p
     wide = list(decode(path, batch_size=10, native=True))
     narrow = list(decode(path, batch_size=10))
     assert [len(b) for b in narrow] == [10, 10, 10, 10, 1]
-    assert max(len(b) for b in wide) == 10 * 24 * 80 // (30 * 100) == 6
+    assert max(len(b) for b in wide) == 10 * 3840 // (3840 + 30 * 100) == 5
     assert sum(len(b) for b in wide) == 41 and wide[0].native.shape[1:] == (30, 100)
     for name in ("tty_chars", "tty_colors", "tty_cursor", "timestamp"):
         assert np.array_equal(np.concatenate([getattr(b, name) for b in wide]),
                               np.concatenate([getattr(b, name) for b in narrow]))
     assert np.concatenate([b.native for b in wide])[5, 0, :8].tobytes() == b"step 04 "
+    tall = tmp_path / "tall.ttyrec"  # taller, not wider (30 rows of 80): still a native grid kept
+    tall.write_bytes(_v1([b"\x1b[2J" + _at(30, 1, "Dlvl:1")] + [_at(1, 1, f"x{i}") for i in range(20)]))
+    assert max(len(b) for b in decode(tall, batch_size=10, native=True)) < 10

@@ -31,8 +31,9 @@ from .xlogfile import episode_metadata
 CONVERTER = "ldd.ttyrec"
 CONVERTER_VERSION = "1"
 LICENCE = "NetHack General Public License"
-# Frames decoded, parsed and appended at a time (~31 MiB of 24x80 grids; fewer frames of a wider
-# terminal). Each batch costs a few ms of Python besides its frames: 8192 ingests ~1.2x as fast as 1024.
+# Frames decoded, parsed and appended at a time (8192 frames of 24x80 characters and colours are
+# ~31 MiB; a batch that also keeps a wider terminal holds fewer, ``decode``). Each batch costs a few
+# ms of Python besides its frames: 8192 ingests ~1.2x as fast as 1024.
 BATCH = 8192
 STEPS = ("record", "keypress")
 log = logging.getLogger(__name__)

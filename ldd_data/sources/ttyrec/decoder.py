@@ -99,8 +99,8 @@ def decode(paths, batch_size: int = 1024, background: bool = False, version: int
     ``native``: batches of a part emulated wider or taller than 24x80 also carry the characters of
     the whole terminal (``FrameBatch.native``), what the language fields are read from; a batch
     holds frames of one terminal size (``FrameBatch.terminal``; one ends early where a part of
-    another size starts), and a batch of a larger terminal holds proportionally fewer frames, so
-    that it takes the memory of ``batch_size`` frames of ``screen``'s size.
+    another size starts), and a batch of a larger terminal holds fewer frames, so that it takes the
+    memory of ``batch_size`` frames of ``screen``'s characters and colours.
     ``screen`` (rows, cols): the size of the frames handed back (default NLE's 24x80): the
     terminal's top-left corner, blank-padded (colour 0, default background) where it is smaller.
     Raises TtyrecError (after yielding every frame decoded before the damage).
@@ -180,9 +180,12 @@ def _decode_parts(parts, batch_size: int, background: bool, sgr: str, make,
     B = int(batch_size)
 
     def frames_for(term) -> int:
-        # a batch keeping a terminal larger than the screen holds fewer frames: the same memory
-        cells = term[0] * term[1] if native and term is not None else 0
-        return max(1, B * screen[0] * screen[1] // cells) if cells > screen[0] * screen[1] else B
+        # a batch that also keeps the whole terminal (Batch.native: larger than the screen either
+        # way) holds fewer frames, so that it takes the memory of B frames of chars and colours
+        if not native or term is None or (term[0] <= screen[0] and term[1] <= screen[1]):
+            return B
+        grids = 2 * screen[0] * screen[1]
+        return max(1, B * grids // (grids + term[0] * term[1]))
 
     bt = Batch(0, B, background, None, native, screen)
     eng = None
