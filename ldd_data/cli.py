@@ -301,8 +301,8 @@ def ingest():
 @click.option("--salt", default="ldd", show_default=True, help="Salt of the player-name pseudonyms.")
 @click.option("--threads/--no-threads", default=True, show_default=True,
               help="Helper threads in each worker, for work that releases the GIL: decompressing the "
-                   "next game, compressing and encoding each shard's files. The dataset is the same "
-                   "either way.")
+                   "next game, writing each shard behind the conversion (compressing, encoding). The "
+                   "dataset is the same either way.")
 @click.option("--steps", type=click.Choice(["record", "keypress"]), default="record", show_default=True,
               help="One step per terminal-output record, or per logged key (the screen shown when it "
                    "was pressed, NLE's convention; v2/v3 files).")

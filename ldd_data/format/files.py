@@ -28,6 +28,12 @@ class WriteFailed(OSError):
     as for a full disk. What was committed before stays as it was."""
 
 
+def is_write_error(e: BaseException) -> bool:
+    """An error no later source would fare better with: the disk is full or read-only, or the
+    writer's thread failed to write a shard (it then takes nothing more)."""
+    return isinstance(e, WriteFailed) or (isinstance(e, OSError) and e.errno in WRITE_ERRNOS)
+
+
 def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 

@@ -78,10 +78,10 @@ def _absorb_one(w: Any, src: Path) -> dict[str, Any]:
     for sha, info in m["sources"].items():
         info = dict(info)
         into.append({"sha256": sha, "path": info.pop("path", None),
-                                   "converter": info.pop("converter", None),
-                                   "converter_version": info.pop("converter_version", None),
-                                   "licence": info.pop("licence", None), "episodes": info.pop("episodes", 0),
-                                   "steps": info.pop("steps", 0), "info": info})
+                     "converter": info.pop("converter", None),
+                     "converter_version": info.pop("converter_version", None),
+                     "licence": info.pop("licence", None), "episodes": info.pop("episodes", 0),
+                     "steps": info.pop("steps", 0), "info": info})
     return m
 
 

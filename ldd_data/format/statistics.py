@@ -122,11 +122,12 @@ def _update_numeric(d: dict, values: np.ndarray, nulls: int = 0) -> None:
     lo, hi = float(v.min()), float(v.max())
     d["min"] = lo if d["min"] is None else min(d["min"], lo)
     d["max"] = hi if d["max"] is None else max(d["max"], hi)
-    d["sum"] += float(v.sum())
+    n = int(values.size)
+    total = float(v.sum())
+    d["sum"] += total
     d["sumsq"] += float(np.square(v).sum())
     # m2 about the batch's mean, in two passes (the second corrects the first's rounding of it)
-    n = int(values.size)
-    m0 = float(v.mean())
+    m0 = total / n  # what v.mean() computes
     dev = v - m0
     s1 = float(dev.sum())
     np.square(dev, out=dev)
@@ -255,25 +256,22 @@ def _update_from_histogram(d: dict, hist: dict[int, int], nulls: int) -> None:
     """Moments of integer data from its histogram: exact, and no float copy of the grid."""
     d["nulls"] += int(nulls)
     h = d["histogram"]
+    # one pass: the histogram, and the batch's sums in integers (exact): n m2 = n sum(k^2 c) - sum(k c)^2
+    n = t = q = 0
     for k, c in hist.items():
         key = str(k)
         h[key] = h.get(key, 0) + c
-    if not hist:
-        return
-    keys = np.fromiter(hist.keys(), np.float64, len(hist))
-    cnts = np.fromiter(hist.values(), np.float64, len(hist))
-    lo, hi = float(keys.min()), float(keys.max())
-    d["min"] = lo if d["min"] is None else min(d["min"], lo)
-    d["max"] = hi if d["max"] is None else max(d["max"], hi)
-    d["sum"] += float((keys * cnts).sum())
-    d["sumsq"] += float((keys * keys * cnts).sum())
-    # the batch's moments in integers, exact up to their rounding: n m2 = n sum(k^2 c) - sum(k c)^2
-    n = t = q = 0
-    for k, c in hist.items():
         k, c = int(k), int(c)
         n += c
         t += k * c
         q += k * k * c
+    if not hist:
+        return
+    lo, hi = float(min(hist)), float(max(hist))
+    d["min"] = lo if d["min"] is None else min(d["min"], lo)
+    d["max"] = hi if d["max"] is None else max(d["max"], hi)
+    d["sum"] += float(t)
+    d["sumsq"] += float(q)
     mean = t / n
     _add_moments(d, (n, mean, float(Fraction(t, n) - Fraction(mean)), (q * n - t * t) / n))
 

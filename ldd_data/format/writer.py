@@ -34,7 +34,7 @@ from ..version import __version__
 from . import merge
 from . import statistics as st
 from .chunk_codecs import CODECS, DEFAULT_CODEC
-from .files import WRITE_ERRNOS, WriteFailed, WriterError, atomic_write_json, fsync_dir, read_json
+from .files import WriteFailed, WriterError, atomic_write_json, fsync_dir, is_write_error, read_json
 from .manifest import MANIFEST, SHARDS, check_manifest, shard_dir_name
 from .recovery import STAGING, WriterLock, load_stats, remove_empty_staging, remove_orphans, remove_skeleton
 from .schema import (EPISODE_LANGUAGE, CODEC_SINCE, Episode, FieldSpec, Provenance, fields_version,
@@ -116,8 +116,9 @@ class TrajectoryWriter:
                  shard_bytes: int = 64 << 20, commit_interval: float = 60.0, compression_level: int = 3,
                  codec: str = DEFAULT_CODEC, threads: bool = True):
         self.set_codec(codec)
-        # helper threads compress and encode each shard's files (shard_write); the files are the
-        # same either way. An attribute, so ingesters can set it on the writers workers open.
+        # shards are written behind the caller and their files compressed and encoded in helper
+        # threads; the files are the same either way. An attribute, so ingesters can set it on the
+        # writers workers open.
         self.threads = bool(threads)
         self.root = Path(path)
         self.shard_bytes = int(shard_bytes)
@@ -310,20 +311,17 @@ class TrajectoryWriter:
                 self._episode.abort()
             self.commit()
             committed = True
-            skeleton = failed and self._created and self.manifest["commit"] == 0
-            if skeleton:
-                remove_skeleton(self.root)
         finally:
             if self._writing is not None:  # no shard is still being written when the lock goes
                 self._writing.shutdown(wait=True)
                 self._writing = None
             if not committed:  # the shards no manifest will list go now, not at the next open
                 for p in self._pending:
-                    shutil.rmtree(self.root / SHARDS / shard_dir_name(p["id"]), ignore_errors=True)
+                    self._drop_shard(p)
                 shutil.rmtree(self.root / STAGING, ignore_errors=True)
-                skeleton = self._created and self.manifest["commit"] == 0
-                if skeleton:
-                    remove_skeleton(self.root)
+            skeleton = (failed or not committed) and self._created and self.manifest["commit"] == 0
+            if skeleton:
+                remove_skeleton(self.root)
             self._lock.release()
             self.closed = True
         if skeleton:
@@ -403,7 +401,7 @@ class TrajectoryWriter:
         """Drop the open unit: its buffered steps and any shards it flushed (never committed)."""
         for p in self._pending[mark.pending:]:
             self._settle(p, quiet=True)  # its write has ended (a failed one is dropped all the same)
-            shutil.rmtree(self.root / SHARDS / shard_dir_name(p["id"]), ignore_errors=True)
+            self._drop_shard(p)
         if len(self._pending) > mark.pending:
             # Shards flushed inside the unit started from an empty buffer (see _flush_for_space).
             del self._pending[mark.pending:]
@@ -496,8 +494,9 @@ class TrajectoryWriter:
 
     def _settle(self, p: dict[str, Any], quiet: bool = False) -> None:
         """Wait for pending shard ``p`` to be written; its files and statistics then join it. A
-        failed write raises WriteFailed, and so does every unit begun after it (``quiet``: nothing
-        raised, for a shard being dropped anyway)."""
+        failed write becomes ``self.failed`` (a full or read-only disk's own OSError, else
+        WriteFailed), raised here and by every later unit and commit (``quiet``: nothing raised, for
+        a shard being dropped anyway)."""
         job = p.get("job")
         if job is None:
             return
@@ -508,12 +507,16 @@ class TrajectoryWriter:
             done = job.result()
         except Exception as e:
             if self.failed is None:
-                self.failed = e if isinstance(e, OSError) and e.errno in WRITE_ERRNOS else WriteFailed(
+                self.failed = e if is_write_error(e) else WriteFailed(
                     errno.EIO, f"writing shard {p['id']} failed ({e}); nothing after the last commit "
                     "is kept", str(self.root))
             raise self.failed from None if self.failed is e else e
         del p["job"]
         p["files"], p["stats"] = done["files"], done["stats"]
+
+    def _drop_shard(self, p: dict[str, Any]) -> None:
+        """Remove pending shard ``p``'s folder (its write has ended)."""
+        shutil.rmtree(self.root / SHARDS / shard_dir_name(p["id"]), ignore_errors=True)
 
     def _need_version(self, v: str) -> None:
         """The next commit records at least format version ``v`` (a 1.0 dataset that gets lz4

@@ -17,16 +17,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..format.files import WRITE_ERRNOS, DatasetError, WriteFailed, atomic_write_json, read_json
+from ..format.files import DatasetError, atomic_write_json, is_write_error, read_json
 from ..format.manifest import MANIFEST
 from ..format.recovery import WriterLock, remove_orphans
 
-REPORT = "ingest-report.json"
+__all__ = ["REPORT", "IngestReport", "is_write_error", "stopped"]
 
-def is_write_error(e: BaseException) -> bool:
-    """An error no later source would fare better with: the disk is full or read-only, or the
-    writer's thread failed to write a shard (it then takes nothing more)."""
-    return isinstance(e, WriteFailed) or (isinstance(e, OSError) and e.errno in WRITE_ERRNOS)
+REPORT = "ingest-report.json"
 STATUSES = ("ok", "skipped", "failed", "ignored")
 HISTORY = 20  # earlier runs a report keeps
 # why a recording's count differs from the steps `ldd-data record` printed: a frame is one record of
